@@ -1,0 +1,40 @@
+"""funnel_jax: batched, differentiable simulation of the safe robust adaptive funnel
+backstepping controller for an underactuated marine robot (eqs 1-26 of the paper).
+
+Importing the package enables float64 in JAX (``jax_enable_x64``) so that faithful
+float64 reproduction is available; each run still computes in ``RunConfig.dtype``.
+"""
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from funnel_jax.config import RunConfig  # noqa: E402
+from funnel_jax.params import (  # noqa: E402
+    ControllerParams,
+    MetricParams,
+    Params,
+    ScenarioParams,
+    VesselParams,
+    batch_axes,
+    batch_size,
+    broadcast_batch,
+)
+from funnel_jax.rollout import RolloutResult, rollout, simulate, simulate_batch  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ControllerParams",
+    "MetricParams",
+    "Params",
+    "RolloutResult",
+    "RunConfig",
+    "ScenarioParams",
+    "VesselParams",
+    "batch_axes",
+    "batch_size",
+    "broadcast_batch",
+    "rollout",
+    "simulate",
+    "simulate_batch",
+]

@@ -1,0 +1,88 @@
+"""Static run settings: the choices that select code paths or fix array shapes.
+
+A :class:`RunConfig` is hashable and is passed to jitted functions as a static
+argument; changing it recompiles, changing any :class:`~funnel_jax.params.Params`
+value does not.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+PLANTS = ("vessel", "design-model")
+CONTROLLERS = ("paper", "no-funnel", "lookahead")
+INTEGRATORS = ("euler", "rk4")
+DTYPES = ("float64", "float32")
+CURRENT_LAYOUTS = ("sectors", "uniform", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Static settings of a rollout.
+
+    Attributes:
+      plant: "vessel" (eqs 1-2) or "design-model" (eq 5 exact, heading frozen).
+      controller: "paper" (eqs 8-26), "no-funnel" (tanh(χ²) → 1), "lookahead".
+      integrator: "euler" (the paper's MATLAB setup) or "rk4".
+      dt: integration step, s.
+      tf: final time, s (a whole number of log intervals).
+      dtype: "float64" (faithful reproduction) or "float32".
+      log_interval: time between logged trajectory rows, s (a whole number of steps).
+      current_layout: "sectors" (zones Z1-Z4 by atan2(y, x)), "uniform" (Z1 everywhere), "none".
+      norm_times: times at which the error norm ‖ξ‖ is recorded as a metric, s.
+    """
+
+    plant: str = "vessel"
+    controller: str = "paper"
+    integrator: str = "euler"
+    dt: float = 1e-3
+    tf: float = 1800.0
+    dtype: str = "float64"
+    log_interval: float = 0.1
+    current_layout: str = "sectors"
+    norm_times: tuple[float, ...] = (10.0, 100.0, 1000.0, 1800.0)
+
+    def __post_init__(self):
+        for name, allowed in (
+            ("plant", PLANTS),
+            ("controller", CONTROLLERS),
+            ("integrator", INTEGRATORS),
+            ("dtype", DTYPES),
+            ("current_layout", CURRENT_LAYOUTS),
+        ):
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"{name}={value!r} is not one of {', '.join(allowed)}")
+        for name in ("dt", "tf", "log_interval"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r} must be a finite number > 0 (seconds)")
+        object.__setattr__(self, "norm_times", tuple(float(t) for t in self.norm_times))
+        if self.log_interval < self.dt:
+            raise ValueError(f"log_interval={self.log_interval} must be ≥ dt={self.dt}")
+        _whole("log_interval / dt", self.log_interval / self.dt)
+        _whole("tf / log_interval", self.tf / self.log_interval)
+
+    @property
+    def steps_per_log(self) -> int:
+        """Integration steps between logged rows."""
+        return round(self.log_interval / self.dt)
+
+    @property
+    def n_logs(self) -> int:
+        """Logged intervals; the trajectory has n_logs + 1 rows (t = 0 … tf)."""
+        return round(self.tf / self.log_interval)
+
+    @property
+    def n_steps(self) -> int:
+        """Total integration steps."""
+        return self.n_logs * self.steps_per_log
+
+    def replace(self, **changes) -> "RunConfig":
+        """A copy with ``changes`` applied (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _whole(what: str, ratio: float) -> None:
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, abs(ratio)) or round(ratio) < 1:
+        raise ValueError(f"{what} = {ratio:.12g} must be a whole number ≥ 1")
