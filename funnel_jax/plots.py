@@ -60,7 +60,8 @@ ZONE_COLOURS = {
     3: "tab:green",
     4: "tab:red",
 }
-_DESIRED_STYLE = dict(color="k", linestyle="--", linewidth=1.2, label="desired")
+# zorder 2.5: the dashed reference stays visible on top of a closely tracking path.
+_DESIRED_STYLE = dict(color="k", linestyle="--", linewidth=1.2, label="desired", zorder=2.5)
 _FUNNEL_COLOUR = "tab:purple"
 
 
@@ -212,7 +213,8 @@ def fig_trajectory(df: pd.DataFrame, title: str = "", n_hulls: int = 15) -> Figu
     if ok.size:
         i0 = ok[0]
         (ls,) = ax.plot([x[i0]], [y[i0]], linestyle="none", marker="o", markersize=7,
-                        markerfacecolor="w", markeredgecolor="k", label="start")
+                        markerfacecolor="w", markeredgecolor="k", label="start",
+                        zorder=4)
         ls.set_gid("start")
 
     good = np.flatnonzero(np.isfinite(x) & np.isfinite(y) & np.isfinite(psi))

@@ -125,49 +125,80 @@ def _log_row(t: Array, x: SimState, params: Params, cfg: RunConfig) -> LogRecord
     return LogRecord(t, x.plant, ref.p, out, x.ctrl.theta, x.ctrl.rho, jnp.asarray(zone, jnp.int32))
 
 
-def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
-    """Simulate one closed-loop run (unbatched params; jit with cfg static).
+class Carry(NamedTuple):
+    """Scan carry of a rollout: step counter, closed-loop state, metric accumulators."""
 
-    Args:
-      params: one run's parameters (every leaf canonical shape), any float dtype;
-        cast to cfg.dtype.
-      cfg: static settings.
-    Returns:
-      RolloutResult with log leaves of leading length cfg.n_logs + 1.
+    k: Array  # int32 step index; t = k dt
+    x: SimState
+    acc: MetricsAcc
+
+
+def init_carry(params: Params, cfg: RunConfig) -> Carry:
+    """Carry at t = 0 (params already cast to cfg.dtype)."""
+    dtype = jnp.dtype(cfg.dtype)
+    return Carry(jnp.zeros((), jnp.int32), initial_state(params, cfg), init_metrics(dtype, len(cfg.norm_times)))
+
+
+def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int) -> tuple[Carry, LogRecord]:
+    """Run ``n_blocks`` log intervals; return the new carry and one row per interval start.
+
+    The inner scan takes ``cfg.steps_per_log`` integration steps; metrics are
+    folded in at every step from the controller output at the step's start.
     """
     dtype = jnp.dtype(cfg.dtype)
-    params = as_dtype(params, dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     norm_steps = jnp.asarray(_norm_steps(cfg))
-    blowup = params.metrics.blowup
 
-    def step(carry, _):
-        k, x, acc = carry
-        t = k.astype(dtype) * dt
-        x_new, out = integrate(t, x, params, cfg)
-        ok = _healthy(x_new, out, blowup) & ~acc.diverged
-        acc = update_metrics(acc, t, k, out, x.plant, params.metrics, params.controller, dt, norm_steps)
-        acc = mark_divergence(acc, ~ok & ~acc.diverged, t + dt)
-        x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), x_new, x)
-        return (k + 1, x, acc), None
+    def step(c: Carry, _):
+        t = c.k.astype(dtype) * dt
+        x_new, out = integrate(t, c.x, params, cfg)
+        ok = _healthy(x_new, out, params.metrics.blowup) & ~c.acc.diverged
+        acc = update_metrics(c.acc, t, c.k, out, c.x.plant, params.metrics, params.controller, dt, norm_steps)
+        acc = mark_divergence(acc, ~ok, t + dt)
+        x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), x_new, c.x)
+        return Carry(c.k + 1, x, acc), None
 
-    def block(carry, _):
-        k, x, acc = carry
-        row = _log_row(k.astype(dtype) * dt, x, params, cfg)
-        carry, _ = jax.lax.scan(step, carry, None, length=cfg.steps_per_log)
-        return carry, row
+    def block(c: Carry, _):
+        row = _log_row(c.k.astype(dtype) * dt, c.x, params, cfg)
+        c, _ = jax.lax.scan(step, c, None, length=cfg.steps_per_log)
+        return c, row
 
-    x0 = initial_state(params, cfg)
-    carry0 = (jnp.zeros((), jnp.int32), x0, init_metrics(dtype, len(cfg.norm_times)))
-    (k, x, acc), rows = jax.lax.scan(block, carry0, None, length=cfg.n_logs)
-    t_end = k.astype(dtype) * dt
-    last = _log_row(t_end, x, params, cfg)
-    # The final state counts for maxima, crossings and convergence, not for integrals.
+    return jax.lax.scan(block, carry, None, length=n_blocks)
+
+
+def finish(carry: Carry, params: Params, cfg: RunConfig) -> tuple[LogRecord, dict]:
+    """Final logged row (t = k dt) and the named metrics.
+
+    The final state counts for maxima, crossings and convergence, not for integrals.
+    """
+    dtype = jnp.dtype(cfg.dtype)
+    t_end = carry.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
+    last = _log_row(t_end, carry.x, params, cfg)
+    zero = jnp.zeros((), dtype)
     acc = update_metrics(
-        acc, t_end, k, last.out, x.plant, params.metrics, params.controller, jnp.zeros((), dtype), norm_steps
+        carry.acc, t_end, carry.k, last.out, carry.x.plant, params.metrics, params.controller, zero,
+        jnp.asarray(_norm_steps(cfg)),
     )
-    log = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
-    return RolloutResult(log, finalize(acc, t_end, cfg.norm_times), x)
+    return last, finalize(acc, t_end, cfg.norm_times)
+
+
+def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
+    """Simulate one closed-loop run from t = 0 to cfg.tf (pure; jit/vmap/grad it).
+
+    Args:
+      params: one run's parameters (every leaf canonical shape); cast to cfg.dtype.
+      cfg: static settings.
+    Returns:
+      RolloutResult whose log leaves have leading length cfg.n_logs + 1.
+    """
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    carry, rows = advance(init_carry(params, cfg), params, cfg, cfg.n_logs)
+    last, metrics = finish(carry, params, cfg)
+    return RolloutResult(_append(rows, last), metrics, carry.x)
+
+
+def _append(rows: LogRecord, last: LogRecord) -> LogRecord:
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
 
 
 @functools.partial(jax.jit, static_argnums=1)

@@ -332,8 +332,9 @@ def test_all_nan_columns_do_not_raise(tmp_path):
 
 
 def test_single_row_and_zoom_edge():
-    df = make_log(n=1, n_bad=0)
+    df = make_log(n=10, n_bad=0).iloc[:1]
     _all_figures(df)
+    _all_figures(make_log(n=10, n_bad=0).iloc[:2])
 
 
 # --------------------------------------------------------------------------- speed
