@@ -1,0 +1,1 @@
+"""The ``funnel-jax`` command line: one module per command, each a thin layer over the library."""

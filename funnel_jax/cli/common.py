@@ -1,0 +1,91 @@
+"""Options and helpers shared by the commands."""
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from typing import Any
+
+from funnel_jax.config import CONTROLLERS, CURRENT_LAYOUTS, DTYPES, INTEGRATORS, PLANTS, RunConfig
+from funnel_jax.params import Params
+from funnel_jax.validate import ParamError, apply_overrides, parse_value, validate_params
+
+RUN_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "log_interval", "current_layout", "norm_times"}
+
+
+class UsageError(Exception):
+    """Bad input: reported as 'error: …' with exit status 2, before any compute."""
+
+
+def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None:
+    """--plant, --controller, … and --set / --params."""
+    g = p.add_argument_group("run settings (static)")
+    g.add_argument("--plant", choices=PLANTS, help="plant model (default vessel)")
+    g.add_argument("--controller", choices=CONTROLLERS, help="controller variant (default paper)")
+    g.add_argument("--integrator", choices=INTEGRATORS, help="integrator (default euler)")
+    g.add_argument("--dt", type=float, help="step, s (default 0.001)")
+    g.add_argument("--tf", type=float, default=tf, help=f"final time, s (default {tf or 1800})")
+    g.add_argument("--dtype", choices=DTYPES, help="float64 (default) or float32")
+    g.add_argument("--log-interval", type=float, help="trajectory log interval, s (default 0.1)")
+    g.add_argument("--current-layout", choices=CURRENT_LAYOUTS, help="water-current zones (default sectors)")
+    g = p.add_argument_group("parameters")
+    g.add_argument("--params", metavar="FILE.toml", action="append", default=[],
+                   help="TOML fragment with [vessel], [controller], [scenario], [metrics] (and [run]) tables; "
+                        "the output of `funnel-jax tune` works as is")
+    g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
+                   help="override one parameter, e.g. --set k1=8 --set controller.k2=39.5,30 --set psi0=pi/6")
+
+
+def load_toml_params(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(parameter overrides, run settings) of a TOML parameter fragment."""
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"--params: no such file {path!r}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"--params {path}: {e}") from None
+    overrides, run = {}, dict(doc.pop("run", {}))
+    for group, table in doc.items():
+        if not isinstance(table, dict):
+            raise UsageError(f"{path}: top-level key {group!r} must be a table such as [controller]")
+        for k, v in table.items():
+            overrides[f"{group}.{k}"] = v
+    return overrides, run
+
+
+def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[Params, RunConfig]:
+    """Params and RunConfig from the options, validated; raises UsageError."""
+    overrides: dict[str, Any] = {}
+    run: dict[str, Any] = {}
+    try:
+        for path in args.params:
+            o, r = load_toml_params(path)
+            overrides.update(o)
+            run.update(r)
+        for item in args.set:
+            if "=" not in item:
+                raise UsageError(f"--set {item!r}: expected NAME=VALUE")
+            name, value = item.split("=", 1)
+            overrides[name.strip()] = parse_value(value)
+        params = apply_overrides(Params(), overrides)
+        validate_params(params)
+    except ParamError as e:
+        raise UsageError(str(e)) from None
+    unknown = set(run) - RUN_KEYS
+    if unknown:
+        raise UsageError(f"[run] has unknown keys {sorted(unknown)}; allowed: {sorted(RUN_KEYS)}")
+    for key in RUN_KEYS:
+        v = getattr(args, key, None)
+        if v is not None:
+            run[key] = v
+    try:
+        cfg = (base_cfg or RunConfig()).replace(**run)
+    except (ValueError, TypeError) as e:
+        raise UsageError(str(e)) from None
+    return params, cfg
+
+
+def fail(msg: str) -> int:
+    print(f"funnel-jax: error: {msg}", file=sys.stderr)
+    return 2

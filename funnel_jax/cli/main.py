@@ -1,0 +1,36 @@
+"""Entry point: ``funnel-jax COMMAND …``."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from funnel_jax.cli import reproduce, simulate
+from funnel_jax.cli.common import UsageError, fail
+
+COMMANDS = {"simulate": simulate, "reproduce": reproduce}
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="funnel-jax", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, mod in COMMANDS.items():
+        sp = sub.add_parser(name, help=mod.HELP, description=mod.__doc__,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.add_arguments(sp)
+        sp.set_defaults(_run=mod.run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args._run(args) or 0
+    except UsageError as e:
+        return fail(str(e))
+    except KeyboardInterrupt:
+        print("funnel-jax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

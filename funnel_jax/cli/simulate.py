@@ -1,0 +1,46 @@
+"""Simulate one closed-loop run, write its trajectory to parquet, print its metrics as JSON.
+
+example:
+  funnel-jax simulate --tf 60 --set k1=6 --out run.parquet --plot figs/
+  funnel-jax simulate --controller lookahead --set lookahead=1.5 --params tuned.toml
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+import sys
+
+from funnel_jax import __version__
+from funnel_jax.cli.common import add_run_options, build
+from funnel_jax.driver import run as run_rollout
+from funnel_jax.io import metrics_json, trajectory_frame, write_parquet_atomic
+from funnel_jax.validate import initially_inside
+
+HELP = "simulate one run; trajectory → parquet, metrics → JSON on stdout"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_run_options(p)
+    p.add_argument("--out", default="results/simulate/trajectory.parquet", help="trajectory parquet path")
+    p.add_argument("--plot", metavar="DIR", help="write the paper-style figures (PNG) into DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    params, cfg = build(args)
+    if not bool(initially_inside(params, cfg.controller)):
+        print("funnel-jax: warning: the initial tracking error is outside the funnel (|ξ_i(0)| ≥ ϱ0); "
+              "the paper's guarantees assume it starts inside", file=sys.stderr)
+    show = not args.no_progress and cfg.n_steps >= 200_000 and sys.stderr.isatty()
+    res = run_rollout(params, cfg, progress=show)
+    df = trajectory_frame(res.log)
+    meta = {"funnel_jax_version": __version__, "run_config": dataclasses.asdict(cfg),
+            "metrics": metrics_json(res.metrics)}
+    write_parquet_atomic(df, args.out, metadata=meta)
+    if args.plot:
+        from funnel_jax.plots import paper_figures
+
+        paper_figures(df, pathlib.Path(args.plot), title=f"{cfg.plant} / {cfg.controller}")
+    print(metrics_json(res.metrics))
+    return 0

@@ -1,0 +1,25 @@
+"""Conversions between funnel_jax pytrees and the NumPy oracle's dicts."""
+from __future__ import annotations
+
+import numpy as np
+
+import funnel_jax as fj
+
+
+def as_dicts(params: fj.Params):
+    """(vessel, controller, scenario) dicts for tests/reference_numpy.py."""
+    to = lambda nt: {k: np.asarray(v, dtype=np.float64) for k, v in nt._asdict().items()}  # noqa: E731
+    return to(params.vessel), to(params.controller), to(params.scenario)
+
+
+def random_params(rng: np.random.Generator) -> fj.Params:
+    """Parameters perturbed around the paper's (model mismatch, other gains, other scenario)."""
+    d = fj.Params()
+    vs = d.vessel._replace(**{k: v * rng.uniform(0.7, 1.3) for k, v in d.vessel._asdict().items()})
+    cp = d.controller._replace(
+        k1=rng.uniform(1, 10, 2), k2=rng.uniform(1, 40, 2), zeta=rng.uniform(0.1, 1.5, 2),
+        beta_theta=rng.uniform(0, 20, 2), m_hat=rng.uniform(10, 60, 2), lookahead=rng.uniform(0.5, 3),
+        l=rng.choice([1.0, 0.75, 2.0]), rho_0=rng.uniform(10, 30), beta=rng.uniform(0.01, 0.2),
+    )
+    sc = d.scenario._replace(current_scale=rng.uniform(0, 2), kin_scale=rng.uniform(0, 2), dyn_scale=rng.uniform(0, 2))
+    return fj.Params(vs, cp, sc, d.metrics)
