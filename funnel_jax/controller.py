@@ -61,9 +61,6 @@ class ControlOutput(NamedTuple):
     z: Array  # (2,) backstepping variable z_i = x2 + k1 x1^(2l-1), eq (38)
 
 
-SKEW = jnp.array([[0.0, -1.0], [1.0, 0.0]])  # S with d/dt R(ψ) = ψ̇ R S
-
-
 def tracking_error(meas: Measurement, ref: Reference, cp: ControllerParams, variant: str):
     """ξ = Rᵀ(p - p_d), eq (8), and ξ̇ = -r S ξ + Rᵀ(ṗ - ṗ_d); shapes (2,), (2,).
 
@@ -79,7 +76,8 @@ def tracking_error(meas: Measurement, ref: Reference, cp: ControllerParams, vari
         p_dot = p_dot + cp.lookahead * meas.r * jnp.stack([-s, c])
     rot_t = jnp.stack([jnp.stack([c, s]), jnp.stack([-s, c])])  # Rᵀ
     xi = rot_t @ (p - ref.p)
-    xi_dot = -meas.r * (SKEW @ xi) + rot_t @ (p_dot - ref.p_dot)
+    s_xi = jnp.stack([-xi[1], xi[0]])  # S ξ with S = [[0, -1], [1, 0]], d/dt Rᵀ = -ψ̇ S Rᵀ
+    xi_dot = -meas.r * s_xi + rot_t @ (p_dot - ref.p_dot)
     return xi, xi_dot
 
 

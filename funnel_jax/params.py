@@ -168,13 +168,20 @@ def canonical_ndim() -> Params:
 
 
 def as_dtype(params: Params, dtype) -> Params:
-    """Cast every leaf to ``dtype`` as a JAX array."""
+    """Cast every leaf to ``dtype`` as a JAX array (after checking the tree and ranks)."""
+    _leaf_axes(params)
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=dtype), params)
 
 
 def _leaf_axes(params: Params) -> list[int | None]:
     """Batch axis (0 or None) of every leaf of ``params``, in tree-leaf order."""
-    paths_leaves, _ = jax.tree_util.tree_flatten_with_path(params)
+    paths_leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
+    if treedef != jax.tree_util.tree_structure(Params()):
+        for group, sub in zip(Params._fields, params):
+            for field, leaf in zip(type(sub)._fields, sub):
+                if isinstance(leaf, (list, tuple, dict)) or leaf is None:
+                    raise ValueError(f"parameter {group}.{field} is a {type(leaf).__name__}; pass a number or an array")
+        raise ValueError("params must be a funnel_jax.Params of numbers / arrays")
     ndims = jax.tree_util.tree_leaves(canonical_ndim())
     axes = []
     for (path, leaf), nd in zip(paths_leaves, ndims):
