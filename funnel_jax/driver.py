@@ -7,6 +7,7 @@ drives them from Python, with a tqdm progress bar when asked.
 from __future__ import annotations
 
 import functools
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,15 @@ def _finish(carry: Carry, params: Params, cfg: RunConfig, batched: bool):
     return _maybe_vmap(fn, batched, (0, batch_axes(params)))(carry, params)
 
 
-def run(params: Params, cfg: RunConfig, *, segments: int = 20, progress: bool = False, desc: str = "simulate") -> RolloutResult:
+def run(
+    params: Params,
+    cfg: RunConfig,
+    *,
+    segments: int = 20,
+    progress: bool = False,
+    desc: str = "simulate",
+    on_segment: Callable[[float], None] | None = None,
+) -> RolloutResult:
     """Simulate one run or a batch (any leaf with a leading batch axis), in segments.
 
     Args:
@@ -50,6 +59,7 @@ def run(params: Params, cfg: RunConfig, *, segments: int = 20, progress: bool = 
       segments: number of outer-scan pieces (progress granularity).
       progress: show a tqdm bar (simulated seconds).
       desc: bar label.
+      on_segment: called after each segment with the fraction of the horizon done.
     Returns:
       RolloutResult (leading batch axis on every leaf for a batch).
     """
@@ -68,6 +78,8 @@ def run(params: Params, cfg: RunConfig, *, segments: int = 20, progress: bool = 
             pieces.append(rows)
             done += m
             bar.update(m * cfg.log_interval)
+            if on_segment is not None:
+                on_segment(done / n)
     last, metrics = _finish(carry, params, cfg, batched)
     last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
     log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from funnel_jax.cli import reproduce, simulate
+from funnel_jax.cli import reproduce, simulate, sweep
 from funnel_jax.cli.common import UsageError, fail
 
-COMMANDS = {"simulate": simulate, "reproduce": reproduce}
+COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep}
 
 
 def parser() -> argparse.ArgumentParser:

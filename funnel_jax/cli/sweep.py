@@ -1,0 +1,96 @@
+"""Run a declarative parameter sweep (TOML spec) into a parquet dataset directory.
+
+The plan is cut into fixed-size chunks, each one vmapped, jitted call; every chunk is
+written atomically as it finishes, so Ctrl-C keeps finished work and --resume skips it.
+
+example:
+  funnel-jax sweep sweeps/quick.toml                 # → results/quick/
+  funnel-jax sweep sweeps/paper_gains.toml --dry-run # runs, chunks, memory and time estimate, first rows
+  funnel-jax sweep sweeps/paper_gains.toml --resume  # continue an interrupted sweep
+  funnel-jax sweep sweeps/paper_gains.toml --shard 3/16 --out /shared/paper_gains   # one slice of a job array
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import re
+import sys
+
+from funnel_jax.cli.common import UsageError
+from funnel_jax.sweep.execute import DEFAULT_THROUGHPUT, chunk_file, n_chunks, run_sweep, shard_chunks
+from funnel_jax.sweep.plan import check_plan, plan_table
+from funnel_jax.sweep.spec import SpecError, parse_spec
+
+HELP = "run a sweep spec (TOML) → chunked, resumable parquet dataset"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="sweep spec, TOML (see sweeps/)")
+    p.add_argument("--out", help="dataset directory (default results/<name>/)")
+    p.add_argument("--resume", action="store_true", help="continue: skip chunks already written (same spec only)")
+    p.add_argument("--shard", metavar="I/N", help="run only chunks j with j mod N = I (0 ≤ I < N)")
+    p.add_argument("--dry-run", action="store_true", help="print the plan and estimates; compute nothing")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _shard(text: str | None):
+    if text is None:
+        return None
+    m = re.fullmatch(r"(\d+)/(\d+)", text)
+    if not m or not 0 <= int(m[1]) < int(m[2]):
+        raise UsageError(f"--shard {text!r}: expected I/N with 0 ≤ I < N, e.g. 0/4")
+    return int(m[1]), int(m[2])
+
+
+def _throughput() -> float:
+    path = pathlib.Path("results/bench/throughput.json")
+    try:
+        return float(json.loads(path.read_text())["run_steps_per_s"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return DEFAULT_THROUGHPUT
+
+
+def run(args: argparse.Namespace) -> int:
+    path = pathlib.Path(args.spec)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise UsageError(f"cannot read spec {args.spec}: {e.strerror}") from None
+    shard = _shard(args.shard)
+    try:
+        spec = parse_spec(text, default_name=path.stem)
+        out = pathlib.Path(args.out or f"results/{spec.name}")
+        if args.dry_run:
+            plan = plan_table(spec)
+            inside = check_plan(spec, plan)
+            mine = shard_chunks(spec, shard)
+            runs = min(len(mine) * spec.chunk_size, spec.n_runs)
+            steps = runs * spec.cfg.n_steps
+            mem_mb = 350 + spec.chunk_size * 6e-3  # process baseline + ~6 kB of carry and intermediates per run
+            left = [j for j in mine if not chunk_file(out, j).exists()]
+            print(f"sweep {spec.name!r}: {spec.n_runs} runs × {spec.cfg.n_steps} steps "
+                  f"({spec.cfg.plant} / {spec.cfg.controller}, {spec.cfg.integrator}, dt = {spec.cfg.dt:g} s, "
+                  f"tf = {spec.cfg.tf:g} s, {spec.cfg.dtype})")
+            print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
+                  f"not yet written in {out}: {len(left)}")
+            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {steps / _throughput() / 60:.1f} min "
+                  f"at {_throughput():.3g} run-steps/s")
+            print(f"runs starting outside the funnel: {int((~inside).sum())}")
+            print(plan.head(10).to_string(index=False))
+            return 0
+        log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr)  # noqa: E731
+        try:
+            res = run_sweep(spec, out, resume=args.resume, shard=shard,
+                            progress=not args.no_progress and sys.stderr.isatty(), log=log)
+        except KeyboardInterrupt:
+            done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
+            print(f"funnel-jax: interrupted; {done} of {n_chunks(spec)} chunks are written in {out}; "
+                  "rerun with --resume to continue", file=sys.stderr)
+            return 130
+    except SpecError as e:
+        raise UsageError(f"{args.spec}: {e}") from None
+    print(json.dumps({"out": str(res.out), "n_runs": res.n_runs, "n_chunks": res.n_chunks,
+                      "chunks_run": len(res.chunks_run), "chunks_skipped": len(res.chunks_skipped),
+                      "wall_s": round(res.wall_s, 2)}, indent=1))
+    return 0

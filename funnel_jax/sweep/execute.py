@@ -1,0 +1,189 @@
+"""Run a sweep in fixed-size chunks, one vmapped call each, into a parquet dataset directory.
+
+Dataset layout (``results/<name>/`` by default)::
+
+    _manifest.json         what sweep this is (spec sha256, runs, chunks, chunk size)
+    _spec.toml             the spec text
+    chunk-000000.parquet   one file per chunk, written atomically (temp file + rename)
+
+pandas, polars, pyarrow and DuckDB read the directory as one table (files starting
+with ``_`` or ``.`` are skipped by their dataset readers). A chunk file exists only
+once complete, so an interrupted sweep keeps every finished chunk and ``resume``
+skips them. ``shard=(i, n)`` runs the chunks j with j mod n = i; shards write into
+the same directory and so merge by construction.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import pathlib
+import subprocess
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+import pandas as pd
+
+from funnel_jax import __version__
+from funnel_jax.driver import run as run_rollout
+from funnel_jax.io import write_parquet_atomic, write_text_atomic
+from funnel_jax.sweep.plan import batch_params, check_plan, plan_table, pset_hashes
+from funnel_jax.sweep.spec import SpecError, SweepSpec
+
+MANIFEST = "_manifest.json"
+SPEC_COPY = "_spec.toml"
+# Throughput used by the dry run's time estimate when no bench result exists: measured on the
+# 2-core x86-64 CI machine, float64 Euler, batch 64-1024 (run-steps per second).
+DEFAULT_THROUGHPUT = 1.6e6
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """What a sweep call did."""
+
+    out: pathlib.Path
+    n_runs: int
+    n_chunks: int
+    chunks_run: list[int]
+    chunks_skipped: list[int]
+    wall_s: float
+
+
+def chunk_file(out: pathlib.Path, j: int) -> pathlib.Path:
+    return out / f"chunk-{j:06d}.parquet"
+
+
+def n_chunks(spec: SweepSpec) -> int:
+    return -(-spec.n_runs // spec.chunk_size)
+
+
+def shard_chunks(spec: SweepSpec, shard: tuple[int, int] | None) -> list[int]:
+    """The chunk indices a shard (i, n) runs: j mod n = i."""
+    i, n = shard or (0, 1)
+    return [j for j in range(n_chunks(spec)) if j % n == i]
+
+
+def _manifest(spec: SweepSpec) -> dict:
+    return {"spec_sha256": spec.digest, "name": spec.name, "n_runs": spec.n_runs,
+            "chunk_size": spec.chunk_size, "n_chunks": n_chunks(spec), "columns": list(spec.columns),
+            "funnel_jax_version": __version__}
+
+
+def prepare_output(spec: SweepSpec, out: pathlib.Path, resume: bool, shard) -> None:
+    """Refuse an output directory that holds something else (before any compute)."""
+    if not out.exists() or not any(out.iterdir()):
+        return
+    man = out / MANIFEST
+    if not man.exists():
+        raise SpecError(f"output directory {out} is not empty and holds no funnel-jax sweep; choose another --out")
+    try:
+        old = json.loads(man.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SpecError(f"{man}: unreadable ({e}); choose another --out") from None
+    if old.get("spec_sha256") != spec.digest:
+        raise SpecError(f"output directory {out} holds another sweep ({old.get('name')!r}, spec sha256 "
+                        f"{str(old.get('spec_sha256'))[:12]}…); --resume needs the same spec; choose another --out")
+    if not resume and shard is None:
+        done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
+        raise SpecError(f"output directory {out} already holds this sweep ({done} of {n_chunks(spec)} chunks); "
+                        "pass --resume to continue it")
+
+
+def _git_commit() -> str:
+    try:
+        here = pathlib.Path(__file__).resolve().parent
+        return subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _metadata(spec: SweepSpec) -> dict:
+    dev = jax.devices()[0]
+    return {"sweep_spec": spec.text, "spec_sha256": spec.digest, "funnel_jax_version": __version__,
+            "git_commit": _git_commit(), "jax_version": jax.__version__,
+            "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "dtype": spec.cfg.dtype,
+            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
+def _segments(spec: SweepSpec) -> tuple:
+    """RunConfig with ~10 log intervals (progress granularity) when they divide the steps."""
+    cfg = spec.cfg
+    for k in (10, 8, 5, 4, 2):
+        try:
+            return cfg.replace(log_interval=cfg.tf / k), k
+        except ValueError:
+            continue
+    return cfg, 1
+
+
+def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float], None] | None = None) -> pd.DataFrame:
+    """Simulate one chunk (padded to chunk_size by repeating its last row); metrics of the real rows."""
+    n_real = len(rows)
+    pad = spec.chunk_size - n_real
+    padded = pd.concat([rows, rows.iloc[[-1] * pad]], ignore_index=True) if pad > 0 else rows
+    cfg, k = _segments(spec)
+    res = run_rollout(batch_params(spec, padded), cfg, segments=k,
+                      on_segment=(lambda f: on_progress(f * n_real)) if on_progress else None)
+    metrics = {name: np.asarray(v)[:n_real] for name, v in res.metrics.items()}
+    return pd.DataFrame(metrics)
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: str | pathlib.Path,
+    *,
+    resume: bool = False,
+    shard: tuple[int, int] | None = None,
+    progress: bool = False,
+    log: Callable[[str], None] = lambda s: None,
+) -> SweepResult:
+    """Run (the shard of) a sweep into ``out``; finished chunks survive an interrupt.
+
+    Raises:
+      SpecError: the output directory holds another sweep, or a swept value is invalid
+        (both before anything is written or computed).
+    """
+    out = pathlib.Path(out)
+    plan = plan_table(spec)
+    inside = check_plan(spec, plan)
+    prepare_output(spec, out, resume, shard)
+    if not inside.all():
+        log(f"warning: {int((~inside).sum())} of {len(plan)} runs start outside the funnel "
+            "(|ξ_i(0)| ≥ ϱ0); see the _initially_inside column")
+    plan.insert(1, "_pset_hash", pset_hashes(spec, plan))
+    plan["_initially_inside"] = inside
+    mine = shard_chunks(spec, shard)
+    todo = [j for j in mine if not chunk_file(out, j).exists()]
+    skipped = [j for j in mine if j not in todo]
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(json.dumps(_manifest(spec), indent=2) + "\n", out / MANIFEST)
+    write_text_atomic(spec.text, out / SPEC_COPY)
+    meta = _metadata(spec)
+    from tqdm.auto import tqdm
+
+    total_runs = sum(len(plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size]) for j in todo)
+    t0 = time.perf_counter()
+    done = []
+    with tqdm(total=total_runs, unit="run", desc=spec.name, disable=not progress, smoothing=0.1) as bar:
+        for j in todo:
+            rows = plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size].reset_index(drop=True)
+            before = bar.n
+            metrics = run_chunk(spec, rows, on_progress=lambda r: bar.update(before + r - bar.n))
+            table = pd.concat([rows, metrics], axis=1)
+            table["_chunk"] = np.int32(j)
+            write_parquet_atomic(table, chunk_file(out, j), metadata=meta)
+            bar.update(before + len(rows) - bar.n)
+            done.append(j)
+    return SweepResult(out, spec.n_runs, n_chunks(spec), done, skipped, time.perf_counter() - t0)
+
+
+def load_dataset(out: str | pathlib.Path) -> pd.DataFrame:
+    """All finished rows of a sweep directory, sorted by ``_run_id``."""
+    out = pathlib.Path(out)
+    files = sorted(out.glob("chunk-*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"no chunk files in {out}")
+    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True).sort_values("_run_id", ignore_index=True)

@@ -1,0 +1,87 @@
+"""The plan of a sweep: one row per run, and the batched Params of any slice of it."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+
+import numpy as np
+import pandas as pd
+
+from funnel_jax.params import Params, canonical_ndim
+from funnel_jax.sweep.spec import SpecError, SweepSpec, target
+from funnel_jax.validate import ParamError, initially_inside, validate_params
+
+
+def plan_table(spec: SweepSpec) -> pd.DataFrame:
+    """Product of the axes (zipped names within an axis), in C order: the last axis varies fastest.
+
+    Columns: ``_run_id`` then one column per swept name (float64).
+    """
+    sizes = [len(a.values) for a in spec.axes]
+    idx = np.indices(sizes).reshape(len(sizes), -1) if sizes else np.zeros((0, 1), dtype=int)
+    cols = {"_run_id": np.arange(spec.n_runs, dtype=np.int64)}
+    for j, axis in enumerate(spec.axes):
+        for c, name in enumerate(axis.names):
+            cols[name] = axis.values[idx[j], c]
+    return pd.DataFrame(cols)
+
+
+def batch_params(spec: SweepSpec, rows: pd.DataFrame) -> Params:
+    """Params with a leading batch axis of len(rows) on every swept field."""
+    n = len(rows)
+    groups = {g: getattr(spec.base, g) for g in Params._fields}
+    fields: dict[tuple[str, str], np.ndarray] = {}
+    for name in spec.columns:
+        t = target(name)
+        key = (t.group, t.field)
+        if key not in fields:
+            base = np.asarray(getattr(groups[t.group], t.field), dtype=np.float64)
+            fields[key] = np.broadcast_to(base, (n,) + base.shape).copy()
+        col = rows[name].to_numpy(np.float64)
+        if t.index is None:
+            fields[key][...] = col.reshape((n,) + (1,) * (fields[key].ndim - 1))
+        else:
+            fields[key][:, t.index] = col
+    for (group, field), value in fields.items():
+        groups[group] = groups[group]._replace(**{field: value})
+    return Params(**groups)
+
+
+def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
+    """Validate every run's parameters; return whether each starts inside the funnel.
+
+    Raises:
+      SpecError naming the parameter, its allowed range and the first offending run.
+    """
+    params = batch_params(spec, plan)
+    try:
+        validate_params(params)
+    except ParamError as e:
+        raise SpecError(f"swept values: {e}") from None
+    inside = np.asarray(initially_inside(params, spec.cfg.controller), dtype=bool)
+    return np.broadcast_to(inside, (len(plan),)).copy()  # no swept initial condition: one value for all
+
+
+def pset_hashes(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
+    """Stable 16-hex-digit hash of each run's full parameter set and static settings."""
+    params = batch_params(spec, plan)
+    cfg = json.dumps(dataclasses.asdict(spec.cfg), sort_keys=True)
+    flat = []
+    for group, sub, nd_sub in zip(Params._fields, params, canonical_ndim()):
+        for field, leaf, nd in zip(sub._fields, sub, nd_sub):
+            a = np.asarray(leaf, dtype=np.float64)
+            if a.ndim == nd:  # not swept: shared by every run
+                a = np.broadcast_to(a, (len(plan),) + a.shape)
+            flat.append((f"{group}.{field}", a.reshape(len(plan), -1)))
+    out = np.empty(len(plan), dtype=object)
+    for i in range(len(plan)):
+        h = hashlib.sha256(cfg.encode())
+        for name, a in flat:
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(a[i]).tobytes())
+        out[i] = h.hexdigest()[:16]
+    return out.astype(str)
+
+
+__all__ = ["SpecError", "batch_params", "check_plan", "plan_table", "pset_hashes"]

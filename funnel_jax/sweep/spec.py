@@ -1,0 +1,241 @@
+"""Sweep specifications (TOML): parsing and validation, before any compute starts.
+
+A spec is a base run plus axes::
+
+    name = "quick"                      # dataset directory results/<name>/ by default
+    description = "k1 x k2 around Table 2, 20 s"
+    chunk_size = 64                     # runs per vmapped call (the last chunk is padded)
+
+    [base]                              # static settings (RunConfig) …
+    plant = "vessel"
+    controller = "lookahead"
+    tf = 20.0
+    [base.params]                       # … and fixed parameter overrides
+    k2 = 39.5
+    conv_eps = 0.5
+
+    [[axis]]                            # axes combine as a product …
+    name = "k1"
+    linspace = [2.0, 12.0, 8]
+    [[axis]]                            # … an axis with several names is zipped
+    names = ["x0", "y0"]
+    lhs = { low = [-10.0, -10.0], high = [10.0, 10.0], n = 16, seed = 1 }
+
+Axis kinds: ``values`` (a list; a list of lists for zipped names), ``linspace`` /
+``logspace`` ([start, stop, num]; logspace in decades), ``random`` (uniform),
+``lhs`` (Latin hypercube) and ``sobol`` (scrambled Sobol'), the last three as
+``{ low, high, n, seed }``. Parameter names are those of ``funnel-jax simulate --set``;
+``k1`` sets both axes of a per-axis gain, ``k1[0]`` / ``k1[1]`` one of them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import re
+import tomllib
+from typing import Any
+
+import numpy as np
+
+from funnel_jax.config import RunConfig
+from funnel_jax.params import Params
+from funnel_jax.validate import GROUPS, ParamError, apply_overrides, resolve, validate_params
+
+TOP_KEYS = {"name", "description", "chunk_size", "base", "axis"}
+BASE_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "current_layout", "norm_times", "params"}
+AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
+SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
+SAMPLER_KEYS = {"low", "high", "n", "seed"}
+
+
+class SpecError(ValueError):
+    """A sweep spec that cannot be run; the message names the key and what is allowed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """Where a swept column goes: Params group, field, and per-axis index (None = all)."""
+
+    group: str
+    field: str
+    index: int | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One axis of the sweep: column names and their values, shape (n, len(names))."""
+
+    names: tuple[str, ...]
+    values: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A parsed, validated sweep spec."""
+
+    name: str
+    description: str
+    text: str
+    cfg: RunConfig
+    base: Params
+    axes: tuple[Axis, ...]
+    chunk_size: int
+
+    @property
+    def digest(self) -> str:
+        """sha256 of the spec text: identifies the sweep for --resume."""
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    @property
+    def n_runs(self) -> int:
+        return int(np.prod([len(a.values) for a in self.axes])) if self.axes else 1
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(n for a in self.axes for n in a.names)
+
+
+def _unknown(keys, allowed, where: str) -> None:
+    for k in keys:
+        if k not in allowed:
+            close = difflib.get_close_matches(k, sorted(allowed), n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise SpecError(f"{where}: unknown key {k!r}{hint} (allowed: {', '.join(sorted(allowed))})")
+
+
+_INDEXED = re.compile(r"^(?P<base>[A-Za-z_.][A-Za-z0-9_.]*)\[(?P<i>\d+)\]$")
+
+
+def target(name: str) -> Target:
+    """Resolve a column name such as ``k1``, ``controller.k1`` or ``k1[1]``."""
+    m = _INDEXED.match(name)
+    base, index = (m["base"], int(m["i"])) if m else (name, None)
+    try:
+        group, field = resolve(base)
+    except ParamError as e:
+        raise SpecError(f"axis: {e}") from None
+    shape = np.shape(getattr(GROUPS[group](), field))
+    if index is not None and (not shape or index >= shape[0]):
+        raise SpecError(f"axis {name!r}: {group}.{field} has {'no' if not shape else shape[0]} per-axis entries")
+    return Target(group, field, index)
+
+
+def _number(x, where: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise SpecError(f"{where}: expected a number, got {x!r}")
+    return float(x)
+
+
+def _sample(kind: str, arg: Any, k: int, where: str) -> np.ndarray:
+    """Values of one axis with k names, shape (n, k)."""
+    if kind == "values":
+        if not isinstance(arg, list) or not arg:
+            raise SpecError(f"{where}.values: expected a non-empty list")
+        rows = [r if isinstance(r, list) else [r] for r in arg] if k > 1 else [[r] for r in arg]
+        if any(len(r) != k for r in rows):
+            raise SpecError(f"{where}.values: every entry must have {k} numbers (one per name)")
+        return np.array([[_number(x, f"{where}.values") for x in r] for r in rows])
+    if kind in ("linspace", "logspace"):
+        if k != 1:
+            raise SpecError(f"{where}.{kind}: only for a single name; zip several names with values/lhs/sobol/random")
+        if not isinstance(arg, list) or len(arg) != 3:
+            raise SpecError(f"{where}.{kind}: expected [start, stop, num]")
+        start, stop = _number(arg[0], where), _number(arg[1], where)
+        num = arg[2]
+        if not isinstance(num, int) or isinstance(num, bool) or num < 1:
+            raise SpecError(f"{where}.{kind}: num must be an integer ≥ 1, got {num!r}")
+        f = np.linspace if kind == "linspace" else np.logspace
+        return f(start, stop, num)[:, None]
+    if not isinstance(arg, dict):
+        raise SpecError(f"{where}.{kind}: expected a table {{ low, high, n, seed }}")
+    _unknown(arg, SAMPLER_KEYS, f"{where}.{kind}")
+    for key in ("low", "high", "n"):
+        if key not in arg:
+            raise SpecError(f"{where}.{kind}: missing {key!r}")
+    low = np.broadcast_to(np.array(arg["low"], dtype=float), (k,))
+    high = np.broadcast_to(np.array(arg["high"], dtype=float), (k,))
+    n, seed = arg["n"], arg.get("seed", 0)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise SpecError(f"{where}.{kind}.n must be an integer ≥ 1, got {n!r}")
+    if np.any(high <= low):
+        raise SpecError(f"{where}.{kind}: high must be > low")
+    if kind == "random":
+        u = np.random.default_rng(seed).random((n, k))
+    else:
+        from scipy.stats import qmc
+
+        eng = qmc.LatinHypercube(d=k, seed=seed) if kind == "lhs" else qmc.Sobol(d=k, scramble=True, seed=seed)
+        u = eng.random(n)
+    return low + (high - low) * u
+
+
+def _axis(i: int, table: Any) -> Axis:
+    where = f"axis[{i}]"
+    if not isinstance(table, dict):
+        raise SpecError(f"{where}: expected a table ([[axis]])")
+    _unknown(table, AXIS_KEYS, where)
+    if ("name" in table) == ("names" in table):
+        raise SpecError(f"{where}: give exactly one of 'name' or 'names'")
+    names = [table["name"]] if "name" in table else table["names"]
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise SpecError(f"{where}.names: expected a non-empty list of parameter names")
+    for n in names:
+        target(n)
+    kinds = [k for k in SAMPLERS if k in table]
+    if len(kinds) != 1:
+        raise SpecError(f"{where}: give exactly one of {', '.join(SAMPLERS)}")
+    values = _sample(kinds[0], table[kinds[0]], len(names), where)
+    if len(values) == 0:
+        raise SpecError(f"{where}: the axis is empty")
+    return Axis(tuple(names), values)
+
+
+def _base(table: Any) -> tuple[RunConfig, Params]:
+    if not isinstance(table, dict):
+        raise SpecError("base: expected a table [base]")
+    _unknown(table, BASE_KEYS, "base")
+    run = {k: v for k, v in table.items() if k != "params"}
+    try:
+        cfg = RunConfig(**run)
+    except (ValueError, TypeError) as e:
+        raise SpecError(f"base: {e}") from None
+    cfg = cfg.replace(log_interval=cfg.tf)  # sweeps keep metrics only: one log interval
+    overrides = {}
+    for k, v in table.get("params", {}).items():
+        if isinstance(v, dict):  # [base.params.controller] style
+            overrides.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+        else:
+            overrides[k] = v
+    try:
+        params = apply_overrides(Params(), overrides)
+        validate_params(params)
+    except ParamError as e:
+        raise SpecError(f"base.params: {e}") from None
+    return cfg, params
+
+
+def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
+    """Parse and validate a sweep spec (TOML text). Raises SpecError."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"not valid TOML: {e}") from None
+    _unknown(doc, TOP_KEYS, "spec")
+    name = doc.get("name", default_name)
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
+        raise SpecError(f"name: {name!r} must be letters, digits, '.', '_' or '-'")
+    chunk = doc.get("chunk_size", 256)
+    if not isinstance(chunk, int) or isinstance(chunk, bool) or not 1 <= chunk <= 1 << 20:
+        raise SpecError(f"chunk_size: {chunk!r} must be an integer in [1, 1048576]")
+    cfg, params = _base(doc.get("base", {}))
+    axes_doc = doc.get("axis", [])
+    if not isinstance(axes_doc, list):
+        raise SpecError("axis: expected an array of tables [[axis]]")
+    axes = tuple(_axis(i, t) for i, t in enumerate(axes_doc))
+    cols = [n for a in axes for n in a.names]
+    dup = {n for n in cols if cols.count(n) > 1}
+    if dup:
+        raise SpecError(f"axis: parameter(s) {sorted(dup)} appear on more than one axis")
+    spec = SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk)
+    return spec
