@@ -50,6 +50,7 @@ def run(
     progress: bool = False,
     desc: str = "simulate",
     on_segment: Callable[[float], None] | None = None,
+    stop_when_all_diverged: bool = False,
 ) -> RolloutResult:
     """Simulate one run or a batch (any leaf with a leading batch axis), in segments.
 
@@ -60,6 +61,9 @@ def run(
       progress: show a tqdm bar (simulated seconds).
       desc: bar label.
       on_segment: called after each segment with the fraction of the horizon done.
+      stop_when_all_diverged: skip the remaining segments once every run has diverged.
+        The metrics are exactly those of the full horizon (a diverged run's metrics are
+        frozen); the log then ends at the time of the stop. Sweeps use it.
     Returns:
       RolloutResult (leading batch axis on every leaf for a batch).
     """
@@ -80,6 +84,11 @@ def run(
             bar.update(m * cfg.log_interval)
             if on_segment is not None:
                 on_segment(done / n)
+            if stop_when_all_diverged and done < n and bool(jnp.all(carry.acc.diverged)):
+                bar.update((n - done) * cfg.log_interval)
+                if on_segment is not None:
+                    on_segment(1.0)
+                break
     last, metrics = _finish(carry, params, cfg, batched)
     last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
     log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)

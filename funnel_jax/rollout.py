@@ -106,8 +106,9 @@ def integrate(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[Si
 
 
 def _healthy(x: SimState, out: ControlOutput, blowup: Array) -> Array:
-    leaves = jax.tree_util.tree_leaves(x) + [out.tau]
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a) & (jnp.abs(a) < blowup)) for a in leaves]))
+    """Finite state within ±blowup and a finite control (large τ alone is not divergence)."""
+    ok = [jnp.all(jnp.isfinite(a) & (jnp.abs(a) < blowup)) for a in jax.tree_util.tree_leaves(x)]
+    return jnp.all(jnp.stack(ok + [jnp.all(jnp.isfinite(out.tau))]))
 
 
 def _norm_steps(cfg: RunConfig) -> np.ndarray:

@@ -197,3 +197,17 @@ def test_every_example_spec_parses():
             if "[[axis]]" in text and "tune" not in path:
                 spec = parse_spec(text, default_name=path[:-5])
                 assert spec.n_runs >= 1
+
+
+def test_early_stop_when_all_diverged_gives_the_full_horizon_metrics():
+    from funnel_jax.driver import run
+
+    k2 = np.array([[1e6, 1e6], [3e5, 3e5]])  # Euler-unstable: both diverge within a fraction of a second
+    params = fj.Params(controller=fj.ControllerParams(k2=k2))
+    cfg = fj.RunConfig(tf=4.0, log_interval=0.2)
+    full = run(params, cfg, segments=20).metrics
+    early = run(params, cfg, segments=20, stop_when_all_diverged=True)
+    assert np.all(np.asarray(early.metrics["diverged"]))
+    assert float(np.asarray(early.log.t)[0, -1]) < 4.0  # it did stop early
+    for name, value in full.items():
+        np.testing.assert_array_equal(np.asarray(early.metrics[name]), np.asarray(value), err_msg=name)

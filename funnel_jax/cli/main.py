@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
+from funnel_jax.cli import map as map_cmd
 from funnel_jax.cli import reproduce, simulate, sweep
 from funnel_jax.cli.common import UsageError, fail
 
-COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep}
+COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep, "map": map_cmd}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -30,6 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("funnel-jax: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `funnel-jax sweep … --dry-run | head`
+        sys.stdout = open(os.devnull, "w")
+        return 0
 
 
 if __name__ == "__main__":

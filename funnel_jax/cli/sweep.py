@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
                   f"not yet written in {out}: {len(left)}")
             print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {steps / _throughput() / 60:.1f} min "
-                  f"at {_throughput():.3g} run-steps/s")
+                  f"at {_throughput():.3g} run-steps/s (an upper bound: chunks whose runs all diverge stop early)")
             print(f"runs starting outside the funnel: {int((~inside).sum())}")
             print(plan.head(10).to_string(index=False))
             return 0

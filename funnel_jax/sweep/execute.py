@@ -109,9 +109,9 @@ def _metadata(spec: SweepSpec) -> dict:
 
 
 def _segments(spec: SweepSpec) -> tuple:
-    """RunConfig with ~10 log intervals (progress granularity) when they divide the steps."""
+    """RunConfig with ~20 log intervals (progress and early-stop granularity) when they divide the steps."""
     cfg = spec.cfg
-    for k in (10, 8, 5, 4, 2):
+    for k in (20, 10, 8, 5, 4, 2):
         try:
             return cfg.replace(log_interval=cfg.tf / k), k
         except ValueError:
@@ -125,7 +125,7 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
     pad = spec.chunk_size - n_real
     padded = pd.concat([rows, rows.iloc[[-1] * pad]], ignore_index=True) if pad > 0 else rows
     cfg, k = _segments(spec)
-    res = run_rollout(batch_params(spec, padded), cfg, segments=k,
+    res = run_rollout(batch_params(spec, padded), cfg, segments=k, stop_when_all_diverged=True,
                       on_segment=(lambda f: on_progress(f * n_real)) if on_progress else None)
     metrics = {name: np.asarray(v)[:n_real] for name, v in res.metrics.items()}
     return pd.DataFrame(metrics)

@@ -1,0 +1,35 @@
+"""Dataset maps and coverage tables on a hand-made dataset."""
+import numpy as np
+import pandas as pd
+
+from funnel_jax.analysis import fig_gain_maps, grid, safe_fraction
+
+
+def _df():
+    k1, k2 = np.meshgrid([1.0, 2.0, 4.0], [10.0, 20.0], indexing="ij")
+    df = pd.DataFrame({"k1": np.repeat(k1.ravel(), 2), "k2": np.repeat(k2.ravel(), 2)})
+    df["violated"] = (df.k1 * df.k2 > 30) & (df.index % 2 == 0)
+    df["diverged"] = df.k1 == 4.0
+    df["first_violation_time"] = np.where(df.violated, df.k1 * 10, np.nan)
+    df["divergence_time"] = np.where(df.diverged, 5.0, np.nan)
+    return df
+
+
+def test_grid_pivots_and_averages_booleans_keeping_empty_cells():
+    g = grid(_df(), "k1", "k2", "violated")
+    assert g.columns.tolist() == [1.0, 2.0, 4.0] and g.index.tolist() == [10.0, 20.0]
+    np.testing.assert_allclose(g.to_numpy(), [[0, 0, 0.5], [0, 0.5, 0.5]])
+    t = grid(_df(), "k1", "k2", "first_violation_time")
+    assert t.shape == (2, 3) and np.isnan(t.loc[10.0, 1.0]) and t.loc[20.0, 4.0] == 40.0
+
+
+def test_safe_fraction_counts_runs_neither_violated_nor_diverged():
+    s = safe_fraction(_df(), ["k1"])
+    assert s.safe_fraction.tolist() == [1.0, 0.75, 0.0]
+
+
+def test_gain_map_figure_has_three_maps_and_marks_the_point():
+    fig = fig_gain_maps(_df(), mark=(2.0, 15.0))
+    maps = [ax for ax in fig.axes if ax.get_xlabel() == "k1"]
+    assert len(maps) == 3
+    assert all(any(line.get_marker() == "*" for line in ax.lines) for ax in maps)
