@@ -30,6 +30,11 @@ class RunConfig:
       log_interval: time between logged trajectory rows, s (a whole number of steps).
       current_layout: "sectors" (zones Z1-Z4 by atan2(y, x)), "uniform" (Z1 everywhere), "none".
       norm_times: times at which the error norm ‖ξ‖ is recorded as a metric, s.
+      checkpoint: rematerialise each log interval in the backward pass (jax.checkpoint on the
+        inner scan): gradient memory ~ (n_logs + steps_per_log) carries instead of n_steps.
+        Choose log_interval ≈ √n_steps · dt for the √N law. No effect on values.
+      truncate_blocks: truncated backpropagation: stop gradients through the carry every this
+        many log intervals (0 = never). Values are unchanged; gradients become local in time.
     """
 
     plant: str = "vessel"
@@ -41,6 +46,8 @@ class RunConfig:
     log_interval: float = 0.1
     current_layout: str = "sectors"
     norm_times: tuple[float, ...] = (10.0, 100.0, 1000.0, 1800.0)
+    checkpoint: bool = False
+    truncate_blocks: int = 0
 
     def __post_init__(self):
         for name, allowed in (
@@ -58,6 +65,8 @@ class RunConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r} must be a finite number > 0 (seconds)")
         object.__setattr__(self, "norm_times", tuple(float(t) for t in self.norm_times))
+        if not isinstance(self.truncate_blocks, int) or self.truncate_blocks < 0:
+            raise ValueError(f"truncate_blocks={self.truncate_blocks!r} must be an integer ≥ 0")
         if self.log_interval < self.dt:
             raise ValueError(f"log_interval={self.log_interval} must be ≥ dt={self.dt}")
         _whole("log_interval / dt", self.log_interval / self.dt)

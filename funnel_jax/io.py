@@ -62,6 +62,12 @@ def metrics_frame(metrics: dict) -> pd.DataFrame:
     return pd.DataFrame({k: np.asarray(v) for k, v in metrics.items()})
 
 
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def write_parquet_atomic(df: pd.DataFrame, path: str | os.PathLike, metadata: dict | None = None) -> pathlib.Path:
     """Write ``df`` to ``path`` via a temporary file and a rename (never half-written).
 
@@ -78,6 +84,7 @@ def write_parquet_atomic(df: pd.DataFrame, path: str | os.PathLike, metadata: di
     os.close(fd)
     try:
         pq.write_table(table, tmp)
+        os.chmod(tmp, _umask_mode())  # mkstemp makes 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
         pathlib.Path(tmp).unlink(missing_ok=True)
@@ -93,6 +100,7 @@ def write_text_atomic(text: str, path: str | os.PathLike) -> pathlib.Path:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         pathlib.Path(tmp).unlink(missing_ok=True)

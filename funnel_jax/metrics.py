@@ -36,6 +36,8 @@ class MetricsAcc(NamedTuple):
     norm_at: Array  # (n_times,) ‖ξ‖ at the configured times, NaN if not reached, m
     diverged: Array  # () bool
     divergence_time: Array  # () s, NaN if never
+    safety: Array  # () ∫ Σ_i softplus(κ(|ξ_i|/ν - 1 + m))/κ dt, smooth funnel penalty, s
+    band_time: Array  # () ∫ Σ_i σ((|ξ_i| - ε)/(s ε)) dt, smooth time outside the ε band, s
 
 
 def init_metrics(dtype, n_times: int) -> MetricsAcc:
@@ -57,6 +59,8 @@ def init_metrics(dtype, n_times: int) -> MetricsAcc:
         norm_at=jnp.full(n_times, jnp.nan, dtype),
         diverged=jnp.array(False),
         divergence_time=nan,
+        safety=jnp.zeros((), dtype),
+        band_time=jnp.zeros((), dtype),
     )
 
 
@@ -86,6 +90,7 @@ def update_metrics(
     ratio = abs_xi / out.nu
     outside = ratio >= 1.0
     eps = convergence_band(mp, cp)
+    kappa = mp.safety_sharpness
     new = MetricsAcc(
         max_ratio=jnp.maximum(acc.max_ratio, ratio),
         first_violation=jnp.where(outside & jnp.isnan(acc.first_violation), t, acc.first_violation),
@@ -101,6 +106,8 @@ def update_metrics(
         norm_at=jnp.where(k == norm_steps, jnp.linalg.norm(out.xi), acc.norm_at),
         diverged=acc.diverged,
         divergence_time=acc.divergence_time,
+        safety=acc.safety + weight * jnp.sum(jax.nn.softplus(kappa * (ratio - 1.0 + mp.safety_margin)) / kappa),
+        band_time=acc.band_time + weight * jnp.sum(jax.nn.sigmoid((abs_xi - eps) / (mp.band_softness * eps))),
     )
     return jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, acc)
 
@@ -147,4 +154,6 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
         m[f"err_norm_at_{tn:g}"] = acc.norm_at[j]
     m["diverged"] = acc.diverged
     m["divergence_time"] = acc.divergence_time
+    m["safety_penalty"] = acc.safety
+    m["band_time"] = acc.band_time
     return m

@@ -147,10 +147,16 @@ class MetricParams(NamedTuple):
     Attributes:
       conv_eps: convergence band ε, m; a value ≤ 0 means ε = 2 ϱ∞ (the default).
       blowup: a state component beyond this magnitude counts as diverged.
+      safety_margin: m of the smooth funnel penalty softplus(κ(|ξ_i|/ν - (1 - m)))/κ.
+      safety_sharpness: κ of that penalty.
+      band_softness: width of the smooth convergence-band indicator σ((|ξ_i| - ε)/(s ε)), as s.
     """
 
     conv_eps: Array | float = 0.0
     blowup: Array | float = 1e6
+    safety_margin: Array | float = 0.1
+    safety_sharpness: Array | float = 20.0
+    band_softness: Array | float = 0.1
 
 
 class Params(NamedTuple):

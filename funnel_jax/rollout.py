@@ -159,10 +159,18 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int) -> tupl
         x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), x_new, c.x)
         return Carry(c.k + 1, x, acc), None
 
+    def inner(c: Carry) -> Carry:
+        return jax.lax.scan(step, c, None, length=cfg.steps_per_log)[0]
+
+    if cfg.checkpoint:  # backward pass recomputes each block from its starting carry
+        inner = jax.checkpoint(inner)
+
     def block(c: Carry, _):
         row = _log_row(c.k.astype(dtype) * dt, c.x, params, cfg)
-        c, _ = jax.lax.scan(step, c, None, length=cfg.steps_per_log)
-        return c, row
+        if cfg.truncate_blocks:  # truncated backpropagation through time
+            cut = (c.k // cfg.steps_per_log) % cfg.truncate_blocks == 0
+            c = jax.tree_util.tree_map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), c)
+        return inner(c), row
 
     return jax.lax.scan(block, carry, None, length=n_blocks)
 

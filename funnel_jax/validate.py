@@ -47,7 +47,8 @@ DOMAINS: dict[str, tuple] = {
     **{f: _ANY for f in ScenarioParams._fields},
     "t_c1": _NONNEG, "t_c2": _NONNEG, "w_c": _POS, "current_scale": _NONNEG,
     "kin_scale": _NONNEG, "dyn_scale": _NONNEG,
-    "conv_eps": _NONNEG, "blowup": _POS,
+    "conv_eps": _NONNEG, "blowup": _POS, "safety_margin": (0.0, 1.0, True, False),
+    "safety_sharpness": _POS, "band_softness": _POS,
 }
 
 

@@ -211,3 +211,11 @@ def test_early_stop_when_all_diverged_gives_the_full_horizon_metrics():
     assert float(np.asarray(early.log.t)[0, -1]) < 4.0  # it did stop early
     for name, value in full.items():
         np.testing.assert_array_equal(np.asarray(early.metrics[name]), np.asarray(value), err_msg=name)
+
+
+def test_rerunning_a_complete_sweep_does_nothing(reference_run):
+    out, _ = reference_run
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("chunk-*.parquet")}
+    res = run_sweep(parse_spec(SMALL), out)
+    assert res.chunks_run == [] and len(res.chunks_skipped) == 3
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("chunk-*.parquet")} == before

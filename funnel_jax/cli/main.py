@@ -6,10 +6,10 @@ import os
 import sys
 
 from funnel_jax.cli import map as map_cmd
-from funnel_jax.cli import reproduce, simulate, sweep
+from funnel_jax.cli import reproduce, simulate, sweep, tune
 from funnel_jax.cli.common import UsageError, fail
 
-COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep, "map": map_cmd}
+COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep, "map": map_cmd, "tune": tune}
 
 
 def parser() -> argparse.ArgumentParser:

@@ -85,8 +85,8 @@ def prepare_output(spec: SweepSpec, out: pathlib.Path, resume: bool, shard) -> N
     if old.get("spec_sha256") != spec.digest:
         raise SpecError(f"output directory {out} holds another sweep ({old.get('name')!r}, spec sha256 "
                         f"{str(old.get('spec_sha256'))[:12]}…); --resume needs the same spec; choose another --out")
-    if not resume and shard is None:
-        done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
+    done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
+    if not resume and shard is None and done < n_chunks(spec):  # a complete sweep is simply left as it is
         raise SpecError(f"output directory {out} already holds this sweep ({done} of {n_chunks(spec)} chunks); "
                         "pass --resume to continue it")
 

@@ -43,7 +43,8 @@ from funnel_jax.params import Params
 from funnel_jax.validate import GROUPS, ParamError, apply_overrides, resolve, validate_params
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis"}
-BASE_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "current_layout", "norm_times", "params"}
+BASE_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
+             "params_file"}
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
 SAMPLER_KEYS = {"low", "high", "n", "seed"}
@@ -170,7 +171,7 @@ def _sample(kind: str, arg: Any, k: int, where: str) -> np.ndarray:
     return low + (high - low) * u
 
 
-def _axis(i: int, table: Any) -> Axis:
+def parse_axis(i: int, table: Any) -> Axis:
     where = f"axis[{i}]"
     if not isinstance(table, dict):
         raise SpecError(f"{where}: expected a table ([[axis]])")
@@ -191,17 +192,20 @@ def _axis(i: int, table: Any) -> Axis:
     return Axis(tuple(names), values)
 
 
-def _base(table: Any) -> tuple[RunConfig, Params]:
+def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
+    """RunConfig and Params of a [base] table (run settings, params_file, [base.params])."""
     if not isinstance(table, dict):
-        raise SpecError("base: expected a table [base]")
-    _unknown(table, BASE_KEYS, "base")
-    run = {k: v for k, v in table.items() if k != "params"}
+        raise SpecError(f"{where}: expected a table [{where}]")
+    _unknown(table, BASE_KEYS, where)
+    run = {k: v for k, v in table.items() if k not in ("params", "params_file")}
+    run.setdefault("log_interval", run.get("tf", RunConfig.tf))
     try:
         cfg = RunConfig(**run)
     except (ValueError, TypeError) as e:
-        raise SpecError(f"base: {e}") from None
-    cfg = cfg.replace(log_interval=cfg.tf)  # sweeps keep metrics only: one log interval
+        raise SpecError(f"{where}: {e}") from None
     overrides = {}
+    if "params_file" in table:  # e.g. the best.toml written by `funnel-jax tune`
+        overrides.update(_params_file(table["params_file"], where))
     for k, v in table.get("params", {}).items():
         if isinstance(v, dict):  # [base.params.controller] style
             overrides.update({f"{k}.{kk}": vv for kk, vv in v.items()})
@@ -211,8 +215,27 @@ def _base(table: Any) -> tuple[RunConfig, Params]:
         params = apply_overrides(Params(), overrides)
         validate_params(params)
     except ParamError as e:
-        raise SpecError(f"base.params: {e}") from None
+        raise SpecError(f"{where}.params: {e}") from None
     return cfg, params
+
+
+def _params_file(path: Any, where: str) -> dict[str, Any]:
+    """Parameter overrides of a TOML fragment with [vessel]/[controller]/[scenario]/[metrics] tables."""
+    if not isinstance(path, str):
+        raise SpecError(f"{where}.params_file: expected a path string")
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as e:
+        raise SpecError(f"{where}.params_file: cannot read {path!r}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{where}.params_file {path}: {e}") from None
+    out = {}
+    for group, tab in doc.items():
+        if group not in GROUPS or not isinstance(tab, dict):
+            raise SpecError(f"{where}.params_file {path}: unexpected key {group!r}; expected tables {sorted(GROUPS)}")
+        out.update({f"{group}.{k}": v for k, v in tab.items()})
+    return out
 
 
 def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
@@ -228,11 +251,12 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
     chunk = doc.get("chunk_size", 256)
     if not isinstance(chunk, int) or isinstance(chunk, bool) or not 1 <= chunk <= 1 << 20:
         raise SpecError(f"chunk_size: {chunk!r} must be an integer in [1, 1048576]")
-    cfg, params = _base(doc.get("base", {}))
+    cfg, params = parse_base(doc.get("base", {}))
+    cfg = cfg.replace(log_interval=cfg.tf)  # sweeps keep metrics only: one log interval
     axes_doc = doc.get("axis", [])
     if not isinstance(axes_doc, list):
         raise SpecError("axis: expected an array of tables [[axis]]")
-    axes = tuple(_axis(i, t) for i, t in enumerate(axes_doc))
+    axes = tuple(parse_axis(i, t) for i, t in enumerate(axes_doc))
     cols = [n for a in axes for n in a.names]
     dup = {n for n in cols if cols.count(n) > 1}
     if dup:

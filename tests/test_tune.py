@@ -1,0 +1,119 @@
+"""Gradients through the rollout against finite differences; checkpointing; a tuning run."""
+import dataclasses
+import os
+
+import jax
+import numpy as np
+import pytest
+
+import funnel_jax as fj
+from funnel_jax.tune import (
+    apply_values, best_toml, initial_u, make_loss, parse_tune_spec, run_tune, to_unconstrained, to_value,
+)
+from funnel_jax.validate import apply_overrides
+
+SPEC = """
+name = "t"
+[base]
+plant = "vessel"
+controller = "lookahead"
+tf = 1.0
+[tune]
+params = ["k1", "k2", "beta"]
+learning_rate = 0.2
+steps = 6
+block_steps = 100
+"""
+
+
+def _fd(loss, u, name, i, h=1e-5):
+    def at(d):
+        v = dict(u)
+        e = np.zeros(np.shape(u[name]))
+        if e.ndim:
+            e[i] = d
+        else:
+            e = np.float64(d)
+        v[name] = u[name] + e
+        return float(loss(v)[0])
+
+    return (at(h) - at(-h)) / (2 * h)
+
+
+def test_gradient_matches_central_finite_differences():
+    spec = parse_tune_spec(SPEC)
+    loss = make_loss(spec)
+    u = initial_u(spec)
+    (_, _), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(u)
+    for name, idx in (("k1", 0), ("k1", 1), ("k2", 0), ("k2", 1), ("beta", None)):
+        got = float(np.asarray(g[name]) if idx is None else np.asarray(g[name])[idx])
+        fd = _fd(loss, u, name, idx)
+        assert abs(got - fd) <= 1e-4 * abs(fd) + 1e-12, (name, idx, got, fd)
+
+
+def test_checkpointed_and_plain_gradients_agree_and_truncation_changes_them():
+    spec = parse_tune_spec(SPEC)
+    u = initial_u(spec)
+    grads = {}
+    for label, cfg in (("ckpt", spec.cfg), ("plain", spec.cfg.replace(checkpoint=False)),
+                       ("trunc", spec.cfg.replace(truncate_blocks=2))):
+        g = jax.grad(lambda v: make_loss(dataclasses.replace(spec, cfg=cfg))(v)[0])(u)
+        grads[label] = np.concatenate([np.ravel(g[n]) for n in spec.names])
+    np.testing.assert_allclose(grads["ckpt"], grads["plain"], rtol=1e-10, atol=1e-14)
+    assert np.all(np.isfinite(grads["trunc"])) and not np.allclose(grads["trunc"], grads["plain"], rtol=1e-3)
+
+
+def test_reparametrisation_stays_in_bounds_and_inverts():
+    for lo, hi in ((0.5, 64.0), (-2.0, 3.0)):
+        u = np.linspace(-40, 40, 101)
+        v = np.asarray(to_value(u, lo, hi))
+        assert np.all(v >= lo) and np.all(v <= hi)
+        mid = np.array([lo + 0.3 * (hi - lo), lo + 0.8 * (hi - lo)])
+        np.testing.assert_allclose(np.asarray(to_value(to_unconstrained(mid, lo, hi), lo, hi)), mid, rtol=1e-9)
+
+
+def test_tuning_lowers_the_loss_and_writes_a_usable_fragment(tmp_path):
+    spec = parse_tune_spec(SPEC)
+    res = run_tune(spec, log=lambda s: None)
+    h = res.history
+    assert h.finite.all() and len(h) == spec.steps + 1
+    assert res.best_loss < 0.95 * res.initial_loss
+    text = best_toml(spec, res)
+    frag = tmp_path / "best.toml"
+    frag.write_text(text)
+    import tomllib
+
+    doc = tomllib.loads(text)
+    p = apply_overrides(fj.Params(), {f"controller.{k}": v for k, v in doc["controller"].items()})
+    np.testing.assert_allclose(p.controller.k1, res.best["k1"])
+    tuned = fj.simulate(p, spec.cfg.replace(checkpoint=False)).metrics
+    direct = fj.simulate(apply_values(spec.base, res.best), spec.cfg.replace(checkpoint=False)).metrics
+    np.testing.assert_allclose(float(tuned["ise_1"]), float(direct["ise_1"]), rtol=1e-12)
+
+
+def test_non_finite_loss_skips_the_update_and_stops(capsys):
+    bad = SPEC.replace('params = ["k1", "k2", "beta"]', 'params = ["k2"]\nbounds = { k2 = [2e5, 1e6] }\nmax_bad_steps = 2')
+    bad = bad.replace("tf = 1.0", "tf = 1.0\n[base.params]\nblowup = 1e300")  # let the state overflow to inf
+    spec = parse_tune_spec(bad)
+    msgs = []
+    with pytest.raises(RuntimeError, match="no finite loss"):
+        run_tune(spec, log=msgs.append)
+    assert any("non-finite" in m for m in msgs) and any("stopping" in m for m in msgs)
+
+
+def test_bad_tune_spec_names_the_key():
+    from funnel_jax.sweep import SpecError
+
+    with pytest.raises(SpecError, match="did you mean 'steps'"):
+        parse_tune_spec(SPEC.replace("steps = 6", "stepz = 6"))
+    with pytest.raises(SpecError, match="not an optax optimiser"):
+        parse_tune_spec(SPEC.replace("learning_rate = 0.2", "optimizer = 'adamm'"))
+    with pytest.raises(SpecError, match="give bounds for 'delta_r'"):
+        parse_tune_spec(SPEC.replace('["k1", "k2", "beta"]', '["delta_r"]'))
+
+
+def test_example_tune_specs_parse():
+    here = os.path.join(os.path.dirname(os.path.dirname(__file__)), "sweeps")
+    for f in ("tune_paper.toml", "tune_lookahead.toml"):
+        spec = parse_tune_spec(open(os.path.join(here, f)).read())
+        assert spec.cfg.checkpoint and spec.cfg.n_steps % spec.cfg.steps_per_log == 0
