@@ -6,7 +6,8 @@ import pandas as pd
 
 from funnel_jax.sweep.execute import load_dataset
 
-__all__ = ["load_dataset", "grid", "fig_gain_maps", "safe_fraction"]
+__all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_safe_initial_conditions", "funnel_start_region", "grid",
+           "load_dataset", "safe_fraction", "shrink_spec"]
 
 
 def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.DataFrame:
@@ -42,10 +43,7 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
       mark: (x, y) point to mark, e.g. Table 2's gains.
       log: logarithmic axes.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from funnel_jax.plots import plt  # headless by default, keeps a notebook's backend
 
     panels = [
         ("violated", "funnel violated (fraction)", "RdYlGn_r", (0, 1)),
@@ -75,4 +73,104 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
             ax.legend(loc="upper right", fontsize=8)
     if title:
         fig.suptitle(title)
+    return fig
+
+
+def shrink_spec(spec, max_per_axis: int = 3, tf: float | None = 2.0):
+    """A small version of a sweep spec (a few values per axis, short horizon) for quick looks and CI."""
+    import dataclasses
+
+    from funnel_jax.sweep.spec import Axis
+
+    axes = []
+    for a in spec.axes:
+        idx = np.unique(np.linspace(0, len(a.values) - 1, min(max_per_axis, len(a.values))).round().astype(int))
+        axes.append(Axis(a.names, a.values[idx]))
+    cfg = spec.cfg if tf is None else spec.cfg.replace(tf=min(tf, spec.cfg.tf), log_interval=min(tf, spec.cfg.tf))
+    return dataclasses.replace(spec, axes=tuple(axes), cfg=cfg, name=spec.name + "-small",
+                               text=spec.text + f"\n# shrunk: {max_per_axis} per axis, tf = {cfg.tf}\n")
+
+
+def dataset_or_run(spec_path, results="results", small: bool = False, log=print) -> tuple[pd.DataFrame, str]:
+    """The dataset of a sweep spec from ``results/<name>/``, running the spec when it is missing.
+
+    With ``small`` (or when the full dataset is missing and running it would be long) a shrunk
+    version is run into a temporary directory instead. Returns (dataset, description of its origin).
+    """
+    import pathlib
+    import tempfile
+
+    from funnel_jax.sweep import parse_spec, run_sweep
+    from funnel_jax.sweep.execute import n_chunks
+
+    spec_path = pathlib.Path(spec_path)
+    spec = parse_spec(spec_path.read_text(), default_name=spec_path.stem)
+    full = pathlib.Path(results) / spec.name
+    complete = full.exists() and len(list(full.glob("chunk-*.parquet"))) == n_chunks(spec)
+    if complete and not small:
+        return load_dataset(full), f"{spec_path.name}: {full} ({spec.n_runs} runs, tf = {spec.cfg.tf:g} s)"
+    tiny = shrink_spec(spec)
+    out = pathlib.Path(tempfile.mkdtemp(prefix="funnel-jax-")) / tiny.name
+    log(f"{spec.name}: running a small version ({tiny.n_runs} runs, tf = {tiny.cfg.tf:g} s) into {out}")
+    run_sweep(tiny, out)
+    return load_dataset(out), f"{spec_path.name} SHRUNK to {tiny.n_runs} runs, tf = {tiny.cfg.tf:g} s (small data)"
+
+
+def funnel_start_region(psi0: float, rho0: float, lookahead: float = 0.0, p_d0=(0.0, 0.0)) -> np.ndarray:
+    """Corners (5, 2) of the initial positions with |ξ_i(0)| < ϱ0: a square of side 2ϱ0 rotated by ψ0."""
+    c, s = np.cos(psi0), np.sin(psi0)
+    corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1]], dtype=float) * rho0  # in ξ coordinates
+    rot = np.array([[c, -s], [s, c]])
+    return (rot @ corners.T).T + np.asarray(p_d0) - lookahead * np.array([c, s])
+
+
+def fig_safe_initial_conditions(df: pd.DataFrame, rho0: float = 25.0, lookahead: float = 0.0, title: str = ""):
+    """Safe fraction over (x0, y0) for each ψ0 in the dataset, with the funnel's initial width drawn."""
+    from funnel_jax.plots import plt  # headless by default, keeps a notebook's backend
+
+    psis = sorted(df["psi0"].unique())
+    fig, axes = plt.subplots(1, len(psis), figsize=(4.2 * len(psis), 4.2), constrained_layout=True, squeeze=False)
+    safe = (~df["violated"] & ~df["diverged"]).astype(float)
+    for ax, psi in zip(axes[0], psis):
+        sub = df[df.psi0 == psi].assign(safe=safe[df.psi0 == psi])
+        g = sub.groupby(["y0", "x0"])["safe"].mean().unstack("x0")
+        xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
+        mesh = ax.pcolormesh(_edges(xs, False), _edges(ys, False), g.to_numpy(float), cmap="RdYlGn", vmin=0, vmax=1)
+        box = funnel_start_region(psi, rho0, lookahead)
+        ax.plot(box[:, 0], box[:, 1], "k--", lw=1.2, label="|ξ_i(0)| < ϱ0")
+        ax.plot(0, 0, "b*", ms=10, label="p_d(0)")
+        ax.set_xlim(_edges(xs, False)[[0, -1]])
+        ax.set_ylim(_edges(ys, False)[[0, -1]])
+        ax.set_aspect("equal")
+        ax.set_title(f"ψ0 = {np.degrees(psi):.0f}°")
+        ax.set_xlabel("x0 [m]")
+        ax.set_ylabel("y0 [m]")
+        ax.legend(fontsize=7, loc="lower right")
+    fig.colorbar(mesh, ax=axes[0].tolist(), label="safe (inside the funnel, no divergence)")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def fig_map(df: pd.DataFrame, x: str, y: str, value: str, label: str, title: str = "", log: tuple = (True, True),
+            cmap: str = "viridis", mark: tuple | None = None, ax=None):
+    """One pcolormesh map of ``value`` over (x, y) (NaN cells white)."""
+    from funnel_jax.plots import plt  # headless by default, keeps a notebook's backend
+
+    g = grid(df, x, y, value)
+    xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 4.8), constrained_layout=True)
+    else:
+        fig = ax.figure
+    mesh = ax.pcolormesh(_edges(xs, log[0]), _edges(ys, log[1]), np.ma.masked_invalid(g.to_numpy(float)), cmap=cmap)
+    fig.colorbar(mesh, ax=ax, label=label)
+    ax.set_xscale("log" if log[0] else "linear")
+    ax.set_yscale("log" if log[1] else "linear")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    if mark is not None:
+        ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k")
+    if title:
+        ax.set_title(title)
     return fig

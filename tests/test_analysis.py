@@ -33,3 +33,24 @@ def test_gain_map_figure_has_three_maps_and_marks_the_point():
     maps = [ax for ax in fig.axes if ax.get_xlabel() == "k1"]
     assert len(maps) == 3
     assert all(any(line.get_marker() == "*" for line in ax.lines) for ax in maps)
+
+
+def test_funnel_start_region_is_the_set_where_initial_error_is_inside():
+    import funnel_jax as fj
+    from funnel_jax.analysis import funnel_start_region
+    from funnel_jax.validate import initial_error
+
+    psi0, rho0 = 0.7, 10.0
+    box = funnel_start_region(psi0, rho0)
+    for (x0, y0) in box[:4] * 0.999:  # just inside each corner: |ξ_i(0)| just below ϱ0 on both axes
+        xi = initial_error(fj.Params(scenario=fj.ScenarioParams(x0=x0, y0=y0, psi0=psi0)))
+        np.testing.assert_allclose(np.abs(xi), 0.999 * rho0, rtol=1e-9)
+
+
+def test_shrink_spec_subsamples_axes_and_horizon():
+    from funnel_jax.analysis import shrink_spec
+    from funnel_jax.sweep import parse_spec
+
+    spec = parse_spec("[base]\ntf = 100.0\n[[axis]]\nname = 'k1'\nlinspace = [1.0, 9.0, 9]\n")
+    small = shrink_spec(spec, max_per_axis=3, tf=2.0)
+    assert small.axes[0].values[:, 0].tolist() == [1.0, 5.0, 9.0] and small.cfg.tf == 2.0

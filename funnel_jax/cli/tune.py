@@ -32,10 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _figures(spec, res, out: pathlib.Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from funnel_jax.plots import plt  # headless by default, keeps a notebook's backend
 
     from funnel_jax.driver import run as run_rollout
     from funnel_jax.io import trajectory_frame
