@@ -56,6 +56,7 @@ def _figures(spec, res, out: pathlib.Path) -> None:
     for i, ax in enumerate(axes):
         ax.fill_between(df.t, -df.nu, df.nu, color="C4", alpha=0.12, label="funnel ±ν")
         ax.set_ylabel(f"ξ_{i + 1} [m]")
+        ax.set_yscale("symlog", linthresh=0.01)  # the 25 m funnel and mm-level errors on one axis
         ax.legend(fontsize=8)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{spec.name}: tracking error against the funnel, before and after tuning")
