@@ -11,7 +11,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from funnel_jax.config import RunConfig
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size

@@ -267,7 +267,7 @@ def _flat(vals: dict) -> dict[str, float]:
 
 def run_tune(spec: TuneSpec, log: Callable[[str], None] = print, progress: bool = False) -> TuneResult:
     """Optimise the spec's parameters; non-finite steps are skipped and reported."""
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     opt = optax.chain(optax.clip_by_global_norm(spec.clip_norm),
                       getattr(optax, spec.optimizer)(spec.learning_rate, **spec.optimizer_args))

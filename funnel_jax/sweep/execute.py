@@ -162,7 +162,7 @@ def run_sweep(
     write_text_atomic(json.dumps(_manifest(spec), indent=2) + "\n", out / MANIFEST)
     write_text_atomic(spec.text, out / SPEC_COPY)
     meta = _metadata(spec)
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     total_runs = sum(len(plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size]) for j in todo)
     t0 = time.perf_counter()
