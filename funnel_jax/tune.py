@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from typing import Any, Callable
 
 import jax
@@ -35,7 +34,7 @@ from funnel_jax.config import RunConfig
 from funnel_jax.params import Params
 from funnel_jax.rollout import rollout
 from funnel_jax.sweep.plan import batch_params, plan_table
-from funnel_jax.sweep.spec import Axis, SpecError, SweepSpec, _unknown, parse_axis, parse_base, target
+from funnel_jax.sweep.spec import Axis, SpecError, SweepSpec, _unknown, load_toml, parse_axis, parse_base, target
 from funnel_jax.validate import GROUPS, check_value, ParamError
 
 TUNE_KEYS = {"params", "bounds", "optimizer", "learning_rate", "optimizer_args", "steps", "clip_norm",
@@ -90,11 +89,7 @@ def block_steps_for(n_steps: int) -> int:
 
 def parse_tune_spec(text: str, default_name: str = "tune") -> TuneSpec:
     """Parse a tuning spec (TOML); raises SpecError naming the key."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise SpecError(f"not valid TOML: {e}") from None
-    _unknown(doc, TOP_KEYS, "spec")
+    doc = load_toml(text, TOP_KEYS)
     cfg, base = parse_base(doc.get("base", {}))
     tune = doc.get("tune", {})
     _unknown(tune, TUNE_KEYS, "tune")

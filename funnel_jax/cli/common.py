@@ -86,6 +86,15 @@ def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[
     return params, cfg
 
 
+def read_spec(path: str) -> str:
+    """Text of a spec file; UsageError if it cannot be read."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.read()
+    except OSError as e:
+        raise UsageError(f"cannot read spec {path}: {e.strerror}") from None
+
+
 def fail(msg: str) -> int:
     print(f"funnel-jax: error: {msg}", file=sys.stderr)
     return 2

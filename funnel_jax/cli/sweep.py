@@ -17,7 +17,7 @@ import pathlib
 import re
 import sys
 
-from funnel_jax.cli.common import UsageError
+from funnel_jax.cli.common import UsageError, read_spec
 from funnel_jax.sweep.execute import DEFAULT_THROUGHPUT, chunk_file, n_chunks, run_sweep, shard_chunks
 from funnel_jax.sweep.plan import check_plan, plan_table
 from funnel_jax.sweep.spec import SpecError, parse_spec
@@ -53,10 +53,7 @@ def _throughput() -> float:
 
 def run(args: argparse.Namespace) -> int:
     path = pathlib.Path(args.spec)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise UsageError(f"cannot read spec {args.spec}: {e.strerror}") from None
+    text = read_spec(args.spec)
     shard = _shard(args.shard)
     try:
         spec = parse_spec(text, default_name=path.stem)

@@ -17,7 +17,7 @@ import pathlib
 import sys
 import time
 
-from funnel_jax.cli.common import UsageError
+from funnel_jax.cli.common import UsageError, read_spec
 from funnel_jax.io import metrics_dict, write_parquet_atomic, write_text_atomic
 from funnel_jax.sweep.spec import SpecError
 
@@ -68,10 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from funnel_jax.tune import apply_values, best_toml, parse_tune_spec, run_tune
 
     path = pathlib.Path(args.spec)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise UsageError(f"cannot read spec {args.spec}: {e.strerror}") from None
+    text = read_spec(args.spec)
     try:
         spec = parse_tune_spec(text, default_name=path.stem)
         if args.steps is not None:

@@ -238,13 +238,19 @@ def _params_file(path: Any, where: str) -> dict[str, Any]:
     return out
 
 
-def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
-    """Parse and validate a sweep spec (TOML text). Raises SpecError."""
+def load_toml(text: str, allowed: set[str]) -> dict:
+    """TOML text as a dict whose top-level keys are all in ``allowed``; SpecError otherwise."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"not valid TOML: {e}") from None
-    _unknown(doc, TOP_KEYS, "spec")
+    _unknown(doc, allowed, "spec")
+    return doc
+
+
+def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
+    """Parse and validate a sweep spec (TOML text). Raises SpecError."""
+    doc = load_toml(text, TOP_KEYS)
     name = doc.get("name", default_name)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise SpecError(f"name: {name!r} must be letters, digits, '.', '_' or '-'")
