@@ -1,4 +1,5 @@
-"""Entry point: ``funnel-jax COMMAND …``."""
+"""funnel-jax: simulate, sweep, tune and reproduce the safe robust adaptive funnel controller of an
+underactuated marine robot (JAX). `funnel-jax COMMAND --help` shows each command's options and an example."""
 from __future__ import annotations
 
 import argparse
