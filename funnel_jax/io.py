@@ -68,22 +68,14 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
-def write_parquet_atomic(df: pd.DataFrame, path: str | os.PathLike, metadata: dict | None = None) -> pathlib.Path:
-    """Write ``df`` to ``path`` via a temporary file and a rename (never half-written).
-
-    ``metadata`` (str → JSON-able) is stored in the parquet schema metadata.
-    """
+def _write_atomic(path: str | os.PathLike, write) -> pathlib.Path:
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it into place."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = pa.Table.from_pandas(df, preserve_index=False)
-    if metadata:
-        meta = dict(table.schema.metadata or {})
-        meta.update({k.encode(): (v if isinstance(v, str) else json.dumps(v, sort_keys=True)).encode() for k, v in metadata.items()})
-        table = table.replace_schema_metadata(meta)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        pq.write_table(table, tmp)
+        write(tmp)
         os.chmod(tmp, _umask_mode())  # mkstemp makes 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
@@ -92,17 +84,20 @@ def write_parquet_atomic(df: pd.DataFrame, path: str | os.PathLike, metadata: di
     return path
 
 
+def write_parquet_atomic(df: pd.DataFrame, path: str | os.PathLike, metadata: dict | None = None) -> pathlib.Path:
+    """Write ``df`` to ``path`` via a temporary file and a rename (never half-written).
+
+    ``metadata`` (str → JSON-able) is stored in the parquet schema metadata.
+    """
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    if metadata:
+        meta = dict(table.schema.metadata or {})
+        meta.update({k.encode(): (v if isinstance(v, str) else json.dumps(v, sort_keys=True)).encode()
+                     for k, v in metadata.items()})
+        table = table.replace_schema_metadata(meta)
+    return _write_atomic(path, lambda tmp: pq.write_table(table, tmp))
+
+
 def write_text_atomic(text: str, path: str | os.PathLike) -> pathlib.Path:
     """Write a text file via a temporary file and a rename."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, _umask_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return _write_atomic(path, lambda tmp: pathlib.Path(tmp).write_text(text, encoding="utf-8"))

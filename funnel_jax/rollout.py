@@ -119,9 +119,8 @@ def _norm_steps(cfg: RunConfig) -> np.ndarray:
 
 def _log_row(t: Array, x: SimState, params: Params, cfg: RunConfig) -> LogRecord:
     _, out = closed_loop(t, x, params, cfg)
-    zone = 0 if cfg.current_layout == "none" else zone_index(x.plant.x, x.plant.y) + 1
-    if cfg.current_layout == "uniform":
-        zone = 1
+    layout = cfg.current_layout
+    zone = zone_index(x.plant.x, x.plant.y) + 1 if layout == "sectors" else (1 if layout == "uniform" else 0)
     ref = reference(t, params.scenario)
     return LogRecord(t, x.plant, ref.p, out, x.ctrl.theta, x.ctrl.rho, jnp.asarray(zone, jnp.int32))
 
@@ -217,14 +216,10 @@ def simulate(params: Params, cfg: RunConfig) -> RolloutResult:
 
 
 @functools.partial(jax.jit, static_argnums=1)
-def _simulate_batch(params: Params, cfg: RunConfig) -> RolloutResult:
-    return jax.vmap(rollout, in_axes=(batch_axes(params), None))(params, cfg)
-
-
 def simulate_batch(params: Params, cfg: RunConfig) -> RolloutResult:
     """Jitted, vmapped rollout: any leaf of ``params`` may carry a leading batch axis.
 
     Leaves without a batch axis are shared by all members. Every result leaf gets
     a leading batch axis.
     """
-    return _simulate_batch(params, cfg)
+    return jax.vmap(rollout, in_axes=(batch_axes(params), None))(params, cfg)

@@ -126,7 +126,7 @@ def check_value(group: str, field: str, value) -> None:
     dom = DOMAINS[field]
     lo, hi, lo_in, hi_in = dom
     bad = np.isnan(arr)
-    if not (field == "tau_max"):
+    if not (hi == math.inf and hi_in):  # only a domain closed at +inf (tau_max) admits inf
         bad |= ~np.isfinite(arr)
     if lo is not None:
         bad |= (arr < lo) if lo_in else (arr <= lo)
