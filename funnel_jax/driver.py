@@ -14,32 +14,34 @@ import jax.numpy as jnp
 from tqdm import tqdm
 
 from funnel_jax.config import RunConfig
+from funnel_jax.devices import pad_batch, shard_batch
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.rollout import Carry, RolloutResult, advance, finish, init_carry
 
 
-def _maybe_vmap(fn, batched: bool, in_axes):
-    return jax.vmap(fn, in_axes=in_axes) if batched else fn
+def _axes(params: Params, batched: bool):
+    return batch_axes(params) if batched else None
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2))
 def _init(params: Params, cfg: RunConfig, batched: bool) -> Carry:
     params = as_dtype(params, jnp.dtype(cfg.dtype))
-    return _maybe_vmap(lambda p: init_carry(p, cfg), batched, (batch_axes(params),))(params)
+    return init_carry(params, cfg, _axes(params, batched))
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3, 4))
 def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batched: bool):
     params = as_dtype(params, jnp.dtype(cfg.dtype))
-    fn = lambda c, p: advance(c, p, cfg, n_blocks)  # noqa: E731
-    return _maybe_vmap(fn, batched, (0, batch_axes(params)))(carry, params)
+    carry, rows = advance(carry, params, cfg, n_blocks, _axes(params, batched))
+    if batched:  # the scan stacks time first; results put the batch axis first
+        rows = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
+    return carry, rows
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
 def _finish(carry: Carry, params: Params, cfg: RunConfig, batched: bool):
     params = as_dtype(params, jnp.dtype(cfg.dtype))
-    fn = lambda c, p: finish(c, p, cfg)  # noqa: E731
-    return _maybe_vmap(fn, batched, (0, batch_axes(params)))(carry, params)
+    return finish(carry, params, cfg, _axes(params, batched))
 
 
 def run(
@@ -68,6 +70,10 @@ def run(
       RolloutResult (leading batch axis on every leaf for a batch).
     """
     batched = batch_size(params) is not None
+    n_real = None
+    if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.devices)
+        params, n_real = pad_batch(params, len(jax.local_devices()))
+        params = shard_batch(params)
     n = cfg.n_logs
     seg = max(1, -(-n // max(1, segments)))
     carry = _init(params, cfg, batched)
@@ -92,4 +98,7 @@ def run(
     last, metrics = _finish(carry, params, cfg, batched)
     last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
     log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)
-    return RolloutResult(log, metrics, carry.x)
+    res = RolloutResult(log, metrics, carry.x)
+    if n_real is not None:  # drop the padding, gather to one device
+        res = jax.tree_util.tree_map(lambda a: jax.device_put(a[:n_real], jax.local_devices()[0]), res)
+    return res

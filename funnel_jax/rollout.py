@@ -126,36 +126,67 @@ def _log_row(t: Array, x: SimState, params: Params, cfg: RunConfig) -> LogRecord
 
 
 class Carry(NamedTuple):
-    """Scan carry of a rollout: step counter, closed-loop state, metric accumulators."""
+    """Scan carry of a rollout: the shared clock, closed-loop state, metric accumulators.
 
-    k: Array  # int32 step index; t = k dt
-    x: SimState
-    acc: MetricsAcc
+    All runs of a batch advance in lock-step, so the step counter is one scalar:
+    whatever depends only on time and unbatched parameters (the reference path,
+    disturbances, current phase, funnel width) is computed once per step for the
+    whole batch instead of once per run.
+    """
+
+    k: Array  # () int32 step index; t = k dt
+    x: SimState  # per run (a leading batch axis for a batch)
+    acc: MetricsAcc  # per run
 
 
-def init_carry(params: Params, cfg: RunConfig) -> Carry:
-    """Carry at t = 0 (params already cast to cfg.dtype)."""
+def _per_run(fn, axes, n_shared: int, n_state: int):
+    """``fn(*shared, *state, params)`` mapped over the runs of a batch (``axes`` = batch_axes(params)).
+
+    The first ``n_shared`` arguments (time, step index) are shared; the next
+    ``n_state`` carry a leading batch axis. For one run (axes None) fn is returned as is.
+    """
+    if axes is None:
+        return fn
+    return jax.vmap(fn, in_axes=(None,) * n_shared + (0,) * n_state + (axes,))
+
+
+def init_carry(params: Params, cfg: RunConfig, axes=None) -> Carry:
+    """Carry at t = 0 (params already cast to cfg.dtype); axes as in :func:`advance`."""
     dtype = jnp.dtype(cfg.dtype)
-    return Carry(jnp.zeros((), jnp.int32), initial_state(params, cfg), init_metrics(dtype, len(cfg.norm_times)))
+
+    def one(p):
+        return initial_state(p, cfg), init_metrics(dtype, len(cfg.norm_times))
+
+    x, acc = one(params) if axes is None else jax.vmap(one, in_axes=(axes,))(params)
+    return Carry(jnp.zeros((), jnp.int32), x, acc)
 
 
-def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int) -> tuple[Carry, LogRecord]:
+def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=None) -> tuple[Carry, LogRecord]:
     """Run ``n_blocks`` log intervals; return the new carry and one row per interval start.
 
     The inner scan takes ``cfg.steps_per_log`` integration steps; metrics are
     folded in at every step from the controller output at the step's start.
+
+    Args:
+      axes: None for one run; ``batch_axes(params)`` for a batch (state and
+        accumulators then carry a leading batch axis, the clock is shared).
     """
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     norm_steps = jnp.asarray(_norm_steps(cfg))
 
-    def step(c: Carry, _):
-        t = c.k.astype(dtype) * dt
-        x_new, out = integrate(t, c.x, params, cfg)
-        ok = _healthy(x_new, out, params.metrics.blowup) & ~c.acc.diverged
-        acc = update_metrics(c.acc, t, c.k, out, c.x.plant, params.metrics, params.controller, dt, norm_steps)
+    def run_step(t, k, x: SimState, acc: MetricsAcc, p: Params):
+        x_new, out = integrate(t, x, p, cfg)
+        ok = _healthy(x_new, out, p.metrics.blowup) & ~acc.diverged
+        acc = update_metrics(acc, t, k, out, x.plant, p.metrics, p.controller, dt, norm_steps)
         acc = mark_divergence(acc, ~ok, t + dt)
-        x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), x_new, c.x)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), x_new, x), acc
+
+    run_step = _per_run(run_step, axes, 2, 2)
+    log_row = _per_run(lambda t, x, p: _log_row(t, x, p, cfg), axes, 1, 1)
+
+    def step(c: Carry, _):
+        x, acc = run_step(c.k.astype(dtype) * dt, c.k, c.x, c.acc, params)
         return Carry(c.k + 1, x, acc), None
 
     def inner(c: Carry) -> Carry:
@@ -165,7 +196,7 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int) -> tupl
         inner = jax.checkpoint(inner)
 
     def block(c: Carry, _):
-        row = _log_row(c.k.astype(dtype) * dt, c.x, params, cfg)
+        row = log_row(c.k.astype(dtype) * dt, c.x, params)
         if cfg.truncate_blocks:  # truncated backpropagation through time
             cut = (c.k // cfg.steps_per_log) % cfg.truncate_blocks == 0
             c = jax.tree_util.tree_map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), c)
@@ -174,20 +205,28 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int) -> tupl
     return jax.lax.scan(block, carry, None, length=n_blocks)
 
 
-def finish(carry: Carry, params: Params, cfg: RunConfig) -> tuple[LogRecord, dict]:
-    """Final logged row (t = k dt) and the named metrics.
+def finish(carry: Carry, params: Params, cfg: RunConfig, axes=None) -> tuple[LogRecord, dict]:
+    """Final logged row (t = k dt) and the named metrics; axes as in :func:`advance`.
 
     The final state counts for maxima, crossings and convergence, not for integrals.
     """
     dtype = jnp.dtype(cfg.dtype)
     t_end = carry.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
-    last = _log_row(t_end, carry.x, params, cfg)
-    zero = jnp.zeros((), dtype)
-    acc = update_metrics(
-        carry.acc, t_end, carry.k, last.out, carry.x.plant, params.metrics, params.controller, zero,
-        jnp.asarray(_norm_steps(cfg)),
-    )
-    return last, finalize(acc, t_end, cfg.norm_times)
+    norm_steps = jnp.asarray(_norm_steps(cfg))
+
+    def one(t, k, x, acc, p):
+        last = _log_row(t, x, p, cfg)
+        acc = update_metrics(acc, t, k, last.out, x.plant, p.metrics, p.controller, jnp.zeros((), dtype), norm_steps)
+        return last, finalize(acc, t, cfg.norm_times)
+
+    return _per_run(one, axes, 2, 2)(t_end, carry.k, carry.x, carry.acc, params)
+
+
+def _rollout(params: Params, cfg: RunConfig, axes) -> RolloutResult:
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    carry, rows = advance(init_carry(params, cfg, axes), params, cfg, cfg.n_logs, axes)
+    last, metrics = finish(carry, params, cfg, axes)
+    return RolloutResult(_append(rows, last, axes is not None), metrics, carry.x)
 
 
 def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
@@ -199,13 +238,24 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     Returns:
       RolloutResult whose log leaves have leading length cfg.n_logs + 1.
     """
-    params = as_dtype(params, jnp.dtype(cfg.dtype))
-    carry, rows = advance(init_carry(params, cfg), params, cfg, cfg.n_logs)
-    last, metrics = finish(carry, params, cfg)
-    return RolloutResult(_append(rows, last), metrics, carry.x)
+    return _rollout(params, cfg, None)
 
 
-def _append(rows: LogRecord, last: LogRecord) -> LogRecord:
+def rollout_batch(params: Params, cfg: RunConfig) -> RolloutResult:
+    """Simulate a batch in lock-step (pure; jit/grad it): any leaf may carry a leading batch axis.
+
+    Same numbers as ``jax.vmap(rollout)`` but faster: the clock and everything
+    that depends only on time and shared parameters is computed once per step.
+    Leaves without a batch axis are shared by all members; every result leaf gets
+    a leading batch axis.
+    """
+    return _rollout(params, cfg, batch_axes(params))
+
+
+def _append(rows: LogRecord, last: LogRecord, batched: bool) -> LogRecord:
+    """Rows (time leading; the scan's axis) + last row → time axis after any batch axis."""
+    if batched:  # the scan stacked time in front of the batch axis
+        return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.moveaxis(a, 0, 1), b[:, None]], 1), rows, last)
     return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
 
 
@@ -222,4 +272,4 @@ def simulate_batch(params: Params, cfg: RunConfig) -> RolloutResult:
     Leaves without a batch axis are shared by all members. Every result leaf gets
     a leading batch axis.
     """
-    return jax.vmap(rollout, in_axes=(batch_axes(params), None))(params, cfg)
+    return rollout_batch(params, cfg)

@@ -1,0 +1,72 @@
+"""Spread a batch of runs over all local devices: a 1-D mesh over the batch axis.
+
+On a CPU, JAX exposes one device unless told otherwise; :func:`use_cpu_devices`
+asks for one host device per core (it must run before JAX first touches its
+backend), so that a batch is split over the cores. The ``funnel-jax`` commands
+do this at start-up (``--devices``). Each device then runs the same compiled
+step on its slice of the batch; the runs never interact, so no communication is
+needed until the results are gathered.
+"""
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from funnel_jax.params import Params, batch_axes, batch_size
+
+AXIS = "batch"
+
+
+def use_cpu_devices(n: int | None = None) -> int:
+    """Expose ``n`` host (CPU) devices (default: one per core); call before any JAX computation.
+
+    Returns the number of devices JAX will use. Raises RuntimeError if JAX's
+    backend is already initialised with another count.
+    """
+    n = n or os.cpu_count() or 1
+    if n < 1:
+        raise ValueError(f"devices={n} must be ≥ 1")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError as e:  # backend already up
+        if jax.device_count() != n and jax.default_backend() == "cpu":
+            raise RuntimeError(f"cannot switch to {n} CPU devices: JAX is already initialised with "
+                               f"{jax.device_count()} ({e})") from None
+    return jax.device_count()
+
+
+def mesh(devices=None) -> Mesh:
+    """1-D mesh named ``batch`` over ``devices`` (default: all local devices)."""
+    return Mesh(np.asarray(devices if devices is not None else jax.local_devices()), (AXIS,))
+
+
+def pad_batch(params: Params, multiple: int) -> tuple[Params, int]:
+    """Pad the batch to a multiple of ``multiple`` by repeating its last member; returns (params, n_real)."""
+    n = batch_size(params)
+    if n is None:
+        raise ValueError("pad_batch needs batched params")
+    pad = -n % multiple
+    if pad == 0:
+        return params, n
+    axes = batch_axes(params)
+    padded = jax.tree_util.tree_map(
+        lambda a, ax: a if ax is None else np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[-1:], pad, 0)]),
+        params, axes)
+    return padded, n
+
+
+def shard_batch(params: Params, m: Mesh | None = None) -> Params:
+    """Place batched leaves split over the mesh's batch axis and shared leaves replicated.
+
+    The batch size must be a multiple of the number of devices (see :func:`pad_batch`).
+    """
+    m = m or mesh()
+    n, d = batch_size(params), m.devices.size
+    if n is None or n % d:
+        raise ValueError(f"batch of {n} runs does not split evenly over {d} devices; pad it first")
+    split, shared = NamedSharding(m, PartitionSpec(AXIS)), NamedSharding(m, PartitionSpec())
+    return jax.tree_util.tree_map(lambda a, ax: jax.device_put(np.asarray(a), split if ax == 0 else shared),
+                                  params, batch_axes(params))
