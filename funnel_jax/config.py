@@ -35,6 +35,10 @@ class RunConfig:
         Choose log_interval ≈ √n_steps · dt for the √N law. No effect on values.
       truncate_blocks: truncated backpropagation: stop gradients through the carry every this
         many log intervals (0 = never). Values are unchanged; gradients become local in time.
+      l_is_one: static promise that the exponent l of eqs (18)-(21) is 1 in every run, so
+        x^(2l-1) = x and (2l-1)|x|^(2l-2) = 1 are used without pow calls (the same numbers,
+        faster). :func:`specialise` sets it when the parameter values show l = 1; you
+        need not set it yourself.
     """
 
     plant: str = "vessel"
@@ -48,6 +52,7 @@ class RunConfig:
     norm_times: tuple[float, ...] = (10.0, 100.0, 1000.0, 1800.0)
     checkpoint: bool = False
     truncate_blocks: int = 0
+    l_is_one: bool = False
 
     def __post_init__(self):
         for name, allowed in (
@@ -95,3 +100,21 @@ class RunConfig:
 def _whole(what: str, ratio: float) -> None:
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, abs(ratio)) or round(ratio) < 1:
         raise ValueError(f"{what} = {ratio:.12g} must be a whole number ≥ 1")
+
+
+def specialise(cfg: RunConfig, params) -> RunConfig:
+    """``cfg`` with ``l_is_one`` set from the values of ``params.controller.l`` when they are known.
+
+    Under tracing (the values unknown, e.g. inside a user's jit or grad) cfg is returned
+    unchanged. Raises ValueError if cfg promises l = 1 and a value differs.
+    """
+    import numpy as np
+
+    try:
+        l = np.asarray(params.controller.l, dtype=np.float64)
+    except Exception:  # a tracer: values unknown at trace time
+        return cfg
+    one = bool(np.all(l == 1.0))
+    if cfg.l_is_one and not one:
+        raise ValueError("RunConfig.l_is_one=True but controller.l is not 1 in every run")
+    return cfg.replace(l_is_one=one) if one != cfg.l_is_one else cfg

@@ -133,7 +133,8 @@ def nominal_inertia(cp: ControllerParams, variant: str) -> Array:
 
 
 def control(
-    t: Array, meas: Measurement, ref: Reference, cs: ControllerState, cp: ControllerParams, variant: str
+    t: Array, meas: Measurement, ref: Reference, cs: ControllerState, cp: ControllerParams, variant: str,
+    l_is_one: bool = False,
 ) -> tuple[ControlOutput, ControllerState]:
     """Evaluate the controller: τ (eqs 18-19) and the controller-state derivative.
 
@@ -144,6 +145,8 @@ def control(
       cs: controller state.
       cp: controller parameters.
       variant: "paper", "no-funnel" (tanh(χ²) ≡ 1) or "lookahead".
+      l_is_one: static promise that cp.l == 1: x^(2l-1) → x and (2l-1)|x|^(2l-2) → 1
+        exactly, without the pow calls (RunConfig.l_is_one).
     Returns:
       (output, d/dt of the controller state).
     """
@@ -155,9 +158,13 @@ def control(
     x2 = xi_dot + cp.zeta * g * xi
     # Backstepping variable z = x2 + k1 x1^(2l-1), eq (38); d/dt x1^(2l-1) = (2l-1)|x1|^(2l-2) x2.
     two_l = 2.0 * cp.l
-    x1_pow = signed_power(x1, two_l - 1.0)
-    x1_abs = jnp.where(cp.l < 1.0, jnp.maximum(jnp.abs(x1), cp.l_floor), jnp.abs(x1))
-    dpow = (two_l - 1.0) * x1_abs ** (two_l - 2.0)
+    power = (lambda a, p: a) if l_is_one else signed_power
+    x1_pow = power(x1, two_l - 1.0)
+    if l_is_one:
+        dpow = jnp.ones_like(x1)
+    else:
+        x1_abs = jnp.where(cp.l < 1.0, jnp.maximum(jnp.abs(x1), cp.l_floor), jnp.abs(x1))
+        dpow = (two_l - 1.0) * x1_abs ** (two_l - 2.0)
     z = x2 + cp.k1 * x1_pow
     # Fuzzy estimate θ̂ᵀγ of the lumped uncertainty μ̄, eqs (22)-(26).
     gamma = fuzzy_regressor(x1, x2, cp.mf_width)  # (2, 9)
@@ -166,7 +173,7 @@ def control(
     tau_robust = -z * cs.rho**2 / (jnp.abs(z) * cs.rho + cp.delta_r * jnp.exp(-cp.sigma_r * t))
     # Control law, eq (18), with K_1i = k_1i and K_2i = k_2i.
     d_hat = nominal_inertia(cp, variant)
-    tau = -d_hat * (x1 + cp.k1 * dpow * x2 + cp.k2 * signed_power(z, two_l - 1.0)) + d_hat * (tau_robust - mu_hat)
+    tau = -d_hat * (x1 + cp.k1 * dpow * x2 + cp.k2 * power(z, two_l - 1.0)) + d_hat * (tau_robust - mu_hat)
     tau = jnp.clip(tau, -cp.tau_max, cp.tau_max)
     # Adaptation laws, eqs (20)-(21), and the integral of eq (11).
     d_theta = cp.beta_theta[:, None] * z[:, None] * gamma - cp.sigma_theta[:, None] * cs.theta

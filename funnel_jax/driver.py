@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
-from funnel_jax.config import RunConfig
+from funnel_jax.config import RunConfig, specialise
 from funnel_jax.devices import pad_batch, shard_batch
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.rollout import Carry, RolloutResult, advance, finish, init_carry
@@ -70,6 +70,7 @@ def run(
       RolloutResult (leading batch axis on every leaf for a batch).
     """
     batched = batch_size(params) is not None
+    cfg = specialise(cfg, params)
     n_real = None
     if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.devices)
         params, n_real = pad_batch(params, len(jax.local_devices()))

@@ -49,11 +49,14 @@ def earth_velocity(t: Array, s: PlantState, sc: ScenarioParams, layout: str) -> 
 
 
 def vessel_derivative(
-    t: Array, s: PlantState, tau: Array, vp: VesselParams, sc: ScenarioParams, layout: str
+    t: Array, s: PlantState, tau: Array, vp: VesselParams, sc: ScenarioParams, layout: str, p_dot: Array | None = None
 ) -> PlantState:
-    """Time derivative of the vessel, eqs (1)-(2); tau = (τ_u N, τ_r N m)."""
+    """Time derivative of the vessel, eqs (1)-(2); tau = (τ_u N, τ_r N m).
+
+    p_dot: ṗ at (t, s) if already computed (the closed loop measures it first).
+    """
     d = disturbances(t, sc)
-    p_dot = earth_velocity(t, s, sc, layout)
+    p_dot = earth_velocity(t, s, sc, layout) if p_dot is None else p_dot
     psi_dot = s.r + d.kin[2]  # eq (1) row 3, heading disturbance τ_dkψ
     u_dot = (tau[0] + vp.m_v * s.v * s.r - vp.d_u * s.u + d.dyn[0]) / vp.m_u  # eq (2a)
     v_dot = (-vp.m_u * s.u * s.r - vp.d_v * s.v + d.dyn[1]) / vp.m_v  # eq (2b)
@@ -62,7 +65,7 @@ def vessel_derivative(
 
 
 def design_model_derivative(
-    t: Array, s: PlantState, tau: Array, vp: VesselParams, sc: ScenarioParams, layout: str
+    t: Array, s: PlantState, tau: Array, vp: VesselParams, sc: ScenarioParams, layout: str, p_dot: Array | None = None
 ) -> PlantState:
     """A plant for which eq (5) holds exactly, with μ independent of τ.
 
@@ -73,7 +76,7 @@ def design_model_derivative(
     ξ̈ = Rᵀ(p̈ - p̈_d) = D⁻¹ τ + μ(t, state) exactly.
     """
     d = disturbances(t, sc)
-    p_dot = earth_velocity(t, s, sc, layout)
+    p_dot = earth_velocity(t, s, sc, layout) if p_dot is None else p_dot
     zero = jnp.zeros_like(s.r)
     u_dot = (tau[0] + d.dyn[0] - vp.d_u * s.u) / vp.m_u
     v_dot = (tau[1] + d.dyn[2] - vp.d_r * s.v) / vp.m_r

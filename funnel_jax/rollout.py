@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from funnel_jax.config import RunConfig
+from funnel_jax.config import RunConfig, specialise
 from funnel_jax.controller import (
     ControlOutput,
     ControllerState,
@@ -79,8 +79,8 @@ def closed_loop(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[
     sc, s = params.scenario, x.plant
     p_dot = earth_velocity(t, s, sc, cfg.current_layout)
     meas = Measurement(s.x, s.y, s.psi, s.u, s.r, p_dot[0], p_dot[1])
-    out, d_ctrl = control(t, meas, reference(t, sc), x.ctrl, params.controller, cfg.controller)
-    d_plant = PLANT_DERIVATIVES[cfg.plant](t, s, out.tau, params.vessel, sc, cfg.current_layout)
+    out, d_ctrl = control(t, meas, reference(t, sc), x.ctrl, params.controller, cfg.controller, cfg.l_is_one)
+    d_plant = PLANT_DERIVATIVES[cfg.plant](t, s, out.tau, params.vessel, sc, cfg.current_layout, p_dot)
     return SimState(d_plant, d_ctrl), out
 
 
@@ -259,17 +259,19 @@ def _append(rows: LogRecord, last: LogRecord, batched: bool) -> LogRecord:
     return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
 
 
-@functools.partial(jax.jit, static_argnums=1)
+_rollout_jit = jax.jit(rollout, static_argnums=1)
+_rollout_batch_jit = jax.jit(rollout_batch, static_argnums=1)
+
+
 def simulate(params: Params, cfg: RunConfig) -> RolloutResult:
-    """Jitted :func:`rollout` of one run."""
-    return rollout(params, cfg)
+    """Jitted :func:`rollout` of one run (cfg specialised to the values, see config.specialise)."""
+    return _rollout_jit(params, specialise(cfg, params))
 
 
-@functools.partial(jax.jit, static_argnums=1)
 def simulate_batch(params: Params, cfg: RunConfig) -> RolloutResult:
-    """Jitted, vmapped rollout: any leaf of ``params`` may carry a leading batch axis.
+    """Jitted :func:`rollout_batch`: any leaf of ``params`` may carry a leading batch axis.
 
     Leaves without a batch axis are shared by all members. Every result leaf gets
-    a leading batch axis.
+    a leading batch axis. Sharded inputs (funnel_jax.devices.shard_batch) run sharded.
     """
-    return rollout_batch(params, cfg)
+    return _rollout_batch_jit(params, specialise(cfg, params))

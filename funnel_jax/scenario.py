@@ -55,11 +55,14 @@ def zone_index(x: Array, y: Array) -> Array:
     Z1: |φ| < 45°, Z2: 45° ≤ φ < 135°, Z3: |φ| ≥ 135°, Z4: -135° < φ < -45°
     (the boundary φ = -45° belongs to Z4). Section 5.1 names the zones without
     drawing them; this sector layout is our reading (README, "Ambiguities").
+    The sectors are decided by exact comparisons of x and y (φ = ±45°, ±135° are the
+    diagonals |x| = |y|), with no rounded angle: the same sets, a third of the cost.
     """
-    phi = jnp.degrees(jnp.arctan2(y, x))
-    return jnp.where(
-        jnp.abs(phi) < 45.0, 0, jnp.where((phi >= 45.0) & (phi < 135.0), 1, jnp.where(jnp.abs(phi) >= 135.0, 2, 3))
-    )
+    origin = (x == 0) & (y == 0)  # atan2(±0, +0) = ±0 (Z1), atan2(±0, -0) = ±π (Z3)
+    z1 = (x > jnp.abs(y)) | (origin & ~jnp.signbit(x))  # |φ| < 45°
+    z3 = ((x < 0) & (jnp.abs(y) <= -x)) | (origin & jnp.signbit(x))  # |φ| ≥ 135°
+    z2 = (y > 0) & ~z1 & ~z3  # 45° ≤ φ < 135°
+    return jnp.where(z1, 0, jnp.where(z2, 1, jnp.where(z3, 2, 3)))
 
 
 def current_body(t: Array, x: Array, y: Array, sc: ScenarioParams, layout: str) -> Array:

@@ -6,7 +6,7 @@ import pytest
 import funnel_jax as fj
 import reference_numpy as ref
 from funnel_jax.driver import run
-from funnel_jax.rollout import simulate
+from funnel_jax.rollout import _rollout_jit, simulate
 from helpers import as_dicts
 
 
@@ -96,9 +96,9 @@ def test_float32_agrees_with_float64_on_short_horizon():
 def test_jitted_rollout_does_not_recompile_for_new_values():
     cfg = fj.RunConfig(tf=0.2, log_interval=0.1)
     simulate(fj.Params(controller=fj.ControllerParams(k1=np.array([8.0, 8.0]))), cfg)
-    n = simulate._cache_size()
+    n = _rollout_jit._cache_size()
     simulate(fj.Params(controller=fj.ControllerParams(k1=np.array([3.0, 4.0]), beta=0.1)), cfg)
-    assert simulate._cache_size() == n
+    assert _rollout_jit._cache_size() == n
 
 
 def test_segmented_driver_equals_single_rollout_and_log_spans_0_to_tf():

@@ -55,3 +55,14 @@ def test_disturbances_are_the_papers():
     w = np.sin(0.1 * 50 - 10)
     np.testing.assert_allclose(np.asarray(d.kin), 0.05 * w * np.ones(3))
     np.testing.assert_allclose(np.asarray(d.dyn), [10 * w, 0.2 * w, 0.2 * w])
+
+
+def test_zone_boundaries_follow_the_angle_convention_exactly():
+    """Exact comparisons give atan2's sectors, diagonals and signed zeros included."""
+    pts = [(1, 1), (-1, 1), (-1, -1), (1, -1), (0, 0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0),
+           (1, 0), (-1, 0), (0, 1), (0, -1), (1e-300, -1e-300), (-3.5, 3.5)]
+    pts += [tuple(v) for v in np.random.default_rng(3).normal(size=(2000, 2))]
+    x, y = np.array(pts).T
+    got = np.asarray(zone_index(x, y))
+    assert got[:4].tolist() == [1, 2, 2, 3]  # φ = 45° → Z2, 135° → Z3, -135° → Z3, -45° → Z4
+    assert got.tolist() == [ref.zone_index(a, b) for a, b in pts]

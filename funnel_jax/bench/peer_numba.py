@@ -47,15 +47,14 @@ jit = numba.njit(cache=False, fastmath=False, error_model="numpy")
 
 @jit
 def _zone(x, y):
-    """Current zone 0..3 of φ = atan2(y, x) (Section 5.1 sectors, funnel_jax.scenario)."""
-    phi = math.degrees(math.atan2(y, x))
-    if abs(phi) < 45.0:
+    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.scenario.zone_index)."""
+    if x == 0.0 and y == 0.0:
+        return 2 if math.copysign(1.0, x) < 0.0 else 0
+    if x > abs(y):
         return 0
-    if 45.0 <= phi < 135.0:
-        return 1
-    if abs(phi) >= 135.0:
+    if x < 0.0 and abs(y) <= -x:
         return 2
-    return 3
+    return 1 if y > 0.0 else 3
 
 
 @jit
