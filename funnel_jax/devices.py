@@ -23,19 +23,17 @@ AXIS = "batch"
 def use_cpu_devices(n: int | None = None) -> int:
     """Expose ``n`` host (CPU) devices (default: one per core); call before any JAX computation.
 
-    Returns the number of devices JAX will use. Raises RuntimeError if JAX's
-    backend is already initialised with another count.
+    Once JAX's backend is running the count cannot change: the call then leaves it
+    as it is. Returns the number of local devices JAX uses.
     """
     n = n or os.cpu_count() or 1
     if n < 1:
         raise ValueError(f"devices={n} must be ≥ 1")
     try:
         jax.config.update("jax_num_cpu_devices", n)
-    except RuntimeError as e:  # backend already up
-        if jax.device_count() != n and jax.default_backend() == "cpu":
-            raise RuntimeError(f"cannot switch to {n} CPU devices: JAX is already initialised with "
-                               f"{jax.device_count()} ({e})") from None
-    return jax.device_count()
+    except RuntimeError:  # backend already initialised: keep its devices
+        pass
+    return jax.local_device_count()
 
 
 def mesh(devices=None) -> Mesh:

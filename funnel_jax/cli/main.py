@@ -7,14 +7,16 @@ import os
 import sys
 
 from funnel_jax.cli import map as map_cmd
-from funnel_jax.cli import reproduce, simulate, sweep, tune
+from funnel_jax.cli import bench, reproduce, simulate, sweep, tune
 from funnel_jax.cli.common import UsageError, fail
 
-COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep, "map": map_cmd, "tune": tune}
+COMMANDS = {"simulate": simulate, "reproduce": reproduce, "sweep": sweep, "map": map_cmd, "tune": tune, "bench": bench}
 
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="funnel-jax", description=__doc__)
+    p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="host devices a batch is split over on a CPU (default: one per core)")
     sub = p.add_subparsers(dest="command", required=True)
     for name, mod in COMMANDS.items():
         sp = sub.add_parser(name, help=mod.HELP, description=mod.__doc__,
@@ -27,6 +29,11 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        if args.cpu_devices is not None and args.cpu_devices < 1:
+            raise UsageError(f"--cpu-devices {args.cpu_devices}: must be ≥ 1")
+        from funnel_jax.devices import use_cpu_devices
+
+        use_cpu_devices(args.cpu_devices)  # before any JAX computation; no-op if JAX is already running
         return args._run(args) or 0
     except UsageError as e:
         return fail(str(e))

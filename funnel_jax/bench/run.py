@@ -1,0 +1,324 @@
+"""The benchmark behind ``funnel-jax bench``: check agreement, then time every implementation.
+
+Scenario: Simulation A (Section 5.1), vessel plant, Euler, dt = 1 ms, float64,
+controllers ``paper`` and ``lookahead``; run b of a batch has k1 = 6 + 4 b/(B-1)
+on both axes, so no two runs follow the same path. Each case is timed on a
+horizon long enough to last about a second (steady-state cost per step does not
+depend on the horizon) and reported as run-steps per second; compile time is
+measured apart (ahead-of-time compilation for JAX, the first call for Numba).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import time
+import tracemalloc
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import funnel_jax as fj
+from funnel_jax.bench import pack
+from funnel_jax.config import specialise
+from funnel_jax.devices import mesh, pad_batch, shard_batch
+from funnel_jax.rollout import rollout, rollout_batch
+
+DT = 1e-3
+LOG_STEPS = 100  # horizons are whole multiples of this many steps
+
+
+@dataclasses.dataclass
+class Case:
+    """One timed configuration."""
+
+    impl: str
+    controller: str
+    dtype: str
+    batch: int
+    n_steps: int
+    compile_s: float
+    run_s: float
+    peak_mb: float
+    note: str = ""
+
+    @property
+    def run_steps_per_s(self) -> float:
+        return self.batch * self.n_steps / self.run_s
+
+
+def batch_params(n: int) -> fj.Params:
+    """The bench's batch: k1 spread over [6, 10] on both axes (k1 = 8 for a single run)."""
+    k1 = np.linspace(6.0, 10.0, n) if n > 1 else np.array([8.0])
+    return fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)))
+
+
+def _cfg(controller: str, n_steps: int, dtype: str = "float64") -> fj.RunConfig:
+    tf = n_steps * DT
+    return fj.RunConfig(controller=controller, dt=DT, tf=tf, log_interval=tf / max(1, n_steps // LOG_STEPS) if n_steps >= LOG_STEPS else tf,
+                        dtype=dtype)
+
+
+def horizon(target_run_steps: float, batch: int, lo: int = 200, hi: int = 400_000) -> int:
+    """Steps (a multiple of LOG_STEPS) so that batch × steps ≈ target."""
+    n = int(np.clip(target_run_steps / batch, lo, hi))
+    return max(LOG_STEPS, n // LOG_STEPS * LOG_STEPS)
+
+
+def _best_of(fn, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+# --- funnel_jax ---------------------------------------------------------------------------------
+
+def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float64", devices=None):
+    """(compiled function, its argument, compile seconds) for funnel_jax on this batch."""
+    params = batch_params(batch)
+    cfg = specialise(_cfg(controller, n_steps, dtype), params)
+    if batch == 1:
+        params = jax.tree_util.tree_map(lambda a: np.asarray(a)[0] if np.ndim(a) == 2 and a.shape[0] == 1 else a, params)
+        fn = jax.jit(lambda p: rollout(p, cfg))
+    else:
+        devs = devices if devices is not None else jax.local_devices()
+        if len(devs) > 1:
+            params, _ = pad_batch(params, len(devs))
+            params = shard_batch(params, mesh(devs))
+        fn = jax.jit(lambda p: rollout_batch(p, cfg))
+    t0 = time.perf_counter()
+    compiled = fn.lower(params).compile()
+    return compiled, params, time.perf_counter() - t0
+
+
+def time_jax(controller: str, batch: int, n_steps: int, dtype: str = "float64", repeats: int = 2, devices=None) -> Case:
+    compiled, params, t_compile = jax_compiled(controller, batch, n_steps, dtype, devices)
+    jax.block_until_ready(compiled(params))  # first execution: allocation, thread start-up
+    run_s = _best_of(lambda: jax.block_until_ready(compiled(params)), repeats)
+    mem = compiled.memory_analysis()
+    peak = sum(getattr(mem, f, 0) or 0 for f in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes")) if mem else float("nan")
+    n_dev = 1 if batch == 1 else len(devices if devices is not None else jax.local_devices())
+    return Case("funnel_jax", controller, dtype, batch, n_steps, t_compile, run_s, peak / 1e6, f"{n_dev} device(s)")
+
+
+def jax_final(controller: str, batch: int, n_steps: int, dtype: str = "float64"):
+    """(final state (B, 28), metrics dict of (B,) arrays) from funnel_jax; batch ≥ 2."""
+    compiled, params, _ = jax_compiled(controller, batch, n_steps, dtype)
+    res = compiled(params)
+    f = res.final
+    parts = [np.asarray(a)[:, None] for a in f.plant]
+    parts += [np.asarray(f.ctrl.integral), np.asarray(f.ctrl.theta).reshape(-1, 18), np.asarray(f.ctrl.rho)]
+    return np.concatenate(parts, -1)[:batch].astype(np.float64), {k: np.asarray(v)[:batch] for k, v in res.metrics.items()}
+
+
+# --- peers --------------------------------------------------------------------------------------
+
+def _peer(impl: str):
+    if impl == "numpy":
+        from funnel_jax.bench import peer_numpy
+
+        return lambda P, n, ctrl, ns: peer_numpy.rollout(P, n, DT, ctrl, ns)
+    from funnel_jax.bench import peer_numba
+
+    parallel = impl == "numba-prange"
+    return lambda P, n, ctrl, ns: peer_numba.rollout(P, n, DT, ctrl, ns, parallel=parallel)
+
+
+def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int = 1) -> Case:
+    run = _peer(impl)
+    cfg = _cfg(controller, n_steps)
+    P = pack.pack(batch_params(batch), batch)
+    ns = pack.norm_steps(cfg.norm_times, DT, n_steps)
+    t0 = time.perf_counter()
+    run(P, LOG_STEPS, controller, ns)  # Numba compiles here (cached afterwards)
+    t_first = time.perf_counter() - t0
+    tracemalloc.start()
+    run(P, LOG_STEPS, controller, ns)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    run_s = _best_of(lambda: run(P, n_steps, controller, ns), repeats)
+    per_step = run_s / n_steps
+    compile_s = max(0.0, t_first - per_step * LOG_STEPS) if impl.startswith("numba") else 0.0
+    threads = ""
+    if impl == "numba-prange":
+        from funnel_jax.bench import peer_numba
+
+        threads = f"{peer_numba.n_threads()} threads"
+    return Case(impl, controller, "float64", batch, n_steps, compile_s, run_s, peak / 1e6, threads)
+
+
+def peer_final(impl: str, controller: str, batch: int, n_steps: int):
+    cfg = _cfg(controller, n_steps)
+    X, A = _peer(impl)(pack.pack(batch_params(batch), batch), n_steps, controller, pack.norm_steps(cfg.norm_times, DT, n_steps))
+    return X, pack.finalize(A, cfg.tf, cfg.norm_times)
+
+
+# --- agreement ----------------------------------------------------------------------------------
+
+def _rel_err(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    both_nan = np.isnan(a) & np.isnan(b)
+    d = np.where(both_nan, 0.0, np.abs(a - b) / (1.0 + np.abs(b)))
+    return float(np.nanmax(np.where(np.isnan(d), np.inf, d))) if d.size else 0.0
+
+
+def agreement(impls, controller: str, batch: int = 16, n_steps: int = 2000) -> dict[str, dict[str, float]]:
+    """Max relative deviation (|a - b| / (1 + |b|)) of each peer from funnel_jax float64: state and metrics."""
+    X0, M0 = jax_final(controller, batch, n_steps)
+    out = {}
+    for impl in impls:
+        t0 = time.perf_counter()
+        X, M = peer_final(impl, controller, batch, n_steps)
+        first_call_s = time.perf_counter() - t0
+        keys = [k for k in M if k in M0]
+        out[impl] = {"state": _rel_err(X, X0), "metrics": max(_rel_err(M[k], M0[k]) for k in keys), "n_metrics": len(keys),
+                     "first_call_s": first_call_s}
+    return out
+
+
+def float32_agreement(controller: str, batch: int = 16, n_steps: int = 2000) -> dict[str, float]:
+    """float32 against float64 after n_steps: max |Δ| of position (m), heading (rad) and ξ metrics."""
+    X64, M64 = jax_final(controller, batch, n_steps, "float64")
+    X32, M32 = jax_final(controller, batch, n_steps, "float32")
+    return {"position_m": float(np.max(np.abs(X32[:, :2] - X64[:, :2]))),
+            "heading_rad": float(np.max(np.abs(X32[:, 2] - X64[:, 2]))),
+            "max_ratio": float(np.max(np.abs(M32["max_ratio"] - M64["max_ratio"]))),
+            "iae_rel": float(np.max(np.abs(M32["iae_1"] - M64["iae_1"]) / np.abs(M64["iae_1"])))}
+
+
+# --- machine ------------------------------------------------------------------------------------
+
+def machine() -> dict:
+    """What ran the bench: CPU model, cores, memory, library versions."""
+    cpu, flags, mhz = platform.processor() or "unknown", "", None
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name") and cpu in ("unknown", "", "x86_64"):
+                cpu = line.split(":", 1)[1].strip()
+            elif line.startswith("flags") and not flags:
+                flags = line
+            elif line.startswith("cpu MHz") and mhz is None:
+                mhz = float(line.split(":", 1)[1])
+    except OSError:
+        pass
+    try:
+        mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError, AttributeError):
+        mem_gb = float("nan")
+    simd = 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
+    versions = {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__}
+    try:
+        import numba
+
+        versions["numba"] = numba.__version__
+    except ImportError:
+        versions["numba"] = None
+    cores = os.cpu_count() or 1
+    ghz = (mhz or 0) / 1000
+    return {"cpu": cpu, "cores": cores, "memory_gb": round(mem_gb, 1), "ghz": round(ghz, 3),
+            "simd_f64_lanes": simd,
+            # 2 FMA pipes × lanes × 2 flops: an assumption for current x86 server cores.
+            "peak_f64_gflops": round(cores * ghz * simd * 2 * 2, 1),
+            "jax_devices": [str(d) for d in jax.local_devices()], **versions}
+
+
+# --- the whole bench ----------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Plan:
+    """What to time. ``quick`` shrinks everything to seconds (tests, CI)."""
+
+    controllers: tuple[str, ...] = ("paper", "lookahead")
+    batches: tuple[int, ...] = (1, 64, 1024, 4096, 16384)
+    peers: tuple[str, ...] = ("numpy-loop", "numpy-batch", "numba", "numba-prange")
+    peer_batch: int = 1024
+    float32_batches: tuple[int, ...] = (1024, 16384)
+    target_run_steps: float = 2e7
+    peer_target_run_steps: float = 2e6
+    repeats: int = 2
+
+    @classmethod
+    def quick(cls) -> "Plan":
+        return cls(controllers=("lookahead",), batches=(1, 64), peer_batch=64, float32_batches=(64,),
+                   target_run_steps=2e5, peer_target_run_steps=2e4, repeats=1)
+
+
+def _peer_case(name: str, controller: str, plan: Plan, log) -> Case:
+    impl, batch, target = {
+        "numpy-loop": ("numpy", 1, plan.peer_target_run_steps / 20),
+        "numpy-batch": ("numpy", plan.peer_batch, plan.peer_target_run_steps),
+        "numba": ("numba", 1, plan.peer_target_run_steps),
+        "numba-prange": ("numba-prange", plan.peer_batch, plan.peer_target_run_steps * 5),
+    }[name]
+    case = time_peer(impl, controller, batch, horizon(target, batch, lo=LOG_STEPS))
+    case.impl = name
+    log(f"  {name:13s} B={batch:6d}: {case.run_steps_per_s:10.3g} run-steps/s")
+    return case
+
+
+def run_bench(plan: Plan, log=print) -> dict:
+    """Agreement first (raises AssertionError on disagreement), then every timing; a JSON-able dict."""
+    try:
+        import numba  # noqa: F401
+        peers = plan.peers
+    except ImportError:
+        log("numba not installed (pip install 'funnel-jax[bench]'): Numba peers skipped")
+        peers = tuple(p for p in plan.peers if not p.startswith("numba"))
+    peer_impls = sorted({("numpy" if p.startswith("numpy") else p) for p in peers})
+    result = {"machine": machine(), "cases": [], "agreement": {}, "float32": {}, "flops": {}}
+    for ctrl in plan.controllers:
+        agree = agreement(peer_impls, ctrl)
+        result["agreement"][ctrl] = agree
+        for impl, a in agree.items():
+            log(f"agreement {ctrl} {impl}: state {a['state']:.1e}, metrics {a['metrics']:.1e}")
+            if not (a["state"] < 1e-8 and a["metrics"] < 1e-8):
+                raise AssertionError(f"{impl} disagrees with funnel_jax on {ctrl}: {a}")
+        result["float32"][ctrl] = float32_agreement(ctrl)
+        from funnel_jax.bench.flops import count_step
+
+        result["flops"][ctrl] = count_step(fj.RunConfig(controller=ctrl))
+    first = result["agreement"][plan.controllers[0]]
+    for ctrl in plan.controllers:
+        log(f"timing {ctrl}")
+        for name in peers:
+            case = _peer_case(name, ctrl, plan, log)
+            if name.startswith("numba") and ctrl == plan.controllers[0]:  # Numba compiled on its first call, above
+                case.compile_s = first[name]["first_call_s"]
+            result["cases"].append(dataclasses.asdict(case))
+        for dtype, batches in (("float64", plan.batches), ("float32", plan.float32_batches)):
+            for b in batches:
+                case = time_jax(ctrl, b, horizon(plan.target_run_steps, b, lo=LOG_STEPS * 10), dtype, plan.repeats)
+                log(f"  funnel_jax {dtype} B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, compile {case.compile_s:.1f} s")
+                result["cases"].append(dataclasses.asdict(case))
+    for c in result["cases"]:
+        c["run_steps_per_s"] = c["batch"] * c["n_steps"] / c["run_s"]
+        c["ns_per_step"] = 1e9 * c["run_s"] / c["n_steps"] if c["batch"] == 1 else None
+        fl = result["flops"][c["controller"]]["flops"]
+        c["pct_peak"] = 100 * fl * c["run_steps_per_s"] / (result["machine"]["peak_f64_gflops"] * 1e9 or np.nan)
+    return result
+
+
+def device_sweep(batches, controllers=("lookahead", "paper"), dtypes=("float32", "float64"), n_steps: int = 1000,
+                 budget_s: float = 240.0, log=print) -> list[dict]:
+    """funnel_jax alone over growing batches (the accelerator bench): stops at the time budget or out of memory."""
+    cases, t_start = [], time.perf_counter()
+    for dtype in dtypes:
+        for ctrl in controllers:
+            for b in batches:
+                if time.perf_counter() - t_start > budget_s:
+                    log(f"time budget {budget_s:.0f} s spent; stopping")
+                    return cases
+                try:
+                    case = time_jax(ctrl, b, n_steps, dtype, repeats=2)
+                except Exception as e:  # noqa: BLE001 - out of device memory ends the sweep for this dtype
+                    log(f"  {dtype} {ctrl} B={b}: {type(e).__name__}: {str(e)[:120]}")
+                    break
+                d = dataclasses.asdict(case)
+                d["run_steps_per_s"] = case.run_steps_per_s
+                log(f"  {dtype} {ctrl} B={b:8d}: {case.run_steps_per_s:10.3g} run-steps/s (compile {case.compile_s:.1f} s)")
+                cases.append(d)
+    return cases
