@@ -1,0 +1,90 @@
+"""Bench: the peers agree with funnel_jax (and so with each other), the flop count, the CLI pipeline."""
+import json
+
+import numpy as np
+import pytest
+
+import funnel_jax as fj
+from funnel_jax.bench import pack, peer_numpy
+from funnel_jax.bench.flops import count_step
+from funnel_jax.cli.main import main
+from funnel_jax.rollout import simulate_batch
+
+
+def _batch(n=6):
+    k1 = np.stack([np.linspace(4.0, 12.0, n)] * 2, -1)
+    k2 = np.full((n, 2), 39.5)
+    k2[2] = 1e6  # Euler-unstable: diverges within the horizon
+    psi0 = np.linspace(-1.0, 2.0, n)
+    return fj.Params(controller=fj.ControllerParams(k1=k1, k2=k2), scenario=fj.ScenarioParams(psi0=psi0))
+
+
+def _check(X, A, params, cfg):
+    res = simulate_batch(params, cfg)
+    f = res.final
+    want = np.concatenate([np.stack([np.asarray(a) for a in f.plant], -1), np.asarray(f.ctrl.integral),
+                           np.asarray(f.ctrl.theta).reshape(-1, 18), np.asarray(f.ctrl.rho)], -1)
+    np.testing.assert_allclose(X, want, rtol=1e-9, atol=1e-10)
+    got = pack.finalize(A, cfg.tf, cfg.norm_times)
+    assert set(got) <= set(res.metrics) and len(got) >= 25
+    for k, v in got.items():
+        np.testing.assert_allclose(v, np.asarray(res.metrics[k]), rtol=1e-9, atol=1e-12, err_msg=k)
+    assert got["diverged"][2] and not got["diverged"].all()  # agreement covers diverged and live runs
+
+
+@pytest.mark.parametrize("controller", ["paper", "lookahead"])
+def test_numpy_peer_agrees_with_funnel_jax_including_a_diverging_run(controller):
+    cfg = fj.RunConfig(controller=controller, tf=0.3, log_interval=0.1, norm_times=(0.1, 0.3, 5.0))
+    params = _batch()
+    ns = pack.norm_steps(cfg.norm_times, cfg.dt, cfg.n_steps)
+    _check(*peer_numpy.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, controller, ns), params, cfg)
+
+
+def test_numba_peer_agrees_with_funnel_jax_serial_and_prange():
+    peer_numba = pytest.importorskip("funnel_jax.bench.peer_numba")
+    cfg = fj.RunConfig(controller="paper", tf=0.3, log_interval=0.1, norm_times=(0.1, 0.3))
+    params = _batch()
+    ns = pack.norm_steps(cfg.norm_times, cfg.dt, cfg.n_steps)
+    for parallel in (False, True):
+        _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, "paper", ns, parallel=parallel), params, cfg)
+
+
+def test_pack_puts_every_field_in_its_column():
+    params = _batch(3)
+    P = pack.pack(params, 3)
+    assert P.shape == (3, pack.N_PARAMS)
+    np.testing.assert_array_equal(P[:, pack.col("controller.k1") + 1], np.linspace(4.0, 12.0, 3))
+    np.testing.assert_array_equal(P[:, pack.col("scenario.psi0")], np.linspace(-1.0, 2.0, 3))
+    assert np.all(P[:, pack.col("vessel.m_v")] == 104.05)
+
+
+def test_flop_count_sees_the_papers_transcendentals():
+    c = count_step(fj.RunConfig(controller="paper"))
+    # 12 Gaussian memberships + 2 robust-term decays + 2 softplus = 16 exp; 2 tanh (eq 9) …
+    assert c["exp"] == 16 and c["tanh"] == 2 and c["log1p"] == 2 and c["logistic"] == 2
+    assert 300 < c["flops"] < 2000
+    assert "pow" not in c  # l = 1 is specialised away
+    general = count_step(fj.RunConfig(controller="paper"), fj.Params(controller=fj.ControllerParams(l=0.75)))
+    assert general["pow"] == 6  # x1^(2l-1), |x1|^(2l-2), z^(2l-1) on both axes
+
+
+def test_bench_cli_quick_writes_table_json_and_throughput(tmp_path, capsys):
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "bench.md").read_text()
+    assert "| funnel_jax | float64 | 64 |" in table and "numpy-loop" in table and "Agreement" in table
+    data = json.loads((tmp_path / "bench.json").read_text())
+    impls = {c["impl"] for c in data["cases"]}
+    assert {"numpy-loop", "numpy-batch", "funnel_jax"} <= impls
+    assert all(c["run_steps_per_s"] > 0 for c in data["cases"])
+    assert all(a["state"] < 1e-8 for a in data["agreement"]["lookahead"].values())
+    assert json.loads((tmp_path / "throughput.json").read_text())["run_steps_per_s"] > 0
+
+
+def test_bench_gpu_without_a_gpu_is_a_clear_error_and_dry_run_needs_gpu(tmp_path, capsys):
+    assert main(["bench", "--dry-run", "--out", str(tmp_path)]) == 2
+    assert "--dry-run goes with --device gpu" in capsys.readouterr().err
+    import jax
+    if not any(d.platform == "gpu" for d in jax.devices()):
+        assert main(["bench", "--device", "gpu", "--out", str(tmp_path)]) == 2
+        assert "no GPU" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

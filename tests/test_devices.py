@@ -1,0 +1,45 @@
+"""Sharding a batch over several host devices gives the same numbers as one device."""
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+import funnel_jax as fj
+from funnel_jax.devices import pad_batch
+
+SCRIPT = textwrap.dedent("""
+    import sys, numpy as np
+    from funnel_jax.devices import use_cpu_devices
+    n = use_cpu_devices(int(sys.argv[1]))
+    import jax, funnel_jax as fj
+    from funnel_jax.driver import run
+    k1 = np.stack([np.linspace(5, 11, 7)] * 2, -1)   # 7 runs: padded to a multiple of the devices
+    res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), fj.RunConfig(tf=0.5, log_interval=0.1), segments=2)
+    assert res.metrics["iae_1"].shape == (7,) and res.log.plant.x.shape == (7, 6)
+    np.save(sys.argv[2], np.concatenate([np.asarray(res.final.plant.x), np.asarray(res.metrics["iae_1"]),
+                                          np.asarray(res.log.out.xi).ravel()]))
+    print(n, len(jax.local_devices()))
+""")
+
+
+def _run(n, tmp_path):
+    out = tmp_path / f"r{n}.npy"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(n), str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split() == [str(n), str(n)]
+    return np.load(out)
+
+
+def test_batch_sharded_over_three_host_devices_equals_one_device(tmp_path):
+    one, three = _run(1, tmp_path), _run(3, tmp_path)
+    np.testing.assert_allclose(three, one, rtol=1e-13, atol=1e-13)
+
+
+def test_pad_batch_repeats_the_last_member():
+    k1 = np.stack([np.arange(5.0)] * 2, -1)
+    p, n = pad_batch(fj.Params(controller=fj.ControllerParams(k1=k1)), 4)
+    assert n == 5 and p.controller.k1.shape == (8, 2)
+    np.testing.assert_array_equal(p.controller.k1[5:], np.stack([[4.0, 4.0]] * 3))
