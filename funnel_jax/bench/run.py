@@ -249,7 +249,7 @@ class Plan:
 
 def _peer_case(name: str, controller: str, plan: Plan, log) -> Case:
     impl, batch, target = {
-        "numpy-loop": ("numpy", 1, plan.peer_target_run_steps / 20),
+        "numpy-loop": ("numpy", 1, plan.peer_target_run_steps / 200),
         "numpy-batch": ("numpy", plan.peer_batch, plan.peer_target_run_steps),
         "numba": ("numba", 1, plan.peer_target_run_steps),
         "numba-prange": ("numba-prange", plan.peer_batch, plan.peer_target_run_steps * 5),

@@ -1,0 +1,67 @@
+"""What each change to the batched rollout bought (results/bench/NOTES.md).
+
+    python -m funnel_jax.bench.ablation [BATCH] [STEPS]
+
+Times, on the same batch (paper controller, float64, Euler, dt = 1 ms):
+  vmap            jax.vmap of the one-run rollout: every run carries its own clock
+  lock-step       rollout_batch: one shared clock, time-only terms once per step
+  + l = 1         RunConfig.l_is_one: no pow calls
+  + all devices   the batch split over every local device (one host device per core)
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+from funnel_jax.devices import use_cpu_devices
+
+if __name__ == "__main__":
+    use_cpu_devices()
+
+import jax  # noqa: E402
+
+from funnel_jax.bench.run import _cfg, batch_params  # noqa: E402
+from funnel_jax.devices import mesh, pad_batch, shard_batch  # noqa: E402
+from funnel_jax.params import batch_axes  # noqa: E402
+from funnel_jax.rollout import rollout, rollout_batch  # noqa: E402
+
+
+def _rate(fn, params, batch, n_steps) -> tuple[float, float]:
+    t0 = time.perf_counter()
+    c = jax.jit(fn).lower(params).compile()
+    t_compile = time.perf_counter() - t0
+    jax.block_until_ready(c(params))
+    best = min(_timed(c, params) for _ in range(2))
+    return batch * n_steps / best, t_compile
+
+
+def _timed(c, params) -> float:
+    t0 = time.perf_counter()
+    jax.block_until_ready(c(params))
+    return time.perf_counter() - t0
+
+
+def ablation(batch: int = 1024, n_steps: int = 2000, controller: str = "paper") -> list[tuple[str, float, float]]:
+    params = batch_params(batch)
+    base = _cfg(controller, n_steps)
+    one_dev = shard_batch(params, mesh(jax.local_devices()[:1]))
+    rows = []
+    general, lin = base.replace(l_is_one=False), base.replace(l_is_one=True)
+    rows.append(("vmap of the one-run rollout", *_rate(lambda p: jax.vmap(lambda q: rollout(q, general), in_axes=(batch_axes(p),))(p),
+                                                       one_dev, batch, n_steps)))
+    rows.append(("lock-step batch (shared clock)", *_rate(lambda p: rollout_batch(p, general), one_dev, batch, n_steps)))
+    rows.append(("+ l = 1 specialised (no pow)", *_rate(lambda p: rollout_batch(p, lin), one_dev, batch, n_steps)))
+    if jax.local_device_count() > 1:
+        sharded = shard_batch(pad_batch(params, jax.local_device_count())[0])
+        rows.append((f"+ batch over {jax.local_device_count()} host devices", *_rate(lambda p: rollout_batch(p, lin), sharded, batch, n_steps)))
+    return rows
+
+
+if __name__ == "__main__":
+    b = int(sys.argv[1]) if len(sys.argv) > 1 else 1024
+    n = int(sys.argv[2]) if len(sys.argv) > 2 else 2000
+    print(f"| change (batch {b}, {n} steps, paper, float64) | run-steps/s | × previous | compile s |\n|---|---:|---:|---:|")
+    prev = None
+    for name, rate, comp in ablation(b, n):
+        print(f"| {name} | {rate:.3g} | {rate / prev if prev else float('nan'):.2f} | {comp:.1f} |")
+        prev = rate
