@@ -8,6 +8,7 @@ example:
   funnel-jax sweep sweeps/paper_gains.toml --dry-run # runs, chunks, memory and time estimate, first rows
   funnel-jax sweep sweeps/paper_gains.toml --resume  # continue an interrupted sweep
   funnel-jax sweep sweeps/paper_gains.toml --shard 3/16 --out /shared/paper_gains   # one slice of a job array
+  funnel-jax sweep sweeps/paper_gains.toml --executor ray --address auto             # a Ray task per chunk
 """
 from __future__ import annotations
 
@@ -18,7 +19,17 @@ import re
 import sys
 
 from funnel_jax.cli.common import UsageError, read_spec
-from funnel_jax.sweep.execute import DEFAULT_THROUGHPUT, chunk_file, n_chunks, run_sweep, shard_chunks
+from funnel_jax.sweep.execute import (
+    DEFAULT_THROUGHPUT,
+    EXECUTORS,
+    ChunksFailed,
+    ExecutorError,
+    chunk_file,
+    get_executor,
+    n_chunks,
+    run_sweep,
+    shard_chunks,
+)
 from funnel_jax.sweep.plan import check_plan, plan_table
 from funnel_jax.sweep.spec import SpecError, parse_spec
 
@@ -32,6 +43,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shard", metavar="I/N", help="run only chunks j with j mod N = I (0 ≤ I < N)")
     p.add_argument("--dry-run", action="store_true", help="print the plan and estimates; compute nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="who computes the chunks: this process (local, default) or a Ray task per chunk "
+                        "(ray; needs pip install 'funnel-jax[ray]'); the dataset is the same")
+    p.add_argument("--address", metavar="ADDR",
+                   help="with --executor ray: the Ray cluster (auto, HOST:PORT, ray://HOST:PORT; default "
+                        "RAY_ADDRESS, else a cluster started on this machine by `ray start`, else a new "
+                        "local instance)")
 
 
 def _shard(text: str | None):
@@ -55,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     path = pathlib.Path(args.spec)
     text = read_spec(args.spec)
     shard = _shard(args.shard)
+    if args.address is not None and args.executor != "ray":
+        raise UsageError("--address is for --executor ray")
     try:
         spec = parse_spec(text, default_name=path.stem)
         out = pathlib.Path(args.out or f"results/{spec.name}")
@@ -78,8 +98,14 @@ def run(args: argparse.Namespace) -> int:
             return 0
         log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr)  # noqa: E731
         try:
+            executor = get_executor(args.executor, **({"address": args.address} if args.executor == "ray" else {}))
             res = run_sweep(spec, out, resume=args.resume, shard=shard,
-                            progress=not args.no_progress and sys.stderr.isatty(), log=log)
+                            progress=not args.no_progress and sys.stderr.isatty(), log=log, executor=executor)
+        except ExecutorError as e:
+            raise UsageError(str(e)) from None
+        except ChunksFailed as e:
+            print(f"funnel-jax: error: {e}", file=sys.stderr)
+            return 1
         except KeyboardInterrupt:
             done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
             print(f"funnel-jax: interrupted; {done} of {n_chunks(spec)} chunks are written in {out}; "

@@ -11,16 +11,23 @@ with ``_`` or ``.`` are skipped by their dataset readers). A chunk file exists o
 once complete, so an interrupted sweep keeps every finished chunk and ``resume``
 skips them. ``shard=(i, n)`` runs the chunks j with j mod n = i; shards write into
 the same directory and so merge by construction.
+
+Who computes the chunks is an *executor*: ``"local"`` (this process, one chunk after
+another) or ``"ray"`` (one Ray task per chunk, :mod:`funnel_jax.sweep.ray_executor`).
+Everything else — plan, validation, output checks, manifest, metadata, which chunks are
+left to do, and the writing of each chunk file (by this process, once per chunk) — is
+shared, so a dataset is the same whichever executor made it.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import json
 import pathlib
 import subprocess
 import time
-from typing import Callable
+from typing import Callable, ContextManager, Iterator, Protocol
 
 import jax
 import numpy as np
@@ -37,6 +44,10 @@ SPEC_COPY = "_spec.toml"
 # Throughput used by the dry run's time estimate when no bench result exists: measured on the
 # 2-core x86-64 CI machine, float64 Euler, batch 64-1024 (run-steps per second).
 DEFAULT_THROUGHPUT = 1.6e6
+EXECUTORS = ("local", "ray")
+
+# (chunk index, runs of it simulated so far): partial progress reported by an executor.
+Progress = Callable[[int, float], None]
 
 
 @dataclasses.dataclass
@@ -49,6 +60,37 @@ class SweepResult:
     chunks_run: list[int]
     chunks_skipped: list[int]
     wall_s: float
+
+
+class ExecutorError(RuntimeError):
+    """The chosen executor cannot run (Ray not installed, cluster unreachable): nothing was written."""
+
+
+class ChunksFailed(RuntimeError):
+    """Some chunks failed (after the executor's retries); every other chunk of the call is written."""
+
+    def __init__(self, failed: dict[int, str]):
+        self.failed = dict(sorted(failed.items()))
+        j, why = next(iter(self.failed.items()))
+        super().__init__(f"{len(failed)} chunk(s) failed ({', '.join(map(str, self.failed))}); the others are "
+                         f"written, rerun with --resume to retry the failed ones. Chunk {j}: {why}")
+
+
+class Executor(Protocol):
+    """Computes chunks; :func:`run_sweep` does everything else.
+
+    ``session()`` connects to (or starts) the compute resources, raising :class:`ExecutorError`
+    before anything is written. ``run(spec, jobs, progress)`` computes the ``(chunk index, plan
+    rows)`` jobs and yields ``(chunk index, metrics DataFrame, where)`` as each finishes, in any
+    order, each chunk once; ``where`` holds the metadata entries that describe the process that
+    ran it (``device``, ``jax_version``). It may raise :class:`ChunksFailed` once the others are
+    yielded. ``progress``, if given, is called with partial progress of unfinished chunks.
+    """
+
+    def session(self) -> ContextManager: ...
+
+    def run(self, spec: SweepSpec, jobs: list[tuple[int, pd.DataFrame]],
+            progress: Progress | None) -> Iterator[tuple[int, pd.DataFrame, dict]]: ...
 
 
 def chunk_file(out: pathlib.Path, j: int) -> pathlib.Path:
@@ -100,11 +142,17 @@ def _git_commit() -> str:
         return "unknown"
 
 
-def _metadata(spec: SweepSpec) -> dict:
+def process_info() -> dict:
+    """The metadata entries that describe this process's JAX: ``jax_version`` and ``device``."""
     dev = jax.devices()[0]
+    return {"jax_version": jax.__version__, "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}"}
+
+
+def _metadata(spec: SweepSpec) -> dict:
+    here = process_info()
     return {"sweep_spec": spec.text, "spec_sha256": spec.digest, "funnel_jax_version": __version__,
-            "git_commit": _git_commit(), "jax_version": jax.__version__,
-            "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "dtype": spec.cfg.dtype,
+            "git_commit": _git_commit(), "jax_version": here["jax_version"],
+            "device": here["device"], "dtype": spec.cfg.dtype,
             "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
 
@@ -131,6 +179,40 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
     return pd.DataFrame(metrics)
 
 
+class LocalExecutor:
+    """Every chunk in this process, one after another (the default executor)."""
+
+    def session(self) -> ContextManager:
+        return contextlib.nullcontext()
+
+    def run(self, spec: SweepSpec, jobs: list[tuple[int, pd.DataFrame]],
+            progress: Progress | None) -> Iterator[tuple[int, pd.DataFrame, dict]]:
+        here = process_info()
+        for j, rows in jobs:
+            report = (lambda r, j=j: progress(j, r)) if progress else None
+            yield j, run_chunk(spec, rows, on_progress=report), here
+
+
+def get_executor(name: str, **options) -> Executor:
+    """The executor called ``name`` (``"local"`` or ``"ray"``, see :data:`EXECUTORS`).
+
+    ``options`` go to the Ray executor (``address``, ``max_retries``); the local one takes none.
+
+    Raises:
+      ExecutorError: ``"ray"`` without Ray installed.
+      ValueError: an unknown name, or options for the local executor.
+    """
+    if name == "local":
+        if options:
+            raise ValueError(f"the local executor takes no options (got {sorted(options)})")
+        return LocalExecutor()
+    if name == "ray":
+        from funnel_jax.sweep.ray_executor import RayExecutor  # raises ExecutorError without Ray
+
+        return RayExecutor(**options)
+    raise ValueError(f"unknown executor {name!r}; choose one of {', '.join(EXECUTORS)}")
+
+
 def run_sweep(
     spec: SweepSpec,
     out: str | pathlib.Path,
@@ -139,13 +221,22 @@ def run_sweep(
     shard: tuple[int, int] | None = None,
     progress: bool = False,
     log: Callable[[str], None] = lambda s: None,
+    executor: str | Executor = "local",
 ) -> SweepResult:
     """Run (the shard of) a sweep into ``out``; finished chunks survive an interrupt.
+
+    ``executor``: ``"local"`` (this process), ``"ray"`` (a Ray task per chunk on the cluster of
+    ``RAY_ADDRESS`` or of ``ray start`` on this machine, else a new local Ray instance) or an
+    executor object such as ``RayExecutor(address="auto")``. Each finished chunk is written here,
+    by this process, once; the dataset does not depend on the executor.
 
     Raises:
       SpecError: the output directory holds another sweep, or a swept value is invalid
         (both before anything is written or computed).
+      ExecutorError: the executor cannot run (before anything is written or computed).
+      ChunksFailed: chunks that failed after the executor's retries (the others are written).
     """
+    runner = get_executor(executor) if isinstance(executor, str) else executor
     out = pathlib.Path(out)
     plan = plan_table(spec)
     inside = check_plan(spec, plan)
@@ -158,26 +249,39 @@ def run_sweep(
     mine = shard_chunks(spec, shard)
     todo = [j for j in mine if not chunk_file(out, j).exists()]
     skipped = [j for j in mine if j not in todo]
-    out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(json.dumps(_manifest(spec), indent=2) + "\n", out / MANIFEST)
-    write_text_atomic(spec.text, out / SPEC_COPY)
-    meta = _metadata(spec)
-    from tqdm import tqdm
+    with runner.session():
+        out.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(json.dumps(_manifest(spec), indent=2) + "\n", out / MANIFEST)
+        write_text_atomic(spec.text, out / SPEC_COPY)
+        meta = _metadata(spec)
+        from tqdm import tqdm
 
-    total_runs = sum(len(plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size]) for j in todo)
-    t0 = time.perf_counter()
-    done = []
-    with tqdm(total=total_runs, unit="run", desc=spec.name, disable=not progress, smoothing=0.1) as bar:
-        for j in todo:
-            rows = plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size].reset_index(drop=True)
-            before = bar.n
-            metrics = run_chunk(spec, rows, on_progress=lambda r: bar.update(before + r - bar.n))
-            table = pd.concat([rows, metrics], axis=1)
-            table["_chunk"] = np.int32(j)
-            write_parquet_atomic(table, chunk_file(out, j), metadata=meta)
-            bar.update(before + len(rows) - bar.n)
-            done.append(j)
-    return SweepResult(out, spec.n_runs, n_chunks(spec), done, skipped, time.perf_counter() - t0)
+        jobs = {j: plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size].reset_index(drop=True) for j in todo}
+        t0 = time.perf_counter()
+        done: list[int] = []
+        written: set[int] = set()
+        finished = 0  # runs of the chunks written
+        partial: dict[int, float] = {}  # runs simulated so far of unfinished chunks
+        with tqdm(total=sum(map(len, jobs.values())), unit="run", desc=spec.name, disable=not progress,
+                  smoothing=0.1) as bar:
+            def on_progress(j: int, runs: float) -> None:
+                partial[j] = runs
+                bar.update(finished + sum(partial.values()) - bar.n)
+
+            with contextlib.closing(runner.run(spec, list(jobs.items()), on_progress if progress else None)) as chunks:
+                for j, metrics, where in chunks:
+                    if j in written:
+                        raise RuntimeError(f"executor returned chunk {j} twice")
+                    rows = jobs[j]
+                    table = pd.concat([rows, metrics], axis=1)
+                    table["_chunk"] = np.int32(j)
+                    write_parquet_atomic(table, chunk_file(out, j), metadata={**meta, **where})
+                    partial.pop(j, None)
+                    finished += len(rows)
+                    bar.update(finished + sum(partial.values()) - bar.n)
+                    written.add(j)
+                    done.append(j)
+    return SweepResult(out, spec.n_runs, n_chunks(spec), sorted(done), skipped, time.perf_counter() - t0)
 
 
 def load_dataset(out: str | pathlib.Path) -> pd.DataFrame:
