@@ -84,3 +84,24 @@ def test_overrides_and_values():
         validate_params(apply_overrides(fj.Params(), {"current_scale": -1}))
     with pytest.raises(ParamError, match=r"controller.l = 0.4 is outside the allowed range \(0.5, inf\)"):
         validate_params(apply_overrides(fj.Params(), {"l": 0.4}))
+
+
+@pytest.mark.parametrize(
+    "args, block_ray, message",
+    [
+        (["--address", "auto"], False, "--address is for --executor ray"),
+        (["--executor", "dask"], False, "invalid choice: 'dask'"),
+        (["--executor", "ray"], True, "the Ray executor needs Ray, which is not installed: pip install 'funnel-jax[ray]'"),
+    ],
+)
+def test_sweep_executor_options_are_checked_before_anything_runs(tmp_path, args, block_ray, message):
+    spec = os.path.join(REPO, "sweeps", "quick.toml")
+    argv = ["sweep", spec, "--out", str(tmp_path / "ds"), *args]
+    # Without Ray: an import of ray fails as if it were not installed (ray may well be installed here).
+    code = (f"import sys; sys.modules['ray'] = None if {block_ray} else sys.modules.get('ray'); "
+            "from funnel_jax.cli.main import main; sys.exit(main(sys.argv[1:]))")
+    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, "-c", code, *argv], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []

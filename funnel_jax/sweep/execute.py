@@ -27,7 +27,9 @@ import json
 import pathlib
 import subprocess
 import time
-from typing import Callable, ContextManager, Iterator, Protocol
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager as ContextManager
+from typing import Protocol
 
 import jax
 import numpy as np
@@ -207,7 +209,8 @@ def get_executor(name: str, **options) -> Executor:
             raise ValueError(f"the local executor takes no options (got {sorted(options)})")
         return LocalExecutor()
     if name == "ray":
-        from funnel_jax.sweep.ray_executor import RayExecutor  # raises ExecutorError without Ray
+        # Imported only now; raises ExecutorError if Ray is not installed.
+        from funnel_jax.sweep.ray_executor import RayExecutor
 
         return RayExecutor(**options)
     raise ValueError(f"unknown executor {name!r}; choose one of {', '.join(EXECUTORS)}")

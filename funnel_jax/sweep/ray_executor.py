@@ -28,12 +28,19 @@ import contextlib
 import os
 import pathlib
 import warnings
-from typing import ContextManager, Iterator
+from collections.abc import Iterator
+from contextlib import AbstractContextManager as ContextManager
 
 import pandas as pd
 
 from funnel_jax import __version__
-from funnel_jax.sweep.execute import ChunksFailed, ExecutorError, Progress, process_info, run_chunk
+from funnel_jax.sweep.execute import (
+    ChunksFailed,
+    ExecutorError,
+    Progress,
+    process_info,
+    run_chunk,
+)
 from funnel_jax.sweep.spec import SweepSpec
 
 try:

@@ -1,0 +1,158 @@
+"""The Ray executor on a local Ray instance: the local executor's rows and metadata, retried lost
+workers without duplicate rows, resume, failed chunks, and Ctrl-C on the driver."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+# Before Ray is imported (it reads this once): a single-machine Ray that binds to 127.0.0.1 only.
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+import pandas as pd  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+import pytest  # noqa: E402
+
+ray = pytest.importorskip("ray")
+
+from funnel_jax.sweep import execute, load_dataset, parse_spec, run_sweep  # noqa: E402
+from funnel_jax.sweep.execute import ChunksFailed  # noqa: E402
+from funnel_jax.sweep.ray_executor import KILL_HOOK, RayExecutor  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+SMALL = """
+name = "small"
+chunk_size = 4
+[base]
+controller = "lookahead"
+tf = 0.4
+norm_times = [0.2]
+[base.params]
+k2 = 30.0
+[[axis]]
+name = "k1"
+values = [4.0, 8.0, 12.0]
+[[axis]]
+names = ["x0", "psi0"]
+values = [[-1.2, 0.5], [2.0, 0.0], [-40.0, 1.0]]
+"""  # 9 runs in 3 chunks, the last padded (as in test_sweep.py)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance for the module: 2 CPUs, no dashboard, loopback, a small object store."""
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False)
+    assert ray.util.get_node_ip_address() == "127.0.0.1"
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def local_result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "small"
+    run_sweep(parse_spec(SMALL), out)
+    return out
+
+
+def same_dataset(a, b):
+    """Same files, same rows (exactly), same manifest and spec copy, same metadata but for creation time."""
+    names = lambda d: sorted(p.name for p in d.iterdir())  # noqa: E731
+    assert names(a) == names(b) and not [n for n in names(b) if n.startswith(".")]
+    pd.testing.assert_frame_equal(load_dataset(a), load_dataset(b), check_exact=True)
+    for name in ("_manifest.json", "_spec.toml"):
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+    for f in a.glob("chunk-*.parquet"):
+        ma, mb = pq.read_schema(f).metadata, pq.read_schema(b / f.name).metadata
+        ma.pop(b"created_utc"), mb.pop(b"created_utc")
+        assert ma == mb, f.name
+
+
+def count_writes(monkeypatch):
+    """The names of the chunk files the driver writes, one entry per write."""
+    calls, real = [], execute.write_parquet_atomic
+
+    def counting(df, path, **kw):
+        calls.append(path.name)
+        return real(df, path, **kw)
+
+    monkeypatch.setattr(execute, "write_parquet_atomic", counting)
+    return calls
+
+
+def test_ray_sweep_gives_the_local_executors_dataset(local_ray, local_result, tmp_path, monkeypatch):
+    writes = count_writes(monkeypatch)
+    res = run_sweep(parse_spec(SMALL), tmp_path / "small", executor="ray")
+    assert res.chunks_run == [0, 1, 2] and res.chunks_skipped == [] and res.n_chunks == 3
+    assert sorted(writes) == [f"chunk-00000{j}.parquet" for j in range(3)]
+    same_dataset(local_result, tmp_path / "small")
+
+
+def test_a_worker_killed_mid_chunk_is_retried_without_duplicate_rows(local_ray, local_result, tmp_path, monkeypatch):
+    monkeypatch.setenv(KILL_HOOK, str(tmp_path / "killed"))
+    writes = count_writes(monkeypatch)
+    res = run_sweep(parse_spec(SMALL), tmp_path / "small", executor="ray")
+    killed = sorted(p.name for p in (tmp_path / "killed").iterdir())
+    assert killed == [f"chunk-00000{j}.killed" for j in range(3)]  # every chunk's first worker died mid-chunk
+    assert res.chunks_run == [0, 1, 2] and sorted(writes) == sorted(set(writes)) and len(writes) == 3
+    df = load_dataset(tmp_path / "small")
+    assert len(df) == 9 and df._run_id.is_unique
+    same_dataset(local_result, tmp_path / "small")
+
+
+def test_a_resumed_ray_sweep_skips_finished_chunks(local_ray, local_result, tmp_path, capsys):
+    spec, out = parse_spec(SMALL), tmp_path / "small"
+    run_sweep(spec, out, shard=(1, 3))  # as if interrupted after chunk 1
+    before = (out / "chunk-000001.parquet").stat().st_mtime_ns
+    res = run_sweep(spec, out, resume=True, executor="ray", progress=True)  # with the workers' progress bar
+    assert res.chunks_run == [0, 2] and res.chunks_skipped == [1]
+    assert (out / "chunk-000001.parquet").stat().st_mtime_ns == before
+    assert "5/5" in capsys.readouterr().err  # the bar counts the runs of chunks 0 and 2, to the end
+    same_dataset(local_result, out)
+
+
+def test_chunks_failing_after_the_retries_are_reported_and_resume_completes(local_ray, local_result, tmp_path,
+                                                                            monkeypatch):
+    spec, out = parse_spec(SMALL), tmp_path / "small"
+    monkeypatch.setenv(KILL_HOOK, str(tmp_path / "killed"))
+    with pytest.raises(ChunksFailed, match=r"3 chunk\(s\) failed \(0, 1, 2\).*--resume") as e:
+        run_sweep(spec, out, executor=RayExecutor(max_retries=0))  # no retries: every first attempt is lost
+    assert sorted(e.value.failed) == [0, 1, 2] and not list(out.glob("chunk-*"))
+    res = run_sweep(spec, out, executor="ray", resume=True)  # the kill hook has fired for every chunk
+    assert res.chunks_run == [0, 1, 2]
+    same_dataset(local_result, out)
+
+
+def test_ctrl_c_on_the_driver_cancels_keeps_finished_chunks_and_resume_completes(local_result, tmp_path):
+    """Through the CLI, which starts (and stops) its own local Ray instance."""
+    spec_path = tmp_path / "slow.toml"
+    text = SMALL.replace("chunk_size = 4", "chunk_size = 1").replace("tf = 0.4", "tf = 300.0")
+    spec_path.write_text(text)
+    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""), RAY_ADDRESS="local")
+    cmd = [sys.executable, "-m", "funnel_jax.cli.main", "sweep", str(spec_path), "--out", str(tmp_path / "ds"),
+           "--executor", "ray"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list((tmp_path / "ds").glob("chunk-*.parquet"))) < 2:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    written = sorted((tmp_path / "ds").glob("chunk-*.parquet"))
+    assert proc.returncode == 130 and "--resume" in err, err
+    assert 2 <= len(written) < 9 and not list((tmp_path / "ds").glob(".*tmp"))
+    r = subprocess.run(cmd + ["--resume"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["chunks_skipped"] >= len(written)
+    df = load_dataset(tmp_path / "ds")
+    assert df._run_id.tolist() == list(range(9))
+
+
+def test_an_unusable_ray_address_is_an_error_before_anything_is_written(tmp_path):
+    spec = os.path.join(REPO, "sweeps", "quick.toml")
+    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, "-m", "funnel_jax.cli.main", "sweep", spec, "--out", str(tmp_path / "ds"),
+                        "--executor", "ray", "--address", "no-port-here"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "funnel-jax: error: cannot start or reach a Ray cluster at 'no-port-here'" in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []
