@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="who computes the chunks: this process (local, default) or a Ray task per chunk "
                         "(ray; needs pip install 'funnel-jax[ray]'); the dataset is the same")
     p.add_argument("--address", metavar="ADDR",
-                   help="with --executor ray: the Ray cluster (auto, HOST:PORT, ray://HOST:PORT; default "
+                   help="with --executor ray: the Ray cluster, as for ray.init (auto, HOST:PORT; default "
                         "RAY_ADDRESS, else a cluster started on this machine by `ray start`, else a new "
                         "local instance)")
 

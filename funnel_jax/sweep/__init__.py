@@ -1,9 +1,16 @@
 """Declarative parameter sweeps: TOML spec → plan → chunked, resumable runs → parquet dataset."""
-from funnel_jax.sweep.execute import SweepResult, load_dataset, run_sweep
+from funnel_jax.sweep.execute import (
+    ChunksFailed,
+    ExecutorError,
+    SweepResult,
+    get_executor,
+    load_dataset,
+    run_sweep,
+)
 from funnel_jax.sweep.plan import batch_params, plan_table, pset_hashes
 from funnel_jax.sweep.spec import SpecError, SweepSpec, parse_spec
 
 __all__ = [
-    "SpecError", "SweepResult", "SweepSpec", "batch_params", "load_dataset", "parse_spec",
-    "plan_table", "pset_hashes", "run_sweep",
+    "ChunksFailed", "ExecutorError", "SpecError", "SweepResult", "SweepSpec", "batch_params", "get_executor",
+    "load_dataset", "parse_spec", "plan_table", "pset_hashes", "run_sweep",
 ]

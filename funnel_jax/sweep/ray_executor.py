@@ -93,7 +93,7 @@ class RayExecutor:
     """Each chunk a Ray task; the driver (this process) writes the results.
 
     Args:
-      address: the cluster, as for ``ray.init`` ("auto", "HOST:PORT", "ray://HOST:PORT", "local");
+      address: the cluster, as for ``ray.init`` ("auto", "HOST:PORT", "local" for a new local instance);
         None: ``RAY_ADDRESS``, else a cluster started by ``ray start`` on this machine, else a new
         local instance (stopped again at the end). Ignored if Ray is already initialised here.
       max_retries: further attempts of a chunk whose task raised or whose worker died.
