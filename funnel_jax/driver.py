@@ -96,10 +96,10 @@ def run(
                 if on_segment is not None:
                     on_segment(1.0)
                 break
-    last, metrics = _finish(carry, params, cfg, batched)
+    last, metrics, final = _finish(carry, params, cfg, batched)
     last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
     log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)
-    res = RolloutResult(log, metrics, carry.x)
+    res = RolloutResult(log, metrics, final)
     if n_real is not None:  # drop the padding, gather to one device
         res = jax.tree_util.tree_map(lambda a: jax.device_put(a[:n_real], jax.local_devices()[0]), res)
     return res

@@ -88,27 +88,31 @@ def _axpy(a, dx: SimState, x: SimState) -> SimState:
     return jax.tree_util.tree_map(lambda xi, di: xi + a * di, x, dx)
 
 
-def integrate(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[SimState, ControlOutput]:
-    """One step of size cfg.dt; returns the new state and the output at (t, x).
+def increment(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[SimState, ControlOutput]:
+    """The step's increment Δ (new state = x + dt Δ) and the controller output at (t, x).
 
-    RK4 re-evaluates the controller at every stage; its states are integrated
-    with the plant's.
+    Euler: Δ = f(t, x). RK4 re-evaluates the controller at every stage; its states
+    are integrated with the plant's.
     """
     dt = cfg.dt
     k1, out = closed_loop(t, x, params, cfg)
     if cfg.integrator == "euler":
-        return _axpy(dt, k1, x), out
+        return k1, out
     k2, _ = closed_loop(t + 0.5 * dt, _axpy(0.5 * dt, k1, x), params, cfg)
     k3, _ = closed_loop(t + 0.5 * dt, _axpy(0.5 * dt, k2, x), params, cfg)
     k4, _ = closed_loop(t + dt, _axpy(dt, k3, x), params, cfg)
-    incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2.0 * b + 2.0 * c + d) / 6.0, k1, k2, k3, k4)
-    return _axpy(dt, incr, x), out
+    return jax.tree_util.tree_map(lambda a, b, c, d: (a + 2.0 * b + 2.0 * c + d) / 6.0, k1, k2, k3, k4), out
 
 
-def _healthy(x: SimState, out: ControlOutput, blowup: Array) -> Array:
-    """Finite state within ±blowup and a finite control (large τ alone is not divergence)."""
-    ok = [jnp.all(jnp.isfinite(a) & (jnp.abs(a) < blowup)) for a in jax.tree_util.tree_leaves(x)]
-    return jnp.all(jnp.stack(ok + [jnp.all(jnp.isfinite(out.tau))]))
+def integrate(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[SimState, ControlOutput]:
+    """One step of size cfg.dt; returns the new state and the output at (t, x)."""
+    incr, out = increment(t, x, params, cfg)
+    return _axpy(cfg.dt, incr, x), out
+
+
+def _healthy(x: SimState, blowup: Array) -> Array:
+    """Finite state within ±blowup (one run)."""
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a) & (jnp.abs(a) < blowup)) for a in jax.tree_util.tree_leaves(x)]))
 
 
 def _norm_steps(cfg: RunConfig) -> np.ndarray:
@@ -132,11 +136,20 @@ class Carry(NamedTuple):
     whatever depends only on time and unbatched parameters (the reference path,
     disturbances, current phase, funnel width) is computed once per step for the
     whole batch instead of once per run.
+
+    The divergence check is deferred by one step: a step writes its new state
+    unchecked into ``x`` (keeping the state it started from in ``x_prev``), and the
+    next step first *settles* it — a state that is non-finite or beyond
+    ``blowup``, or that came from a non-finite τ, marks its run diverged at that
+    time and is replaced by ``x_prev``. The numbers are those of checking at once;
+    the check then reads the stored state instead of recomputing it (README, Numerics).
     """
 
     k: Array  # () int32 step index; t = k dt
-    x: SimState  # per run (a leading batch axis for a batch)
+    x: SimState  # per run (a leading batch axis for a batch); state at t, not yet settled
     acc: MetricsAcc  # per run
+    x_prev: SimState  # per run: the settled state x was stepped from
+    tau_bad: Array  # per run, bool: τ of the step that produced x was non-finite
 
 
 def _per_run(fn, axes, n_shared: int, n_state: int):
@@ -158,7 +171,22 @@ def init_carry(params: Params, cfg: RunConfig, axes=None) -> Carry:
         return initial_state(p, cfg), init_metrics(dtype, len(cfg.norm_times))
 
     x, acc = one(params) if axes is None else jax.vmap(one, in_axes=(axes,))(params)
-    return Carry(jnp.zeros((), jnp.int32), x, acc)
+    return Carry(jnp.zeros((), jnp.int32), x, acc, x, jnp.zeros_like(acc.diverged))
+
+
+def _settle(c: Carry, params: Params, cfg: RunConfig, axes) -> Carry:
+    """Apply the deferred divergence check to ``c.x`` (see :class:`Carry`); idempotent."""
+    dtype = jnp.dtype(cfg.dtype)
+    t = c.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
+    check = _per_run(lambda x, tau_bad, p: ~_healthy(x, p.metrics.blowup) | tau_bad, axes, 0, 2)
+    bad = check(c.x, c.tau_bad, params) & ~c.acc.diverged & (c.k > 0)  # x(0) is the user's, never rejected
+    pick = _per_run(lambda b, new, old, p: jax.tree_util.tree_map(lambda a, o: jnp.where(b, o, a), new, old), axes, 0, 3)
+
+    def reject(c: Carry) -> Carry:
+        return c._replace(x=pick(bad, c.x, c.x_prev, params), acc=mark_divergence(c.acc, bad, t),
+                          tau_bad=jnp.zeros_like(c.tau_bad))
+
+    return jax.lax.cond(jnp.any(bad), reject, lambda c: c, c)
 
 
 def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=None) -> tuple[Carry, LogRecord]:
@@ -174,20 +202,32 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     norm_steps = jnp.asarray(_norm_steps(cfg))
-
-    def run_step(t, k, x: SimState, acc: MetricsAcc, p: Params):
-        x_new, out = integrate(t, x, p, cfg)
-        ok = _healthy(x_new, out, p.metrics.blowup) & ~acc.diverged
-        acc = update_metrics(acc, t, k, out, x.plant, p.metrics, p.controller, dt, norm_steps)
-        acc = mark_divergence(acc, ~ok, t + dt)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), x_new, x), acc
-
-    run_step = _per_run(run_step, axes, 2, 2)
+    run_increment = _per_run(lambda t, x, p: increment(t, x, p, cfg), axes, 1, 1)
     log_row = _per_run(lambda t, x, p: _log_row(t, x, p, cfg), axes, 1, 1)
 
+    def fold(frozen: bool):
+        """State update and metrics of one step; ``frozen``: some runs have diverged (mask them)."""
+        def one(t, k, x, incr, out, acc, p):
+            new_acc = update_metrics(acc, t, k, out, x.plant, p.metrics, p.controller, dt, norm_steps)
+            if not frozen:  # every run live: no masks
+                return _axpy(dt, incr, x), new_acc, ~jnp.all(jnp.isfinite(out.tau))
+            live = ~acc.diverged  # a diverged run keeps its state exactly (0 · NaN avoided)
+            x_new = jax.tree_util.tree_map(lambda a, d: a + jnp.where(live, dt * d, 0.0), x, incr)
+            return x_new, new_acc, live & ~jnp.all(jnp.isfinite(out.tau))
+
+        return _per_run(one, axes, 2, 4)
+
     def step(c: Carry, _):
-        x, acc = run_step(c.k.astype(dtype) * dt, c.k, c.x, c.acc, params)
-        return Carry(c.k + 1, x, acc), None
+        c = _settle(c, params, cfg, axes)
+        t = c.k.astype(dtype) * dt
+        incr, out = run_increment(t, c.x, params)
+        # The branch is real (masks only once a run has diverged), and its operands are
+        # materialised once: XLA:CPU would otherwise recompute the controller inside
+        # every fused consumer of τ, ξ and Δ (NOTES: results/bench/NOTES.md).
+        x_new, acc, tau_bad = jax.lax.cond(
+            jnp.any(c.acc.diverged), lambda *a: fold(True)(t, c.k, *a, params), lambda *a: fold(False)(t, c.k, *a, params),
+            c.x, incr, out, c.acc)
+        return Carry(c.k + 1, x_new, acc, c.x, tau_bad), None
 
     def inner(c: Carry) -> Carry:
         return jax.lax.scan(step, c, None, length=cfg.steps_per_log)[0]
@@ -196,6 +236,7 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
         inner = jax.checkpoint(inner)
 
     def block(c: Carry, _):
+        c = _settle(c, params, cfg, axes)
         row = log_row(c.k.astype(dtype) * dt, c.x, params)
         if cfg.truncate_blocks:  # truncated backpropagation through time
             cut = (c.k // cfg.steps_per_log) % cfg.truncate_blocks == 0
@@ -211,6 +252,7 @@ def finish(carry: Carry, params: Params, cfg: RunConfig, axes=None) -> tuple[Log
     The final state counts for maxima, crossings and convergence, not for integrals.
     """
     dtype = jnp.dtype(cfg.dtype)
+    carry = _settle(carry, params, cfg, axes)
     t_end = carry.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
     norm_steps = jnp.asarray(_norm_steps(cfg))
 
@@ -219,14 +261,15 @@ def finish(carry: Carry, params: Params, cfg: RunConfig, axes=None) -> tuple[Log
         acc = update_metrics(acc, t, k, last.out, x.plant, p.metrics, p.controller, jnp.zeros((), dtype), norm_steps)
         return last, finalize(acc, t, cfg.norm_times)
 
-    return _per_run(one, axes, 2, 2)(t_end, carry.k, carry.x, carry.acc, params)
+    last, metrics = _per_run(one, axes, 2, 2)(t_end, carry.k, carry.x, carry.acc, params)
+    return last, metrics, carry.x
 
 
 def _rollout(params: Params, cfg: RunConfig, axes) -> RolloutResult:
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     carry, rows = advance(init_carry(params, cfg, axes), params, cfg, cfg.n_logs, axes)
-    last, metrics = finish(carry, params, cfg, axes)
-    return RolloutResult(_append(rows, last, axes is not None), metrics, carry.x)
+    last, metrics, final = finish(carry, params, cfg, axes)
+    return RolloutResult(_append(rows, last, axes is not None), metrics, final)
 
 
 def rollout(params: Params, cfg: RunConfig) -> RolloutResult:

@@ -22,6 +22,11 @@ TRANSCENDENTAL = {"exp", "exp2", "log", "log1p", "expm1", "sin", "cos", "tan", "
 def _count(jaxpr, counts):
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
+        if name == "cond":  # one branch runs: count the costlier
+            branches = [_count(b.jaxpr, {"flops": 0, "transcendentals": 0}) for b in eqn.params["branches"]]
+            for k, v in max(branches, key=lambda c: (c["flops"], c["transcendentals"])).items():
+                counts[k] = counts.get(k, 0) + v
+            continue
         for sub in _subjaxprs(eqn):
             _count(sub, counts)
         size = sum(int(np.prod(v.aval.shape)) for v in eqn.outvars if hasattr(v.aval, "shape"))
