@@ -5,9 +5,11 @@ Structure (two nested scans, so memory is O(batch), not O(steps)):
     inner scan over ``steps_per_log`` steps     → integrates and folds metrics
 The trajectory has ``n_logs + 1`` rows at t = 0, Δ, …, tf.
 
-A step whose new state is non-finite or beyond ``MetricParams.blowup`` is
-rejected: the run freezes at its last good state and is flagged with the time.
-Under ``vmap`` this is element-wise, so one diverging member never touches another.
+A step whose new state is non-finite or beyond ``MetricParams.blowup`` (or whose
+τ is non-finite) is rejected: the run freezes at its last good state and is
+flagged with the time. This is element-wise, so one diverging member never
+touches another. A batch (:func:`rollout_batch`) runs in lock-step on one clock;
+see :class:`Carry` for why the check is applied at the start of the next step.
 """
 from __future__ import annotations
 
