@@ -101,7 +101,7 @@ def test_sweep_executor_options_are_checked_before_anything_runs(tmp_path, args,
     code = (f"import sys; sys.modules['ray'] = None if {block_ray} else sys.modules.get('ray'); "
             "from funnel_jax.cli.main import main; sys.exit(main(sys.argv[1:]))")
     env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    r = subprocess.run([sys.executable, "-c", code, *argv], cwd=tmp_path, env=env, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-c", code, *argv], check=False, cwd=tmp_path, env=env, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []

@@ -6,19 +6,19 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
+
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from funnel_jax.sweep import ChunksFailed, execute, load_dataset, parse_spec, run_sweep
 
 # Before Ray is imported (it reads this once): a single-machine Ray that binds to 127.0.0.1 only.
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-
-import pandas as pd  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
-import pytest  # noqa: E402
-
 ray = pytest.importorskip("ray")
-
-from funnel_jax.sweep import execute, load_dataset, parse_spec, run_sweep  # noqa: E402
-from funnel_jax.sweep.execute import ChunksFailed  # noqa: E402
-from funnel_jax.sweep.ray_executor import KILL_HOOK, RayExecutor  # noqa: E402
+ray_executor = pytest.importorskip("funnel_jax.sweep.ray_executor")
+KILL_HOOK, RayExecutor = ray_executor.KILL_HOOK, ray_executor.RayExecutor
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -43,7 +43,9 @@ values = [[-1.2, 0.5], [2.0, 0.0], [-40.0, 1.0]]
 @pytest.fixture(scope="module")
 def local_ray():
     """One local Ray instance for the module: 2 CPUs, no dashboard, loopback, a small object store."""
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False)
+    with warnings.catch_warnings():  # JAX's fork warning, moot for Ray's fork + exec (see ray_executor)
+        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+        ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False)
     assert ray.util.get_node_ip_address() == "127.0.0.1"
     yield
     ray.shutdown()
@@ -58,7 +60,9 @@ def local_result(tmp_path_factory):
 
 def same_dataset(a, b):
     """Same files, same rows (exactly), same manifest and spec copy, same metadata but for creation time."""
-    names = lambda d: sorted(p.name for p in d.iterdir())  # noqa: E731
+    def names(d):
+        return sorted(p.name for p in d.iterdir())
+
     assert names(a) == names(b) and not [n for n in names(b) if n.startswith(".")]
     pd.testing.assert_frame_equal(load_dataset(a), load_dataset(b), check_exact=True)
     for name in ("_manifest.json", "_spec.toml"):
@@ -141,7 +145,7 @@ def test_ctrl_c_on_the_driver_cancels_keeps_finished_chunks_and_resume_completes
     written = sorted((tmp_path / "ds").glob("chunk-*.parquet"))
     assert proc.returncode == 130 and "--resume" in err, err
     assert 2 <= len(written) < 9 and not list((tmp_path / "ds").glob(".*tmp"))
-    r = subprocess.run(cmd + ["--resume"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(cmd + ["--resume"], check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["chunks_skipped"] >= len(written)
     df = load_dataset(tmp_path / "ds")
@@ -152,7 +156,7 @@ def test_an_unusable_ray_address_is_an_error_before_anything_is_written(tmp_path
     spec = os.path.join(REPO, "sweeps", "quick.toml")
     env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
     r = subprocess.run([sys.executable, "-m", "funnel_jax.cli.main", "sweep", spec, "--out", str(tmp_path / "ds"),
-                        "--executor", "ray", "--address", "no-port-here"], cwd=tmp_path, env=env,
+                        "--executor", "ray", "--address", "no-port-here"], check=False, cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "funnel-jax: error: cannot start or reach a Ray cluster at 'no-port-here'" in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []
