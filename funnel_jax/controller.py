@@ -117,7 +117,20 @@ def fuzzy_regressor(x1: Array, x2: Array, width: Array) -> Array:
     m1, m2 = memberships(x1, width), memberships(x2, width)  # (3, ...)
     w = m1[:, None] * m2[None, :]  # (3, 3, ...)
     w = jnp.moveaxis(w.reshape((N_RULES,) + w.shape[2:]), 0, -1)
-    return w / jnp.sum(w, axis=-1, keepdims=True)
+    return w / _sum_last(w)[..., None]
+
+
+def _sum_last(a: Array) -> Array:
+    """Σ over the last axis as explicit adds, in index order.
+
+    Same value as jnp.sum for these 9-term sums, but XLA:CPU fuses adds into the
+    surrounding loop, while a reduce over a length-9 axis becomes a separate,
+    slow library call (results/bench/NOTES.md).
+    """
+    total = a[..., 0]
+    for j in range(1, a.shape[-1]):
+        total = total + a[..., j]
+    return total
 
 
 def signed_power(a: Array, p: Array) -> Array:
@@ -168,7 +181,7 @@ def control(
     z = x2 + cp.k1 * x1_pow
     # Fuzzy estimate θ̂ᵀγ of the lumped uncertainty μ̄, eqs (22)-(26).
     gamma = fuzzy_regressor(x1, x2, cp.mf_width)  # (2, 9)
-    mu_hat = jnp.sum(cs.theta * gamma, axis=-1)
+    mu_hat = _sum_last(cs.theta * gamma)
     # Robust term, eq (19), with the per-axis bound ρ̂_i.
     tau_robust = -z * cs.rho**2 / (jnp.abs(z) * cs.rho + cp.delta_r * jnp.exp(-cp.sigma_r * t))
     # Control law, eq (18), with K_1i = k_1i and K_2i = k_2i.

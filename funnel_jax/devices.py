@@ -68,3 +68,36 @@ def shard_batch(params: Params, m: Mesh | None = None) -> Params:
     split, shared = NamedSharding(m, PartitionSpec(AXIS)), NamedSharding(m, PartitionSpec())
     return jax.tree_util.tree_map(lambda a, ax: jax.device_put(np.asarray(a), split if ax == 0 else shared),
                                   params, batch_axes(params))
+
+
+def _local(shape, spec, n):
+    return (shape[0] // n,) + tuple(shape[1:]) if spec == PartitionSpec(AXIS) else tuple(shape)
+
+
+def leading_specs(tree) -> object:
+    """PartitionSpec per leaf: split the leading axis over ``batch``, replicate scalars."""
+    return jax.tree_util.tree_map(lambda a: PartitionSpec() if np.ndim(a) == 0 else PartitionSpec(AXIS), tree)
+
+
+def param_specs(params: Params) -> Params:
+    """PartitionSpec per parameter leaf: batched leaves split, shared leaves replicated."""
+    return jax.tree_util.tree_map(lambda ax: PartitionSpec(AXIS) if ax == 0 else PartitionSpec(), batch_axes(params))
+
+
+def on_each_device(fn, m: Mesh, in_specs: tuple):
+    """``fn`` run by every device of ``m`` on its own slice of the batch, with no communication.
+
+    The runs of a batch never interact, so each device advances its shard with its
+    own scan (its own divergence branch, no per-step all-reduce). Outputs with a
+    leading axis come back split over ``batch``; scalars (the shared clock) must be
+    equal on every device and come back replicated. Use inside ``jax.jit``.
+    """
+    n = m.devices.size
+
+    def wrapped(*args):
+        local = [jax.tree_util.tree_map(lambda a, s: jax.ShapeDtypeStruct(_local(np.shape(a), s, n), a.dtype), arg, spec)
+                 for arg, spec in zip(args, in_specs)]
+        out_specs = leading_specs(jax.eval_shape(fn, *local))
+        return jax.shard_map(fn, mesh=m, in_specs=in_specs, out_specs=out_specs, check_vma=False)(*args)
+
+    return wrapped

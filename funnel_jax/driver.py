@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from tqdm import tqdm
 
 from funnel_jax.config import RunConfig, specialise
-from funnel_jax.devices import pad_batch, shard_batch
+from funnel_jax.devices import leading_specs, mesh, on_each_device, pad_batch, param_specs, shard_batch
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.rollout import Carry, RolloutResult, advance, finish, init_carry
 
@@ -23,25 +23,37 @@ def _axes(params: Params, batched: bool):
     return batch_axes(params) if batched else None
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2))
-def _init(params: Params, cfg: RunConfig, batched: bool) -> Carry:
+def _spmd(fn, m, *args):
+    """fn(*args) as is, or on every device of mesh ``m`` on its slice of the batch (funnel_jax.devices)."""
+    if m is None:
+        return fn(*args)
+    specs = [param_specs(a) if isinstance(a, Params) else leading_specs(a) for a in args]
+    return on_each_device(fn, m, tuple(specs))(*args)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _init(params: Params, cfg: RunConfig, batched: bool, m) -> Carry:
     params = as_dtype(params, jnp.dtype(cfg.dtype))
-    return init_carry(params, cfg, _axes(params, batched))
+    return _spmd(lambda p: init_carry(p, cfg, _axes(p, batched)), m, params)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
+def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batched: bool, m):
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+
+    def local(c, p):
+        c, rows = advance(c, p, cfg, n_blocks, _axes(p, batched))
+        if batched:  # the scan stacks time first; results put the batch axis first
+            rows = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
+        return c, rows
+
+    return _spmd(local, m, carry, params)
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3, 4))
-def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batched: bool):
+def _finish(carry: Carry, params: Params, cfg: RunConfig, batched: bool, m):
     params = as_dtype(params, jnp.dtype(cfg.dtype))
-    carry, rows = advance(carry, params, cfg, n_blocks, _axes(params, batched))
-    if batched:  # the scan stacks time first; results put the batch axis first
-        rows = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
-    return carry, rows
-
-
-@functools.partial(jax.jit, static_argnums=(2, 3))
-def _finish(carry: Carry, params: Params, cfg: RunConfig, batched: bool):
-    params = as_dtype(params, jnp.dtype(cfg.dtype))
-    return finish(carry, params, cfg, _axes(params, batched))
+    return _spmd(lambda c, p: finish(c, p, cfg, _axes(p, batched)), m, carry, params)
 
 
 def run(
@@ -71,24 +83,25 @@ def run(
     """
     batched = batch_size(params) is not None
     cfg = specialise(cfg, params)
-    n_real = None
+    n_real, m = None, None
     if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.devices)
         params, n_real = pad_batch(params, len(jax.local_devices()))
-        params = shard_batch(params)
+        m = mesh()
+        params = shard_batch(params, m)
     n = cfg.n_logs
     seg = max(1, -(-n // max(1, segments)))
-    carry = _init(params, cfg, batched)
+    carry = _init(params, cfg, batched, m)
     pieces = []
     axis = 1 if batched else 0
     with tqdm(total=cfg.tf, unit="sim-s", desc=desc, disable=not progress, leave=False) as bar:
         done = 0
         while done < n:
-            m = min(seg, n - done)
-            carry, rows = _advance(carry, params, cfg, m, batched)
+            n_seg = min(seg, n - done)
+            carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
             jax.block_until_ready(carry)
             pieces.append(rows)
-            done += m
-            bar.update(m * cfg.log_interval)
+            done += n_seg
+            bar.update(n_seg * cfg.log_interval)
             if on_segment is not None:
                 on_segment(done / n)
             if stop_when_all_diverged and done < n and bool(jnp.all(carry.acc.diverged)):
@@ -96,7 +109,7 @@ def run(
                 if on_segment is not None:
                     on_segment(1.0)
                 break
-    last, metrics, final = _finish(carry, params, cfg, batched)
+    last, metrics, final = _finish(carry, params, cfg, batched, m)
     last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
     log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)
     res = RolloutResult(log, metrics, final)

@@ -22,7 +22,7 @@ import numpy as np
 import funnel_jax as fj
 from funnel_jax.bench import pack
 from funnel_jax.config import specialise
-from funnel_jax.devices import mesh, pad_batch, shard_batch
+from funnel_jax.devices import mesh, on_each_device, pad_batch, param_specs, shard_batch
 from funnel_jax.rollout import rollout, rollout_batch
 
 DT = 1e-3
@@ -86,10 +86,13 @@ def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float6
         fn = jax.jit(lambda p: rollout(p, cfg))
     else:
         devs = devices if devices is not None else jax.local_devices()
-        if len(devs) > 1:
+        if len(devs) > 1:  # each device runs its slice of the batch (as driver.run does)
             params, _ = pad_batch(params, len(devs))
-            params = shard_batch(params, mesh(devs))
-        fn = jax.jit(lambda p: rollout_batch(p, cfg))
+            m = mesh(devs)
+            params = shard_batch(params, m)
+            fn = jax.jit(on_each_device(lambda p: rollout_batch(p, cfg), m, (param_specs(params),)))
+        else:
+            fn = jax.jit(lambda p: rollout_batch(p, cfg))
     t0 = time.perf_counter()
     compiled = fn.lower(params).compile()
     return compiled, params, time.perf_counter() - t0
