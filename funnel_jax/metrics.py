@@ -64,6 +64,11 @@ def init_metrics(dtype, n_times: int) -> MetricsAcc:
     )
 
 
+def _softplus(a: Array) -> Array:
+    """log(1 + e^a) = max(a, 0) + log1p(e^-|a|): jax.nn.softplus's formula without its extra checks."""
+    return jnp.maximum(a, 0.0) + jnp.log1p(jnp.exp(-jnp.abs(a)))
+
+
 def convergence_band(mp: MetricParams, cp: ControllerParams) -> Array:
     """ε of the finite-time convergence metric: conv_eps if > 0, else 2 ϱ∞, m."""
     return jnp.where(mp.conv_eps > 0, mp.conv_eps, 2.0 * cp.rho_inf)
@@ -106,7 +111,7 @@ def update_metrics(
         norm_at=jnp.where(k == norm_steps, jnp.linalg.norm(out.xi), acc.norm_at),
         diverged=acc.diverged,
         divergence_time=acc.divergence_time,
-        safety=acc.safety + weight * jnp.sum(jax.nn.softplus(kappa * (ratio - 1.0 + mp.safety_margin)) / kappa),
+        safety=acc.safety + weight * jnp.sum(_softplus(kappa * (ratio - 1.0 + mp.safety_margin)) / kappa),
         band_time=acc.band_time + weight * jnp.sum(jax.nn.sigmoid((abs_xi - eps) / (mp.band_softness * eps))),
     )
     return jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, acc)

@@ -113,8 +113,17 @@ def integrate(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[Si
 
 
 def _healthy(x: SimState, blowup: Array) -> Array:
-    """Finite state within ±blowup (one run)."""
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a) & (jnp.abs(a) < blowup)) for a in jax.tree_util.tree_leaves(x)]))
+    """Finite state within ±blowup (one run).
+
+    max |x_j| < blowup is that test in one comparison: the maximum propagates NaN and
+    inf, and either compares False. Written as a chain of maxima (no reduce op) so
+    that XLA:CPU fuses it into one loop.
+    """
+    parts = [jnp.abs(a[idx]) for a in jax.tree_util.tree_leaves(x) for idx in np.ndindex(np.shape(a))]
+    m = parts[0]
+    for p in parts[1:]:
+        m = jnp.maximum(m, p)
+    return m < blowup
 
 
 def _norm_steps(cfg: RunConfig) -> np.ndarray:

@@ -6,7 +6,9 @@ Times, on the same batch (paper controller, float64, Euler, dt = 1 ms):
   vmap            jax.vmap of the one-run rollout: every run carries its own clock
   lock-step       rollout_batch: one shared clock, time-only terms once per step
   + l = 1         RunConfig.l_is_one: no pow calls
-  + all devices   the batch split over every local device (one host device per core)
+  + devices GSPMD the batch split over every local device by jit's automatic partitioning
+                  (one program; the divergence branch then needs an all-reduce every step)
+  + devices SPMD  the same split with shard_map: each device its own scan (what driver.run does)
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ if __name__ == "__main__":
 import jax  # noqa: E402
 
 from funnel_jax.bench.run import _cfg, batch_params  # noqa: E402
-from funnel_jax.devices import mesh, pad_batch, shard_batch  # noqa: E402
+from funnel_jax.devices import mesh, on_each_device, pad_batch, param_specs, shard_batch  # noqa: E402
 from funnel_jax.params import batch_axes  # noqa: E402
 from funnel_jax.rollout import rollout, rollout_batch  # noqa: E402
 
@@ -52,8 +54,12 @@ def ablation(batch: int = 1024, n_steps: int = 2000, controller: str = "paper") 
     rows.append(("lock-step batch (shared clock)", *_rate(lambda p: rollout_batch(p, general), one_dev, batch, n_steps)))
     rows.append(("+ l = 1 specialised (no pow)", *_rate(lambda p: rollout_batch(p, lin), one_dev, batch, n_steps)))
     if jax.local_device_count() > 1:
-        sharded = shard_batch(pad_batch(params, jax.local_device_count())[0])
-        rows.append((f"+ batch over {jax.local_device_count()} host devices", *_rate(lambda p: rollout_batch(p, lin), sharded, batch, n_steps)))
+        m = mesh()
+        sharded = shard_batch(pad_batch(params, jax.local_device_count())[0], m)
+        d = jax.local_device_count()
+        rows.append((f"+ batch over {d} host devices, jit partitioning", *_rate(lambda p: rollout_batch(p, lin), sharded, batch, n_steps)))
+        rows.append((f"+ batch over {d} host devices, shard_map (driver.run)",
+                     *_rate(on_each_device(lambda p: rollout_batch(p, lin), m, (param_specs(sharded),)), sharded, batch, n_steps)))
     return rows
 
 
