@@ -16,7 +16,7 @@ from tqdm import tqdm
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.devices import leading_specs, mesh, on_each_device, pad_batch, param_specs, shard_batch
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
-from funnel_jax.rollout import Carry, RolloutResult, advance, finish, init_carry
+from funnel_jax.rollout import Carry, RolloutResult, advance, finish, in_blocks, init_carry
 
 
 def _axes(params: Params, batched: bool):
@@ -47,6 +47,8 @@ def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batche
             rows = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
         return c, rows
 
+    if batched:  # large batches in cache-sized blocks (rollout.in_blocks)
+        return _spmd(lambda c, p: in_blocks(lambda q, d: local(d, q), p, c), m, carry, params)
     return _spmd(local, m, carry, params)
 
 

@@ -175,11 +175,11 @@ def canonical_ndim() -> Params:
 
 def as_dtype(params: Params, dtype) -> Params:
     """Cast every leaf to ``dtype`` as a JAX array (after checking the tree and ranks)."""
-    _leaf_axes(params)
+    leaf_axes(params)
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=dtype), params)
 
 
-def _leaf_axes(params: Params) -> list[int | None]:
+def leaf_axes(params: Params) -> list[int | None]:
     """Batch axis (0 or None) of every leaf of ``params``, in tree-leaf order."""
     paths_leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
     if treedef != jax.tree_util.tree_structure(Params()):
@@ -208,7 +208,7 @@ def batch_axes(params: Params) -> Params:
       ValueError: a leaf whose rank is neither canonical nor canonical + 1.
     """
     treedef = jax.tree_util.tree_structure(params)
-    return jax.tree_util.tree_unflatten(treedef, _leaf_axes(params))
+    return jax.tree_util.tree_unflatten(treedef, leaf_axes(params))
 
 
 def batch_size(params: Params) -> int | None:
@@ -220,7 +220,7 @@ def batch_size(params: Params) -> int | None:
     paths_leaves, _ = jax.tree_util.tree_flatten_with_path(params)
     sizes = {
         jax.tree_util.keystr(path): np.shape(leaf)[0]
-        for (path, leaf), ax in zip(paths_leaves, _leaf_axes(params))
+        for (path, leaf), ax in zip(paths_leaves, leaf_axes(params))
         if ax == 0
     }
     if not sizes:
@@ -238,6 +238,6 @@ def broadcast_batch(params: Params, n: int) -> Params:
     leaves, treedef = jax.tree_util.tree_flatten(params)
     out = [
         leaf if ax == 0 else jnp.broadcast_to(jnp.asarray(leaf), (n,) + np.shape(leaf))
-        for leaf, ax in zip(leaves, _leaf_axes(params))
+        for leaf, ax in zip(leaves, leaf_axes(params))
     ]
     return jax.tree_util.tree_unflatten(treedef, out)

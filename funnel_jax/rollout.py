@@ -29,7 +29,7 @@ from funnel_jax.controller import (
     initial_controller_state,
 )
 from funnel_jax.metrics import MetricsAcc, finalize, init_metrics, mark_divergence, update_metrics
-from funnel_jax.params import Params, as_dtype, batch_axes
+from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, leaf_axes
 from funnel_jax.plant import PLANT_DERIVATIVES, PlantState, earth_velocity, initial_plant_state
 from funnel_jax.scenario import reference, zone_index
 
@@ -295,15 +295,50 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     return _rollout(params, cfg, None)
 
 
+# Runs simulated together by one scan: about 512 keep a step's intermediates in this
+# CPU's L2 cache (results/bench/NOTES.md); larger batches go through in blocks.
+BLOCK = 512
+
+
+def in_blocks(fn, params: Params, *per_run, block: int | None = None):
+    """``fn(params, *per_run)`` over consecutive blocks of ``block`` runs (``lax.map``), re-joined.
+
+    Batched parameter leaves and every ``per_run`` leaf with a leading axis are cut
+    into blocks; shared leaves and scalars (the clock) pass whole. Output leaves
+    come back with the batch axis first (a scalar output is taken from the first
+    block: it must not depend on the block). Runs when the batch is a multiple of
+    ``block`` larger than it; otherwise fn is called on the whole batch.
+    """
+    n, block = batch_size(params), block or BLOCK
+    if n is None or n <= block or n % block:
+        return fn(params, *per_run)
+    nb = n // block
+    p_leaves, p_def = jax.tree_util.tree_flatten(params)
+    p_cut = [ax == 0 for ax in leaf_axes(params)]
+    r_leaves, r_def = jax.tree_util.tree_flatten(per_run)
+    r_cut = [np.ndim(a) > 0 for a in r_leaves]
+    split = lambda a: a.reshape((nb, block) + a.shape[1:])  # noqa: E731
+    xs = ([split(a) for a, c in zip(p_leaves, p_cut) if c], [split(a) for a, c in zip(r_leaves, r_cut) if c])
+
+    def one(blk):
+        pb, rb = iter(blk[0]), iter(blk[1])
+        p = jax.tree_util.tree_unflatten(p_def, [next(pb) if c else a for a, c in zip(p_leaves, p_cut)])
+        r = jax.tree_util.tree_unflatten(r_def, [next(rb) if c else a for a, c in zip(r_leaves, r_cut)])
+        return fn(p, *r)
+
+    out = jax.lax.map(one, xs)
+    return jax.tree_util.tree_map(lambda a: a[0] if a.ndim == 1 else a.reshape((n,) + a.shape[2:]), out)
+
+
 def rollout_batch(params: Params, cfg: RunConfig) -> RolloutResult:
     """Simulate a batch in lock-step (pure; jit/grad it): any leaf may carry a leading batch axis.
 
     Same numbers as ``jax.vmap(rollout)`` but faster: the clock and everything
     that depends only on time and shared parameters is computed once per step.
     Leaves without a batch axis are shared by all members; every result leaf gets
-    a leading batch axis.
+    a leading batch axis. Batches of several :data:`BLOCK` runs go through in blocks.
     """
-    return _rollout(params, cfg, batch_axes(params))
+    return in_blocks(lambda p: _rollout(p, cfg, batch_axes(p)), params)
 
 
 def _append(rows: LogRecord, last: LogRecord, batched: bool) -> LogRecord:

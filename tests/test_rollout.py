@@ -147,3 +147,27 @@ def test_metrics_match_definitions_on_oracle_trajectory():
     np.testing.assert_allclose(float(m["err_norm_at_3"]), np.linalg.norm(xi[3000]), rtol=1e-8)
     assert np.isnan(float(m["err_norm_at_99"]))
     assert not bool(m["diverged"]) and np.isnan(float(m["divergence_time"]))
+
+
+def test_batch_in_blocks_equals_whole_batch(monkeypatch):
+    """rollout.in_blocks (cache-sized blocks of a large batch): same numbers, log and metrics, incl. the driver."""
+    import importlib
+
+    R = importlib.import_module("funnel_jax.rollout")  # the module (fj.rollout is the function)
+    cfg = fj.RunConfig(tf=0.37, log_interval=0.01)
+    k1 = np.stack([np.linspace(3.0, 12.0, 8)] * 2, -1)
+    k2 = np.full((8, 2), 39.5)
+    k2[5] = 1e6  # one member diverges inside its block
+    batch = fj.Params(controller=fj.ControllerParams(k1=k1, k2=k2))
+    whole = fj.simulate_batch(batch, cfg)
+    monkeypatch.setattr(R, "BLOCK", 4)
+    blocked = fj.simulate_batch(batch, cfg.replace(norm_times=(0.1,)))  # a new trace sees BLOCK = 4
+    segmented = run(batch, cfg.replace(norm_times=(0.1,)), segments=3)
+    whole = whole._replace(metrics={k: v for k, v in whole.metrics.items() if not k.startswith("err_norm_at")})
+    for res in (blocked, segmented):
+        res.metrics.pop("err_norm_at_0.1")
+    for other in (blocked, segmented):
+        assert set(other.metrics) == set(whole.metrics)
+        for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(other)):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+    assert np.asarray(blocked.metrics["diverged"]).tolist() == [i == 5 for i in range(8)]
