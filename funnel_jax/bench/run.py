@@ -236,7 +236,7 @@ class Plan:
     """What to time. ``quick`` shrinks everything to seconds (tests, CI)."""
 
     controllers: tuple[str, ...] = ("paper", "lookahead")
-    batches: tuple[int, ...] = (1, 64, 1024, 4096, 16384)
+    batches: tuple[int, ...] = (1, 64, 1024, 4096, 16384, 65536)
     peers: tuple[str, ...] = ("numpy-loop", "numpy-batch", "numba", "numba-prange")
     peer_batch: int = 1024
     float32_batches: tuple[int, ...] = (1024, 16384)
