@@ -56,7 +56,11 @@ def write(result: dict, out: str | pathlib.Path, command: str) -> pathlib.Path:
     jax64 = [c for c in result["cases"] if c["impl"] == "funnel_jax" and c["dtype"] == "float64" and c["batch"] > 1]
     if jax64:
         ref = min(jax64, key=lambda c: abs(c["batch"] - 1024))
+        by_batch = {}
+        for c in jax64:  # the slower controller at each batch: estimates stay upper bounds on time
+            by_batch[str(c["batch"])] = min(by_batch.get(str(c["batch"]), float("inf")), c["run_steps_per_s"])
         write_text_atomic(json.dumps({"run_steps_per_s": ref["run_steps_per_s"], "batch": ref["batch"],
-                                      "controller": ref["controller"], "command": command}, indent=1) + "\n",
+                                      "controller": ref["controller"], "by_batch": by_batch, "command": command},
+                                     indent=1) + "\n",
                           out / "throughput.json")
     return out / "bench.md"

@@ -18,6 +18,8 @@ import pathlib
 import re
 import sys
 
+import numpy as np
+
 from funnel_jax.cli.common import UsageError, read_spec
 from funnel_jax.sweep.execute import (
     DEFAULT_THROUGHPUT,
@@ -61,10 +63,15 @@ def _shard(text: str | None):
     return int(m[1]), int(m[2])
 
 
-def _throughput() -> float:
+def _throughput(chunk_size: int = 1024) -> float:
+    """Run-steps/s for the estimate: the bench's float64 figure at the batch nearest the chunk size."""
     path = pathlib.Path("results/bench/throughput.json")
     try:
-        return float(json.loads(path.read_text())["run_steps_per_s"])
+        data = json.loads(path.read_text())
+        by = {int(b): float(v) for b, v in data.get("by_batch", {}).items()}
+        if by:
+            return by[min(by, key=lambda b: abs(np.log(b / chunk_size)))]
+        return float(data["run_steps_per_s"])
     except (OSError, KeyError, ValueError, TypeError):
         return DEFAULT_THROUGHPUT
 
@@ -91,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
                   f"tf = {spec.cfg.tf:g} s, {spec.cfg.dtype})")
             print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
                   f"not yet written in {out}: {len(left)}")
-            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {steps / _throughput() / 60:.1f} min "
-                  f"at {_throughput():.3g} run-steps/s (an upper bound: chunks whose runs all diverge stop early)")
+            rate = _throughput(spec.chunk_size)
+            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {steps / rate / 60:.1f} min "
+                  f"at {rate:.3g} run-steps/s (an upper bound: chunks whose runs all diverge stop early)")
             print(f"runs starting outside the funnel: {int((~inside).sum())}")
             print(plan.head(10).to_string(index=False))
             return 0
