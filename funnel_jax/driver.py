@@ -7,16 +7,30 @@ drives them from Python, with a tqdm progress bar when asked.
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
 from funnel_jax.config import RunConfig, specialise
-from funnel_jax.devices import leading_specs, mesh, on_each_device, pad_batch, param_specs, shard_batch
+from funnel_jax.devices import (
+    leading_specs,
+    mesh,
+    on_each_device,
+    pad_batch,
+    param_specs,
+    shard_batch,
+)
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
-from funnel_jax.rollout import Carry, RolloutResult, advance, finish, in_blocks, init_carry
+from funnel_jax.rollout import (
+    Carry,
+    RolloutResult,
+    advance,
+    finish,
+    in_blocks,
+    init_carry,
+)
 
 
 def _axes(params: Params, batched: bool):

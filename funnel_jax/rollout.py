@@ -13,7 +13,6 @@ see :class:`Carry` for why the check is applied at the start of the next step.
 """
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -22,15 +21,26 @@ import numpy as np
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.controller import (
-    ControlOutput,
     ControllerState,
+    ControlOutput,
     Measurement,
     control,
     initial_controller_state,
 )
-from funnel_jax.metrics import MetricsAcc, finalize, init_metrics, mark_divergence, update_metrics
+from funnel_jax.metrics import (
+    MetricsAcc,
+    finalize,
+    init_metrics,
+    mark_divergence,
+    update_metrics,
+)
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, leaf_axes
-from funnel_jax.plant import PLANT_DERIVATIVES, PlantState, earth_velocity, initial_plant_state
+from funnel_jax.plant import (
+    PLANT_DERIVATIVES,
+    PlantState,
+    earth_velocity,
+    initial_plant_state,
+)
 from funnel_jax.scenario import reference, zone_index
 
 Array = jax.Array
@@ -317,7 +327,7 @@ def in_blocks(fn, params: Params, *per_run, block: int | None = None):
     p_cut = [ax == 0 for ax in leaf_axes(params)]
     r_leaves, r_def = jax.tree_util.tree_flatten(per_run)
     r_cut = [np.ndim(a) > 0 for a in r_leaves]
-    split = lambda a: a.reshape((nb, block) + a.shape[1:])  # noqa: E731
+    split = lambda a: a.reshape((nb, block) + a.shape[1:])
     xs = ([split(a) for a, c in zip(p_leaves, p_cut) if c], [split(a) for a, c in zip(r_leaves, r_cut) if c])
 
     def one(blk):

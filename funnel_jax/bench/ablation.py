@@ -20,12 +20,12 @@ from funnel_jax.devices import use_cpu_devices
 if __name__ == "__main__":
     use_cpu_devices()
 
-import jax  # noqa: E402
+import jax
 
-from funnel_jax.bench.run import _cfg, batch_params  # noqa: E402
-from funnel_jax.devices import mesh, on_each_device, pad_batch, param_specs, shard_batch  # noqa: E402
-from funnel_jax.params import batch_axes  # noqa: E402
-from funnel_jax.rollout import rollout, rollout_batch  # noqa: E402
+from funnel_jax.bench.run import _cfg, batch_params
+from funnel_jax.devices import mesh, on_each_device, pad_batch, param_specs, shard_batch
+from funnel_jax.params import batch_axes
+from funnel_jax.rollout import rollout, rollout_batch
 
 
 def _rate(fn, params, batch, n_steps) -> tuple[float, float]:

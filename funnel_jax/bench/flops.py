@@ -31,7 +31,7 @@ def _count(jaxpr, counts):
             _count(sub, counts)
         size = sum(int(np.prod(v.aval.shape)) for v in eqn.outvars if hasattr(v.aval, "shape"))
         if name == "dot_general":
-            a, b = (v.aval.shape for v in eqn.invars)
+            a = eqn.invars[0].aval.shape
             (ca, _), _ = eqn.params["dimension_numbers"]
             k = int(np.prod([a[i] for i in ca])) if ca else 1
             counts["flops"] += 2 * size * k

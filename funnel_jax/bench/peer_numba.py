@@ -259,4 +259,4 @@ def n_threads() -> int:
     return numba.get_num_threads()
 
 
-__all__ = ["rollout", "n_threads", "n_acc"]
+__all__ = ["n_acc", "n_threads", "rollout"]

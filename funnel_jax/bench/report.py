@@ -14,7 +14,7 @@ def best_peer(cases: list[dict], controller: str) -> dict | None:
 
 def table(result: dict, command: str) -> str:
     m = result["machine"]
-    lines = [f"# funnel-jax bench", "", f"Command: `{command}`", "",
+    lines = ["# funnel-jax bench", "", f"Command: `{command}`", "",
              f"Machine: {m['cpu']}, {m['cores']} cores at {m['ghz']} GHz, {m['memory_gb']} GiB; "
              f"JAX {m['jax']} ({len(m['jax_devices'])} device(s): {', '.join(m['jax_devices'])}), "
              f"NumPy {m['numpy']}, Numba {m['numba']}, Python {m['python']}.",

@@ -16,7 +16,6 @@ import time
 import tracemalloc
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import funnel_jax as fj
@@ -199,15 +198,17 @@ def machine() -> dict:
     """What ran the bench: CPU model, cores, memory, library versions."""
     cpu, flags, mhz = platform.processor() or "unknown", "", None
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name") and cpu in ("unknown", "", "x86_64"):
-                cpu = line.split(":", 1)[1].strip()
-            elif line.startswith("flags") and not flags:
-                flags = line
-            elif line.startswith("cpu MHz") and mhz is None:
-                mhz = float(line.split(":", 1)[1])
+        with open("/proc/cpuinfo") as f:
+            lines = f.readlines()
     except OSError:
-        pass
+        lines = []
+    for line in lines:
+        if line.startswith("model name") and cpu in ("unknown", "", "x86_64"):
+            cpu = line.split(":", 1)[1].strip()
+        elif line.startswith("flags") and not flags:
+            flags = line
+        elif line.startswith("cpu MHz") and mhz is None:
+            mhz = float(line.split(":", 1)[1])
     try:
         mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     except (ValueError, OSError, AttributeError):
@@ -245,7 +246,7 @@ class Plan:
     repeats: int = 2
 
     @classmethod
-    def quick(cls) -> "Plan":
+    def quick(cls) -> Plan:
         return cls(controllers=("lookahead",), batches=(1, 64), peer_batch=64, float32_batches=(64,),
                    target_run_steps=2e5, peer_target_run_steps=2e4, repeats=1)
 
