@@ -116,12 +116,6 @@ def increment(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[Si
     return jax.tree_util.tree_map(lambda a, b, c, d: (a + 2.0 * b + 2.0 * c + d) / 6.0, k1, k2, k3, k4), out
 
 
-def integrate(t: Array, x: SimState, params: Params, cfg: RunConfig) -> tuple[SimState, ControlOutput]:
-    """One step of size cfg.dt; returns the new state and the output at (t, x)."""
-    incr, out = increment(t, x, params, cfg)
-    return _axpy(cfg.dt, incr, x), out
-
-
 def _healthy(x: SimState, blowup: Array) -> Array:
     """Finite state within ±blowup (one run).
 
