@@ -217,17 +217,21 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     norm_steps = jnp.asarray(_norm_steps(cfg))
-    run_increment = _per_run(lambda t, x, p: increment(t, x, p, cfg), axes, 1, 1)
+    def one_step(t, x, p):  # x + dt Δ and the output at (t, x), one run
+        incr, out = increment(t, x, p, cfg)
+        return _axpy(dt, incr, x), out
+
+    run_step = _per_run(one_step, axes, 1, 1)
     log_row = _per_run(lambda t, x, p: _log_row(t, x, p, cfg), axes, 1, 1)
 
     def fold(frozen: bool):
         """State update and metrics of one step; ``frozen``: some runs have diverged (mask them)."""
-        def one(t, k, x, incr, out, acc, p):
+        def one(t, k, x, x_stepped, out, acc, p):
             new_acc = update_metrics(acc, t, k, out, x.plant, p.metrics, p.controller, dt, norm_steps)
             if not frozen:  # every run live: no masks
-                return _axpy(dt, incr, x), new_acc, ~jnp.all(jnp.isfinite(out.tau))
-            live = ~acc.diverged  # a diverged run keeps its state exactly (0 · NaN avoided)
-            x_new = jax.tree_util.tree_map(lambda a, d: a + jnp.where(live, dt * d, 0.0), x, incr)
+                return x_stepped, new_acc, ~jnp.all(jnp.isfinite(out.tau))
+            live = ~acc.diverged  # a diverged run keeps its state exactly
+            x_new = jax.tree_util.tree_map(lambda a, b: jnp.where(live, b, a), x, x_stepped)
             return x_new, new_acc, live & ~jnp.all(jnp.isfinite(out.tau))
 
         return _per_run(one, axes, 2, 4)
@@ -235,13 +239,13 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
     def step(c: Carry, _):
         c = _settle(c, params, cfg, axes)
         t = c.k.astype(dtype) * dt
-        incr, out = run_increment(t, c.x, params)
+        x_stepped, out = run_step(t, c.x, params)
         # The branch is real (masks only once a run has diverged), and its operands are
         # materialised once: XLA:CPU would otherwise recompute the controller inside
-        # every fused consumer of τ, ξ and Δ (NOTES: results/bench/NOTES.md).
+        # every fused consumer of τ, ξ and the new state (NOTES: results/bench/NOTES.md).
         x_new, acc, tau_bad = jax.lax.cond(
             jnp.any(c.acc.diverged), lambda *a: fold(True)(t, c.k, *a, params), lambda *a: fold(False)(t, c.k, *a, params),
-            c.x, incr, out, c.acc)
+            c.x, x_stepped, out, c.acc)
         return Carry(c.k + 1, x_new, acc, c.x, tau_bad), None
 
     def inner(c: Carry) -> Carry:
@@ -299,8 +303,9 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     return _rollout(params, cfg, None)
 
 
-# Runs simulated together by one scan: about 512 keep a step's intermediates in this
-# CPU's L2 cache (results/bench/NOTES.md); larger batches go through in blocks.
+# Runs simulated together by one scan on a CPU: about 512 keep a step's intermediates in
+# its L2 cache (results/bench/NOTES.md); larger batches go through in blocks. Accelerators
+# take the whole batch at once.
 BLOCK = 512
 
 
@@ -311,10 +316,12 @@ def in_blocks(fn, params: Params, *per_run, block: int | None = None):
     into blocks; shared leaves and scalars (the clock) pass whole. Output leaves
     come back with the batch axis first (a scalar output is taken from the first
     block: it must not depend on the block). Runs when the batch is a multiple of
-    ``block`` larger than it; otherwise fn is called on the whole batch.
+    ``block`` larger than it; otherwise — and on accelerators, unless ``block`` is
+    given — fn is called on the whole batch.
     """
-    n, block = batch_size(params), block or BLOCK
-    if n is None or n <= block or n % block:
+    n = batch_size(params)
+    block = block or (BLOCK if jax.default_backend() == "cpu" else None)
+    if n is None or block is None or n <= block or n % block:
         return fn(params, *per_run)
     nb = n // block
     p_leaves, p_def = jax.tree_util.tree_flatten(params)
