@@ -19,7 +19,7 @@ from funnel_jax.params import (  # noqa: E402
     batch_size,
     broadcast_batch,
 )
-from funnel_jax.rollout import RolloutResult, rollout, simulate, simulate_batch  # noqa: E402
+from funnel_jax.rollout import RolloutResult, rollout, rollout_batch, simulate, simulate_batch  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -35,6 +35,7 @@ __all__ = [
     "batch_size",
     "broadcast_batch",
     "rollout",
+    "rollout_batch",
     "simulate",
     "simulate_batch",
 ]
