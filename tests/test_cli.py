@@ -105,3 +105,18 @@ def test_sweep_executor_options_are_checked_before_anything_runs(tmp_path, args,
                        timeout=600)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cpu_devices_option_splits_a_batch_and_rejects_zero(tmp_path):
+    r = cli("--cpu-devices", "0", "sweep", "missing.toml", cwd=tmp_path)
+    assert r.returncode == 2 and "--cpu-devices 0: must be ≥ 1" in r.stderr
+    spec = tmp_path / "s.toml"
+    spec.write_text('name = "s"\nchunk_size = 5\n[base]\ntf = 0.2\n'
+                    '[[axis]]\nname = "k1"\nlinspace = [4.0, 12.0, 5]\n')  # 5 runs: padded for 3 devices
+    rows = {}
+    for n in ("1", "3"):
+        r = cli("--cpu-devices", n, "sweep", str(spec), "--out", str(tmp_path / n), "--no-progress", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        rows[n] = pd.concat([pd.read_parquet(f) for f in sorted((tmp_path / n).glob("chunk-*.parquet"))])
+    cols = [c for c in rows["1"].columns if not c.startswith("_")]
+    pd.testing.assert_frame_equal(rows["1"][cols].reset_index(drop=True), rows["3"][cols].reset_index(drop=True))
