@@ -23,3 +23,22 @@ def random_params(rng: np.random.Generator) -> fj.Params:
     )
     sc = d.scenario._replace(current_scale=rng.uniform(0, 2), kin_scale=rng.uniform(0, 2), dyn_scale=rng.uniform(0, 2))
     return fj.Params(vs, cp, sc, d.metrics)
+
+
+# A small sweep spec: 9 runs in 3 chunks, the last padded (test_sweep.py, test_sweep_ray.py).
+SMALL_SWEEP = """
+name = "small"
+chunk_size = 4
+[base]
+controller = "lookahead"
+tf = 0.4
+norm_times = [0.2]
+[base.params]
+k2 = 30.0
+[[axis]]
+name = "k1"
+values = [4.0, 8.0, 12.0]
+[[axis]]
+names = ["x0", "psi0"]
+values = [[-1.2, 0.5], [2.0, 0.0], [-40.0, 1.0]]
+"""

@@ -13,24 +13,10 @@ import pytest
 import funnel_jax as fj
 from funnel_jax.sweep import SpecError, batch_params, load_dataset, parse_spec, plan_table, run_sweep
 
+from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the last padded)
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-SMALL = """
-name = "small"
-chunk_size = 4
-[base]
-controller = "lookahead"
-tf = 0.4
-norm_times = [0.2]
-[base.params]
-k2 = 30.0
-[[axis]]
-name = "k1"
-values = [4.0, 8.0, 12.0]
-[[axis]]
-names = ["x0", "psi0"]
-values = [[-1.2, 0.5], [2.0, 0.0], [-40.0, 1.0]]
-"""
 
 
 def cli(*args, cwd, **kw):

@@ -20,24 +20,10 @@ ray = pytest.importorskip("ray")
 ray_executor = pytest.importorskip("funnel_jax.sweep.ray_executor")
 KILL_HOOK, RayExecutor = ray_executor.KILL_HOOK, ray_executor.RayExecutor
 
+from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the last padded)
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-SMALL = """
-name = "small"
-chunk_size = 4
-[base]
-controller = "lookahead"
-tf = 0.4
-norm_times = [0.2]
-[base.params]
-k2 = 30.0
-[[axis]]
-name = "k1"
-values = [4.0, 8.0, 12.0]
-[[axis]]
-names = ["x0", "psi0"]
-values = [[-1.2, 0.5], [2.0, 0.0], [-40.0, 1.0]]
-"""  # 9 runs in 3 chunks, the last padded (as in test_sweep.py)
 
 
 @pytest.fixture(scope="module")
