@@ -18,7 +18,6 @@ from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-
 def cli(*args, cwd, **kw):
     env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable, "-m", "funnel_jax.cli.main", *args], cwd=cwd, env=env,

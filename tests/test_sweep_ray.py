@@ -25,7 +25,6 @@ from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-
 @pytest.fixture(scope="module")
 def local_ray():
     """One local Ray instance for the module: 2 CPUs, no dashboard, loopback, a small object store."""
