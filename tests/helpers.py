@@ -42,3 +42,18 @@ values = [4.0, 8.0, 12.0]
 names = ["x0", "psi0"]
 values = [[-1.2, 0.5], [2.0, 0.0], [-40.0, 1.0]]
 """
+
+
+def interrupt_sweep(cmd, out, *, cwd, env, after_chunks: int = 2):
+    """Start a sweep command, Ctrl-C it once ``after_chunks`` chunk files exist; (returncode, stderr, chunk files)."""
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(out.glob("chunk-*.parquet"))) < after_chunks:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err, sorted(out.glob("chunk-*.parquet"))

@@ -1,10 +1,8 @@
 """Sweep specs, plans, chunked execution, resume, shards and bad input."""
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pandas as pd
@@ -13,7 +11,7 @@ import pytest
 import funnel_jax as fj
 from funnel_jax.sweep import SpecError, batch_params, load_dataset, parse_spec, plan_table, run_sweep
 
-from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the last padded)
+from helpers import SMALL_SWEEP as SMALL, interrupt_sweep  # noqa: E402  (9 runs in 3 chunks, the last padded)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -117,15 +115,9 @@ def test_ctrl_c_keeps_finished_chunks_and_resume_completes(tmp_path):
     text = SMALL.replace("chunk_size = 4", "chunk_size = 1").replace("tf = 0.4", "tf = 100.0")
     spec_path.write_text(text)
     env = dict(os.environ, PYTHONPATH=REPO)
-    proc = subprocess.Popen([sys.executable, "-m", "funnel_jax.cli.main", "sweep", str(spec_path), "--out",
-                             str(tmp_path / "ds")], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and len(list((tmp_path / "ds").glob("chunk-*.parquet"))) < 2:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    written = sorted((tmp_path / "ds").glob("chunk-*.parquet"))
-    assert proc.returncode == 130 and "--resume" in err, err
+    cmd = [sys.executable, "-m", "funnel_jax.cli.main", "sweep", str(spec_path), "--out", str(tmp_path / "ds")]
+    rc, err, written = interrupt_sweep(cmd, tmp_path / "ds", cwd=tmp_path, env=env)
+    assert rc == 130 and "--resume" in err, err
     assert 2 <= len(written) < 9 and not list((tmp_path / "ds").glob(".*tmp"))
     r = cli("sweep", str(spec_path), "--out", str(tmp_path / "ds"), "--resume", cwd=tmp_path)
     assert r.returncode == 0, r.stderr

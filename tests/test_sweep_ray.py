@@ -2,10 +2,8 @@
 workers without duplicate rows, resume, failed chunks, and Ctrl-C on the driver."""
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 import warnings
 
 import pandas as pd
@@ -20,7 +18,7 @@ ray = pytest.importorskip("ray")
 ray_executor = pytest.importorskip("funnel_jax.sweep.ray_executor")
 KILL_HOOK, RayExecutor = ray_executor.KILL_HOOK, ray_executor.RayExecutor
 
-from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the last padded)
+from helpers import SMALL_SWEEP as SMALL, interrupt_sweep  # noqa: E402  (9 runs in 3 chunks, the last padded)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -121,14 +119,8 @@ def test_ctrl_c_on_the_driver_cancels_keeps_finished_chunks_and_resume_completes
     env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""), RAY_ADDRESS="local")
     cmd = [sys.executable, "-m", "funnel_jax.cli.main", "sweep", str(spec_path), "--out", str(tmp_path / "ds"),
            "--executor", "ray"]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and len(list((tmp_path / "ds").glob("chunk-*.parquet"))) < 2:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    written = sorted((tmp_path / "ds").glob("chunk-*.parquet"))
-    assert proc.returncode == 130 and "--resume" in err, err
+    rc, err, written = interrupt_sweep(cmd, tmp_path / "ds", cwd=tmp_path, env=env)
+    assert rc == 130 and "--resume" in err, err
     assert 2 <= len(written) < 9 and not list((tmp_path / "ds").glob(".*tmp"))
     r = subprocess.run(cmd + ["--resume"], check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
