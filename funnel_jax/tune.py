@@ -41,7 +41,11 @@ from funnel_jax.validate import ParamError, check_value, groups_of, set_param
 
 TUNE_KEYS = {"params", "bounds", "optimizer", "learning_rate", "optimizer_args", "steps", "clip_norm",
              "block_steps", "checkpoint", "truncate_blocks", "max_bad_steps", "gradient"}
-GRADIENT_MODES = ("reverse", "forward")
+GRADIENT_MODES = ("auto", "reverse", "forward")
+# "auto" takes forward mode up to this many scalar parameters and reverse mode above: forward costs
+# ≈ 0.20 s + 0.03 s per parameter on the bench's problem, reverse a flat ≈ 0.44 s, so they cross at
+# n ≈ 10 (results/bench/bench.md, "gradient of the tuning loss"; 2-core Xeon, 64 runs × 10⁴ steps).
+FORWARD_MAX_PARAMS = 8
 LOSS_KEYS = {"safety", "tracking", "convergence", "effort", "divergence", "reduce", "temperature"}
 TOP_KEYS = {"name", "description", "base", "tune", "loss", "robust"}
 
@@ -77,7 +81,7 @@ class TuneSpec:
     weights: LossWeights
     robust: tuple[Axis, ...]
     max_bad_steps: int = 5
-    gradient: str = "reverse"  # automatic differentiation mode, see value_and_grad
+    gradient: str = "auto"  # automatic differentiation mode, see value_and_grad
 
 
 def block_steps_for(n_steps: int) -> int:
@@ -198,7 +202,7 @@ def parse_tune_spec(text: str, default_name: str = "tune") -> TuneSpec:
     steps = _num(tune.get("steps", 50), "tune.steps", integer=True, positive=True)
     clip = _num(tune.get("clip_norm", 1.0), "tune.clip_norm", positive=True)
     max_bad = _num(tune.get("max_bad_steps", 5), "tune.max_bad_steps", integer=True, positive=True)
-    mode = tune.get("gradient", "reverse")
+    mode = tune.get("gradient", "auto")
     if mode not in GRADIENT_MODES:
         raise SpecError(f"tune.gradient = {mode!r} must be one of {', '.join(map(repr, GRADIENT_MODES))}")
     opt = tune.get("optimizer", "adam")
@@ -346,19 +350,19 @@ def make_loss(spec: TuneSpec) -> Callable[[dict], tuple[jax.Array, dict]]:
     return loss
 
 
-def value_and_grad(loss: Callable[[dict], tuple[jax.Array, dict]], mode: str = "reverse"):
+def value_and_grad(loss: Callable[[dict], tuple[jax.Array, dict]], mode: str = "auto"):
     """u ↦ ((loss, aux), gradient) of ``loss`` by reverse- or forward-mode automatic differentiation.
 
     reverse: one backward pass through the (checkpointed) rollout, whatever the number n of
     parameters. forward: n tangents pushed through one forward pass together (jax.jvp batched
     over the unit vectors), with no backward pass and no checkpoint recomputation; its cost grows
-    with n but for a few parameters it can be the cheaper one (results/bench: the gradient section).
-    Both give the same gradient up to rounding.
+    with n but for a few parameters it is the cheaper one (results/bench: the gradient section).
+    auto (the default): forward for n ≤ FORWARD_MAX_PARAMS scalar parameters, reverse above; n is
+    read from u's shapes when the function is traced. All give the same gradient up to rounding.
     """
-    if mode == "reverse":
-        return jax.value_and_grad(loss, has_aux=True)
-    if mode != "forward":
+    if mode not in GRADIENT_MODES:
         raise ValueError(f"mode={mode!r} must be one of {GRADIENT_MODES}")
+    reverse = jax.value_and_grad(loss, has_aux=True)
 
     def forward(u):
         flat, unravel = jax.flatten_util.ravel_pytree(u)
@@ -367,7 +371,17 @@ def value_and_grad(loss: Callable[[dict], tuple[jax.Array, dict]], mode: str = "
         (value, aux), (dvalue, _) = jax.vmap(push, out_axes=((None, None), (0, 0)))(basis)
         return (value, aux), unravel(dvalue)
 
-    return forward
+    if mode == "reverse":
+        return reverse
+    if mode == "forward":
+        return forward
+    return lambda u: (forward if auto_mode(u) == "forward" else reverse)(u)
+
+
+def auto_mode(u) -> str:
+    """The mode "auto" takes for parameters ``u`` (a pytree): forward for ≤ FORWARD_MAX_PARAMS scalars."""
+    n = sum(int(np.size(a)) for a in jax.tree_util.tree_leaves(u))
+    return "forward" if n <= FORWARD_MAX_PARAMS else "reverse"
 
 
 @dataclasses.dataclass

@@ -3,6 +3,7 @@ import dataclasses
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -63,6 +64,23 @@ def test_forward_mode_gives_the_reverse_mode_gradient():
     for n in spec.names:  # two different orders of the same chain rule: equal to rounding
         np.testing.assert_allclose(np.asarray(g_fwd[n]), np.asarray(g_rev[n]), rtol=1e-9, atol=1e-14)
     assert max(float(np.max(np.abs(np.asarray(g_rev[n])))) for n in spec.names) > 1e-6
+
+
+def test_auto_mode_picks_forward_for_few_parameters_and_reverse_for_many():
+    from funnel_jax.tune import FORWARD_MAX_PARAMS, auto_mode, value_and_grad
+
+    assert parse_tune_spec(SPEC).gradient == "auto"  # tune's default
+    few = {"k1": np.zeros(2), "beta": np.zeros(())}
+    many = {"k1": np.zeros(FORWARD_MAX_PARAMS)}, {"k1": np.zeros(FORWARD_MAX_PARAMS + 1)}
+    assert auto_mode(few) == "forward" and auto_mode(many[0]) == "forward" and auto_mode(many[1]) == "reverse"
+    # auto traces the mode it picks: the jaxpr of auto equals that mode's, not the other's
+    f = lambda u: (jnp.sum(jnp.sin(u["k1"])) * u.get("beta", 1.0), {})  # noqa: E731
+    for u, picked, other in ((few, "forward", "reverse"), (many[1], "reverse", "forward")):
+        auto_jaxpr = str(jax.make_jaxpr(value_and_grad(f, "auto"))(u))
+        assert auto_jaxpr == str(jax.make_jaxpr(value_and_grad(f, picked))(u))
+        assert auto_jaxpr != str(jax.make_jaxpr(value_and_grad(f, other))(u))
+    with pytest.raises(ValueError, match="mode='sideways'"):
+        value_and_grad(f, "sideways")
 
 
 @pytest.mark.slow

@@ -33,7 +33,7 @@ from funnel_jax.bench import pack
 from funnel_jax.bench.run import memory_mb
 from funnel_jax.devices import compiler_options
 from funnel_jax.tune import (
-    apply_values, initial_u, loss_terms, make_loss, parse_tune_spec, robust_params, total, value_and_grad, values,
+    apply_values, auto_mode, initial_u, loss_terms, make_loss, parse_tune_spec, robust_params, total, value_and_grad, values,
 )
 
 DT = 1e-3
@@ -78,7 +78,8 @@ def compiled_gradient(n_params: int, batch: int, n_steps: int, checkpoint: bool 
                       current_scale: float = CURRENT_SCALE, mode: str = "reverse"):
     """(compiled value_and_grad, u0, spec, compile seconds) for the section's problem.
 
-    mode: "reverse" (what tune uses by default; cost flat in n) or "forward" (tune.value_and_grad).
+    mode: "reverse" (cost flat in n) or "forward" (cheaper for a few parameters); tune's default
+    "auto" picks one of them by n (tune.auto_mode), so the section times those two.
     """
     spec = parse_tune_spec(spec_text(n_params, batch, n_steps, checkpoint, current_scale))
     vg = jax.jit(value_and_grad(make_loss(spec), mode))
@@ -174,6 +175,10 @@ def gradient_section(n_list=(3, 6, 12), batch: int = 64, n_steps: int = 10_000,
                 fd_best = min(fd_best, time.perf_counter() - t0)
             case.update({"fd_s": fd_best, "fd_forward_batches": 2 * n + 1, "fd_run_steps_per_s": batch * n_steps / fd_best,
                          **{f"{m}_speedup": fd_best / case[f"{m}_s"] for m in modes}})
+        auto = auto_mode(initial_u(parse_tune_spec(spec_text(n, 1, 1))))
+        if auto in modes:  # what tune's default gives: the same program as the mode it picks
+            case.update({"auto_mode": auto, "auto_s": case[f"{auto}_s"],
+                         **({"auto_speedup": case[f"{auto}_speedup"]} if have_numba else {})})
         log(f"  gradient n={n:2d}: " + ", ".join(f"{m} {case[f'{m}_s']:.3f} s" for m in modes) +
             (f"; Numba FD {case['fd_s']:.3f} s ({2 * n + 1} batches): " +
              ", ".join(f"{m} {case[f'{m}_speedup']:.2f}x" for m in modes) if have_numba else ""))

@@ -5,6 +5,7 @@ import json
 import pathlib
 
 from funnel_jax.io import write_text_atomic
+from funnel_jax.tune import FORWARD_MAX_PARAMS
 
 
 def best_peer(cases: list[dict], controller: str) -> dict | None:
@@ -61,15 +62,17 @@ def gradient_table(g: dict) -> list[str]:
              f"{p.get('checkpoint_block_steps')} steps), on {p['devices']} device(s). Peer: central finite "
              f"differences with the Numba prange peer, 2n + 1 forward batches of the same runs, h = {p['fd_step']:g} "
              "in tune's unconstrained coordinates. The two gradients are checked against each other before timing.", "",
-             "Reverse mode (`tune`'s default) is one backward pass whatever n; forward mode (`[tune] gradient = "
-             "\"forward\"`) pushes n tangents through one forward pass.", "",
-             "| n | parameters | reverse s | forward s | Numba FD s (2n + 1 batches) | reverse × FD | forward × FD | "
+             "Reverse mode is one backward pass whatever n; forward mode pushes n tangents through one forward "
+             "pass. `tune`'s default, `gradient = \"auto\"`, takes forward mode up to "
+             f"{FORWARD_MAX_PARAMS} parameters and reverse mode above (columns *auto*: the mode it picks, its time).", "",
+             "| n | parameters | auto: mode | auto s | auto × FD | reverse s | forward s | Numba FD s (2n + 1 batches) | reverse × FD | forward × FD | "
              "gradient run-steps/s (reverse / forward) | max rel. diff. to FD (rev / fwd) | compile s (rev / fwd) | "
              "XLA memory MB (rev / fwd) |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---:|---|---|" + "---:|" * 11]
     f = lambda c, k, fmt: format(c[k], fmt) if k in c else ""
     for c in g["cases"]:
-        lines.append(f"| {c['n_params']} | {', '.join(c['params'])} | {f(c, 'reverse_s', '.3f')} | {f(c, 'forward_s', '.3f')} | "
+        lines.append(f"| {c['n_params']} | {', '.join(c['params'])} | {c.get('auto_mode', '')} | {f(c, 'auto_s', '.3f')} | "
+                     f"{f(c, 'auto_speedup', '.2f')} | {f(c, 'reverse_s', '.3f')} | {f(c, 'forward_s', '.3f')} | "
                      f"{f(c, 'fd_s', '.3f')} | {f(c, 'reverse_speedup', '.2f')} | {f(c, 'forward_speedup', '.2f')} | "
                      f"{f(c, 'reverse_run_steps_per_s', '.3g')} / {f(c, 'forward_run_steps_per_s', '.3g')} | "
                      f"{f(c, 'reverse_grad_rel_diff', '.1e')} / {f(c, 'forward_grad_rel_diff', '.1e')} | "
