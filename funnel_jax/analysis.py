@@ -7,7 +7,7 @@ import pandas as pd
 from funnel_jax.sweep.execute import load_dataset
 
 __all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_safe_initial_conditions", "funnel_start_region", "grid",
-           "load_dataset", "safe_fraction", "shrink_spec"]
+           "hatch_unverified", "load_dataset", "safe_fraction", "shrink_spec", "verified_fraction", "verified_only_rows"]
 
 
 def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.DataFrame:
@@ -19,10 +19,53 @@ def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.
     return v.groupby([df[y], df[x]]).agg(agg).unstack(x)  # keeps all-NaN cells (pivot_table drops them)
 
 
-def safe_fraction(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    """Fraction of runs that stayed inside the funnel and did not diverge, grouped by ``by``."""
+def safe_fraction(df: pd.DataFrame, by: list[str], verified_only: bool = False) -> pd.DataFrame:
+    """Fraction of runs that stayed inside the funnel and did not diverge, grouped by ``by``.
+
+    verified_only: count only the runs whose verification passed (:func:`verified_only_rows`); the
+    column ``n_runs`` says how many each group kept.
+    """
+    if verified_only:
+        df = verified_only_rows(df)
     safe = ~df["violated"] & ~df["diverged"]
-    return safe.groupby([df[b] for b in by]).mean().rename("safe_fraction").reset_index()
+    g = safe.groupby([df[b] for b in by])
+    return pd.concat([g.mean().rename("safe_fraction"), g.size().rename("n_runs")], axis=1).reset_index()
+
+
+def verified_only_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows whose verification passed (verify_status == "verified"; funnel_jax.verify)."""
+    if "verified" not in df:
+        raise ValueError("the dataset has no verification columns (run its sweep with a [verify] table)")
+    return df[df["verified"].astype(bool)]
+
+
+def verified_fraction(df: pd.DataFrame, by: list[str] | None = None):
+    """Fraction of verified runs: one number, or per group of ``by`` (a DataFrame)."""
+    if "verified" not in df:
+        raise ValueError("the dataset has no verification columns (run its sweep with a [verify] table)")
+    v = df["verified"].astype(float)
+    if not by:
+        return float(v.mean())
+    return v.groupby([df[b] for b in by]).mean().rename("verified_fraction").reset_index()
+
+
+def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool = True):
+    """Hatch the cells of a map over (x, y) that hold a run whose verification did not pass.
+
+    Returns the PatchCollection (None when the dataset has no verification columns).
+    """
+    if "verified" not in df:
+        return None
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    g = grid(df, x, y, "verified", agg="min")
+    xe, ye = _edges(g.columns.to_numpy(float), log), _edges(g.index.to_numpy(float), log)
+    bad = np.argwhere(g.to_numpy(float) < 1.0)
+    rects = [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i]) for i, j in bad]
+    coll = PatchCollection(rects, facecolor=(0.5, 0.5, 0.5, 0.35), edgecolor="0.2", hatch="///", linewidth=0.0)
+    ax.add_collection(coll)
+    return coll
 
 
 def _edges(v: np.ndarray, log: bool) -> np.ndarray:
@@ -51,6 +94,7 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
         ("divergence_time", "divergence time [s]\n(white: never)", "magma", None),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
+    verified = "verified" in df
     for ax, (col, label, cmap, lim) in zip(axes, panels):
         g = grid(df, x, y, col)
         xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
@@ -58,6 +102,8 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
         kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
         mesh = ax.pcolormesh(_edges(xs, log), _edges(ys, log), data, cmap=cmap, shading="flat", **kw)
         fig.colorbar(mesh, ax=ax, label=label)
+        if verified:  # cells with an unverified run: hatched grey (funnel_jax.verify)
+            hatch_unverified(ax, df, x, y, log)
         if log:
             from matplotlib.ticker import NullFormatter, ScalarFormatter
 
@@ -71,6 +117,9 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
         if mark is not None:
             ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k", label="Table 2")
             ax.legend(loc="upper right", fontsize=8)
+    if verified:
+        title = (title + "; " if title else "") + (f"verified {100 * verified_fraction(df):.1f} % of runs "
+                                                   "(hatched: a cell with a run not verified)")
     if title:
         fig.suptitle(title)
     return fig

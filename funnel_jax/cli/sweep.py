@@ -106,7 +106,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
                   f"not yet written in {out}: {len(left)}")
             rate = _throughput(padded)
-            secs = steps / rate
+            secs = steps / rate * (spec.verify.cost(spec.cfg) if spec.verify else 1.0)
+            if spec.verify:
+                v = spec.verify
+                print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
+                      f"{f' and a chaos probe ({v.chaos:g})' if v.chaos else ''}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
             print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ "
                   f"{f'{secs / 60:.1f} min' if secs >= 60 else f'{secs:.1f} s'} "
                   f"at {rate:.3g} run-steps/s (an upper bound: chunks whose runs all diverge stop early)")

@@ -75,7 +75,14 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
     pad = min(spec.chunk_size, spec.n_runs) - n_real  # never pad beyond the sweep's own size
     padded = pd.concat([rows, rows.iloc[[-1] * pad]], ignore_index=True) if pad > 0 else rows
     cfg, k = _segments(spec)
-    res = run_rollout(batch_params(spec, padded), cfg, segments=k, stop_when_all_diverged=True,
-                      on_segment=(lambda f: on_progress(f * n_real)) if on_progress else None)
-    metrics = {name: np.asarray(v)[:n_real] for name, v in res.metrics.items()}
-    return pd.DataFrame(metrics)
+    kw = dict(segments=k, stop_when_all_diverged=True,
+              on_segment=(lambda f: on_progress(f * n_real)) if on_progress else None)
+    params = batch_params(spec, padded)
+    if spec.verify is None:
+        metrics = run_rollout(params, cfg, **kw).metrics
+    else:  # the primary's numbers are those of the plain run; the checks add columns (funnel_jax.verify)
+        from funnel_jax.verify import run_verified
+
+        res, checks = run_verified(params, cfg, spec.verify, run=run_rollout, **kw)
+        metrics = {**res.metrics, **checks}
+    return pd.DataFrame({name: np.asarray(v)[:n_real] for name, v in metrics.items()})

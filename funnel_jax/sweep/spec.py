@@ -21,6 +21,10 @@ A spec is a base run plus axes::
     names = ["x0", "y0"]
     lhs = { low = [-10.0, -10.0], high = [10.0, 10.0], n = 16, seed = 1 }
 
+    [verify]                            # optional: every run repeated at dt / refine (funnel_jax.verify)
+    refine = 2
+    integrator = "rk4"                  # the fine run's scheme (default: the base's)
+
 Axis kinds: ``values`` (a list; a list of lists for zipped names), ``linspace`` /
 ``logspace`` ([start, stop, num]; logspace in decades), ``random`` (uniform),
 ``lhs`` (Latin hypercube) and ``sobol`` (scrambled Sobol'), the last three as
@@ -43,7 +47,7 @@ from funnel_jax.params import Params
 from funnel_jax.components import default_params
 from funnel_jax.validate import ParamError, apply_overrides, check_read, groups_of, read_fragment, resolve, validate_params
 
-TOP_KEYS = {"name", "description", "chunk_size", "base", "axis"}
+TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
 BASE_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
              "params_file"}
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
@@ -83,6 +87,7 @@ class SweepSpec:
     base: Params
     axes: tuple[Axis, ...]
     chunk_size: int
+    verify: Any = None  # funnel_jax.verify.Verification of a [verify] table, or None
 
     @property
     def digest(self) -> str:
@@ -298,5 +303,13 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
     except ParamError as e:
         raise SpecError(str(e)) from None
     check_distinct_targets(cols, "axis", params)
-    spec = SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk)
-    return spec
+    verify = None
+    if "verify" in doc:  # every run repeated at a finer integration (funnel_jax.verify)
+        from funnel_jax.verify import from_table
+
+        try:
+            verify = from_table(doc["verify"])
+            verify.fine_config(cfg)
+        except ValueError as e:
+            raise SpecError(str(e)) from None
+    return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify)
