@@ -1,0 +1,141 @@
+"""Verification of verdicts against a finer integration and a chaos probe (funnel_jax.verify)."""
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from funnel_jax.analysis import fig_gain_maps, safe_fraction, verified_fraction
+from funnel_jax.components import default_params
+from funnel_jax.config import RunConfig
+from funnel_jax.driver import run
+from funnel_jax.sweep import parse_spec, run_sweep
+from funnel_jax.sweep.execute import load_dataset
+from funnel_jax.sweep.spec import SpecError
+from funnel_jax.validate import apply_overrides
+from funnel_jax.verify import STATUSES, Verification, compare, perturbed, run_verified
+
+
+def _metrics(**cols):
+    """Metrics of n runs for compare(): verdicts False and times NaN unless given."""
+    n = len(next(iter(cols.values())))
+    m = {v: np.zeros(n, bool) for v in ("violated", "diverged", "converged")}
+    m.update({t: np.full(n, np.nan) for t in ("first_violation_time", "divergence_time", "conv_time")})
+    m.update({k: np.asarray(v) for k, v in cols.items()})
+    return m
+
+
+def test_richardson_error_and_status_by_hand():
+    cfg = RunConfig(dt=1e-3, tf=10.0, log_interval=10.0)  # euler: order 1, refine 2 → factor 2
+    v = Verification(chaos=0.0)
+    prim = _metrics(diverged=[True, True, True, False], divergence_time=[10.0, 10.0, 4.0, np.nan],
+                    converged=[False, False, False, True], conv_time=[np.nan, np.nan, np.nan, 3.0])
+    fine = _metrics(diverged=[True, True, False, False], divergence_time=[10.1, 9.0, np.nan, np.nan],
+                    converged=[False, False, True, True], conv_time=[np.nan, np.nan, 2.0, 3.0015])
+    c = compare(prim, fine, None, cfg, v)
+    # |10 - 10.1| * 2 = 0.2 ≤ 5 % of 10.1; |10 - 9| * 2 = 2 > 0.45; one NaN → inf; 0.003 ≤ 2 steps
+    np.testing.assert_allclose(c["divergence_time_err"][:2], [0.2, 2.0])
+    assert math.isinf(c["divergence_time_err"][2]) and math.isnan(c["divergence_time_err"][3])
+    np.testing.assert_allclose(c["conv_time_err"][3], 0.003)
+    assert list(c["verify_status"]) == ["verified", "time not converged", "verdict changed", "verified"]
+    assert list(c["verified"]) == [True, False, False, True] and "chaotic" not in c
+    # another (finer) scheme: the fine run is the reference, factor 1; rk4 primary: 2^4 / 15
+    assert Verification(integrator="rk4").error_factor(cfg) == 1.0
+    assert Verification().error_factor(cfg.replace(integrator="rk4")) == pytest.approx(16 / 15)
+
+
+def test_probe_that_moves_a_time_or_a_verdict_is_chaotic():
+    cfg = RunConfig(dt=1e-3, tf=10.0, log_interval=10.0)
+    prim = _metrics(violated=[True, True, True], first_violation_time=[5.0, 5.0, 5.0])
+    probe = _metrics(violated=[True, True, False], first_violation_time=[5.001, 7.0, np.nan])
+    c = compare(prim, prim, probe, cfg, Verification())
+    assert list(c["chaotic"]) == [False, True, True]
+    assert list(c["verify_status"]) == ["verified", "chaotic", "chaotic"]
+    np.testing.assert_allclose(c["chaos_first_violation_time_shift"][:2], [0.001, 2.0])
+
+
+def test_smooth_converged_run_is_verified():
+    cfg = RunConfig(controller="lookahead", tf=20.0, log_interval=20.0)
+    p = default_params(cfg)
+    primary, c = run_verified(p, cfg, Verification())
+    assert bool(primary.metrics["converged"]) and not bool(primary.metrics["violated"])
+    assert c["verify_status"][0] == "verified" and c["fine_converged"][0]
+    assert 0 <= c["conv_time_err"][0] <= 0.05 * c["fine_conv_time"][0]
+
+
+def test_large_gain_blow_up_at_euler_1ms_is_flagged():
+    # k1 k2 = 64 × 400: |λ| ~ 3.5e5 /s (results/convergence/stiffness.md), far beyond Euler at 1 ms
+    cfg = RunConfig(controller="paper", tf=2.0, log_interval=2.0)
+    p = apply_overrides(default_params(cfg), {"k1": 64.0, "k2": 400.0})
+    primary, c = run_verified(p, cfg, Verification())
+    assert bool(primary.metrics["diverged"]) and float(primary.metrics["divergence_time"]) < 0.1
+    assert c["verify_status"][0] != "verified"
+    rk4, c4 = run_verified(p, cfg, Verification(integrator="rk4", refine=4))
+    assert c4["verify_status"][0] != "verified"
+
+
+def test_chaos_probe_flags_a_perturbation_sensitive_event():
+    # A divergence threshold set between the primary's and the probe's |y| after one step: the
+    # primary "diverges" at 1 ms, the probe (moved by 1e-10) crosses it only later.
+    cfg = RunConfig(controller="lookahead", tf=0.002, log_interval=0.001)
+    p = default_params(cfg)
+    y_a = abs(float(run(p, cfg).log.plant.y[1]))
+    y_b = abs(float(run(perturbed(p, 1e-10), cfg).log.plant.y[1]))
+    assert y_a != y_b
+    cfg2 = RunConfig(controller="lookahead", tf=2.0, log_interval=2.0)
+    q = apply_overrides(default_params(cfg2), {"blowup": (y_a + y_b) / 2})
+    primary, c = run_verified(q, cfg2, Verification())
+    assert float(primary.metrics["divergence_time"]) == pytest.approx(1e-3)
+    assert c["chaotic"][0] and c["verify_status"][0] == "chaotic"
+    _, c0 = run_verified(apply_overrides(default_params(cfg2), {"blowup": 1e6}), cfg2, Verification())
+    assert not c0["chaotic"][0]
+
+
+SPEC = """
+name = "verify-small"
+chunk_size = 4
+[base]
+controller = "paper"
+tf = 1.0
+[[axis]]
+name = "k1"
+values = [1.0, 64.0]
+[[axis]]
+name = "k2"
+values = [4.0, 400.0]
+"""
+
+
+def test_sweep_verification_adds_columns_and_keeps_the_primary_numbers(tmp_path):
+    plain, checked = parse_spec(SPEC), parse_spec(SPEC + "[verify]\nrefine = 2\n")
+    run_sweep(plain, tmp_path / "plain")
+    run_sweep(checked, tmp_path / "checked")
+    a, b = load_dataset(tmp_path / "plain"), load_dataset(tmp_path / "checked")
+    shared = [c for c in a.columns if c != "_pset_hash"]
+    pd.testing.assert_frame_equal(a[shared], b[shared])  # bit for bit (NaNs equal)
+    assert set(b["verify_status"]) <= set(STATUSES) and b["verified"].dtype == bool
+    assert not b.loc[(b.k1 == 64.0) & (b.k2 == 400.0), "verified"].item()  # the Euler artifact
+    assert b.loc[(b.k1 == 1.0) & (b.k2 == 4.0), "verified"].item()
+    assert verified_fraction(b) == b["verified"].mean()
+    s = safe_fraction(b, ["k1"], verified_only=True)
+    assert s["n_runs"].sum() == b["verified"].sum()
+    # the map hatches exactly the cells holding an unverified run
+    fig = fig_gain_maps(b, "k1", "k2")
+    hatched = [c for c in fig.axes[0].collections if c.get_hatch()]
+    assert len(hatched) == 1 and len(hatched[0].get_paths()) == int((~b["verified"]).sum())
+    assert "verified" in fig._suptitle.get_text()
+    with pytest.raises(ValueError, match="no verification columns"):
+        verified_fraction(a)
+
+
+@pytest.mark.parametrize("table, msg", [
+    ("refine = 1", r"verify.refine=1 must be an integer in \[2, 64\]"),
+    ("refine = 2.5", r"verify.refine=2.5 must be an integer"),
+    ("integrator = 'rk5'", "rk5"),
+    ("time_rtol = 0", r"verify.time_rtol=0 must be a number in \(0, 1\]"),
+    ("chaos = -1e-10", r"verify.chaos=-1e-10 must be a number in \[0, 0.001\]"),
+    ("refin = 2", "unknown key 'refin'"),
+])
+def test_bad_verify_table_is_refused_before_compute(table, msg):
+    with pytest.raises(SpecError, match=msg):
+        parse_spec(SPEC + "[verify]\n" + table + "\n")
