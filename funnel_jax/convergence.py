@@ -1,0 +1,167 @@
+"""Convergence study: verdicts and event times of representative runs of each example sweep against dt.
+
+For each sweep spec, :func:`representative` picks a few runs spread over its plan; each is simulated
+with Euler and RK4 at a ladder of steps (:data:`LADDER`), and the finest RK4 step is the reference.
+A chaos probe of the reference (initial state moved by 1e-10, funnel_jax.verify.perturbed) gives
+the reproducibility floor: where the loop is chaotic, no step brings event times closer to the
+reference than the probe does, and only verdicts and statistics of times are meaningful.
+
+``python -m funnel_jax.convergence [OUT] [SPEC ...]`` writes ``convergence.parquet`` (one row per
+run × scheme × step), ``convergence.md`` and ``convergence.png`` into OUT (default
+results/convergence). This study chose the example sweeps' integration (README, "Verified maps").
+"""
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+
+from funnel_jax.driver import run
+from funnel_jax.sweep import parse_spec
+from funnel_jax.sweep.chunk import _segments
+from funnel_jax.sweep.plan import batch_params, plan_table
+from funnel_jax.verify import EVENT_TIMES, VERDICTS, perturbed
+
+LADDER = {"euler": (1e-3, 5e-4, 2.5e-4, 1.25e-4), "rk4": (2e-3, 1e-3, 5e-4, 2.5e-4)}
+REFERENCE = ("rk4", 2.5e-4)
+SPECS = ("paper_gains", "lookahead", "model_mismatch", "funnel_shape", "initial_conditions", "tuned_neighbourhood")
+RTOL = 0.05  # the event-time tolerance of funnel_jax.verify's default
+
+
+def representative(spec, k: int = 6) -> pd.DataFrame:
+    """k runs of the plan at evenly spaced run ids (the first and the last included)."""
+    plan = plan_table(spec)
+    idx = np.unique(np.linspace(0, len(plan) - 1, min(k, len(plan))).round().astype(int))
+    return plan.iloc[idx].reset_index(drop=True)
+
+
+def _metrics_rows(spec, rows, cfg, params, label: dict) -> pd.DataFrame:
+    t0 = time.perf_counter()
+    m = run(params, cfg, segments=_segments(spec)[1], stop_when_all_diverged=True).metrics
+    wall = time.perf_counter() - t0
+    out = rows.copy()
+    for name in VERDICTS + EVENT_TIMES:
+        out[name] = np.asarray(m[name])
+    return out.assign(**label, wall_s=wall)
+
+
+def study_spec(spec, k: int = 6, log=print) -> pd.DataFrame:
+    """Rows of one sweep: every representative run at every rung of the ladder, plus the probe."""
+    rows = representative(spec, k)
+    params = batch_params(spec, rows)
+    base = _segments(spec)[0]
+    frames = []
+    for scheme, dts in LADDER.items():
+        for dt in dts:
+            cfg = base.replace(integrator=scheme, dt=dt)
+            frames.append(_metrics_rows(spec, rows, cfg, params, {"sweep": spec.name, "integrator": scheme, "dt": dt,
+                                                                    "probe": False}))
+            log(f"  {spec.name}: {scheme} dt = {dt * 1e3:g} ms ({frames[-1].wall_s.iloc[0]:.0f} s)")
+    cfg = base.replace(integrator=REFERENCE[0], dt=REFERENCE[1])
+    frames.append(_metrics_rows(spec, rows, cfg, perturbed(params, 1e-10),
+                                {"sweep": spec.name, "integrator": REFERENCE[0], "dt": REFERENCE[1], "probe": True}))
+    return pd.concat(frames, ignore_index=True)
+
+
+def against_reference(df: pd.DataFrame) -> pd.DataFrame:
+    """Per sweep, scheme and step: verdicts agreeing with the reference, and event-time errors.
+
+    Columns: ``verdicts_agree`` (fraction of runs whose three verdicts all equal the reference's),
+    ``time_err_median`` / ``time_err_max`` (relative |T − T_ref| / T_ref over the events both have;
+    an event only one of them has counts as a verdict change), ``converged`` (all verdicts agree and
+    max error ≤ RTOL). The probe's row is the reproducibility floor.
+    """
+    out = []
+    for sweep, d in df.groupby("sweep", sort=False):
+        ref = d[(d.integrator == REFERENCE[0]) & (d.dt == REFERENCE[1]) & ~d.probe].set_index("_run_id")
+        for (scheme, dt, probe), g in d.groupby(["integrator", "dt", "probe"], sort=False):
+            g = g.set_index("_run_id").loc[ref.index]
+            agree = np.ones(len(g), bool)
+            for v in VERDICTS:
+                agree &= g[v].to_numpy(bool) == ref[v].to_numpy(bool)
+            errs = []
+            for t in EVENT_TIMES:
+                a, b = g[t].to_numpy(float), ref[t].to_numpy(float)
+                both = ~np.isnan(a) & ~np.isnan(b) & (b > 0)
+                errs.append(np.abs(a[both] - b[both]) / b[both])
+            e = np.concatenate(errs) if errs else np.array([])
+            out.append({"sweep": sweep, "integrator": scheme, "dt_ms": dt * 1e3, "probe": bool(probe),
+                        "runs": len(g), "verdicts_agree": agree.mean(),
+                        "time_err_median": float(np.median(e)) if e.size else np.nan,
+                        "time_err_max": float(np.max(e)) if e.size else np.nan,
+                        "wall_s": float(g.wall_s.iloc[0])})
+    res = pd.DataFrame(out)
+    res["converged"] = (res.verdicts_agree == 1.0) & ~(res.time_err_max > RTOL)
+    return res
+
+
+def table(res: pd.DataFrame, command: str) -> str:
+    lines = ["# Convergence of verdicts and event times against the step", "",
+             f"`{command}`. Representative runs of each example sweep (evenly spaced run ids of its plan), "
+             f"reference: {REFERENCE[0]} at dt = {REFERENCE[1] * 1e3:g} ms. *verdicts agree*: fraction of runs "
+             "whose violated / diverged / converged verdicts all equal the reference's; *time error*: "
+             "|T − T_ref| / T_ref over the first-violation, divergence and convergence times both runs have. "
+             "The *probe* row is the reference from an initial state moved by 1e-10: where its error is large "
+             "the loop is chaotic and event times are reproducible only as statistics.", "",
+             "| sweep | integrator | dt ms | runs | verdicts agree | time error median | time error max | "
+             f"converged (≤ {RTOL:.0%}) | wall s |", "|---|---|---:|---:|---:|---:|---:|---|---:|"]
+    for r in res.itertuples():
+        name = "probe (reference)" if r.probe else r.integrator
+        lines.append(f"| {r.sweep} | {name} | {r.dt_ms:g} | {r.runs} | {r.verdicts_agree:.2f} | "
+                     f"{r.time_err_median:.2e} | {r.time_err_max:.2e} | {'yes' if r.converged else 'no'} | "
+                     f"{r.wall_s:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
+    from funnel_jax.plots import plt
+
+    sweeps = list(dict.fromkeys(res.sweep))
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(3.6 * len(sweeps), 3.6), constrained_layout=True, squeeze=False)
+    for ax, s in zip(axes[0], sweeps):
+        d = res[res.sweep == s]
+        for scheme, marker in (("euler", "o"), ("rk4", "s")):
+            g = d[(d.integrator == scheme) & ~d.probe & ~((d.integrator == REFERENCE[0]) & (d.dt_ms == REFERENCE[1] * 1e3))]
+            ax.loglog(g.dt_ms, np.maximum(g.time_err_max, 1e-12), marker + "-", label=f"{scheme} max")
+            bad = g[g.verdicts_agree < 1]
+            ax.scatter(bad.dt_ms, np.maximum(bad.time_err_max.fillna(1.0), 1e-12), s=120, facecolors="none",
+                       edgecolors="r", zorder=3)
+        p = d[d.probe]
+        if len(p) and np.isfinite(p.time_err_max.iloc[0]):
+            ax.axhline(max(p.time_err_max.iloc[0], 1e-12), color="k", ls=":", label="chaos probe (floor)")
+        ax.axhline(RTOL, color="0.6", ls="--", label=f"{RTOL:.0%}")
+        ax.set_title(s, fontsize=9)
+        ax.set_xlabel("dt [ms]")
+    axes[0][0].set_ylabel("max relative event-time error vs RK4 0.25 ms\n(red ring: a verdict differs)")
+    axes[0][0].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    from funnel_jax.io import write_parquet_atomic, write_text_atomic
+
+    argv = sys.argv[1:] if argv is None else argv
+    out = pathlib.Path(argv[0] if argv else "results/convergence")
+    names = argv[1:] or SPECS
+    out.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for name in names:
+        path = pathlib.Path(name if name.endswith(".toml") else f"sweeps/{name}.toml")
+        spec = parse_spec(path.read_text(), default_name=path.stem)
+        print(f"{spec.name}: {spec.cfg.tf:g} s", flush=True)
+        frames.append(study_spec(spec, log=lambda s: print(s, flush=True)))
+        df = pd.concat(frames, ignore_index=True)
+        write_parquet_atomic(df, out / "convergence.parquet")  # finished sweeps survive an interrupt
+    res = against_reference(df)
+    command = "python -m funnel_jax.convergence " + " ".join(argv)
+    write_text_atomic(table(res, command.strip()), out / "convergence.md")
+    figure(res, out / "convergence.png")
+    print(out / "convergence.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
