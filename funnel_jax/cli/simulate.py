@@ -4,6 +4,7 @@ example:
   funnel-jax simulate --tf 60 --set k1=6 --out run.parquet --plot figs/
   funnel-jax simulate --controller lookahead --params results/tune_lookahead/best.toml   # gains from `funnel-jax tune`
   funnel-jax simulate --params sweeps/example_params.toml     # a hand-written [controller] / [run] fragment
+  funnel-jax simulate --controller lookahead --tf 20 --verify --verify-integrator rk4   # verdicts checked at dt/2
 
 Writes results/simulate/trajectory.parquet unless --out is given.
 """
@@ -11,11 +12,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import math
 import pathlib
 import sys
 
+import numpy as np
+
 from funnel_jax import __version__
-from funnel_jax.cli.common import add_run_options, build
+from funnel_jax.cli.common import UsageError, add_run_options, build
 from funnel_jax.driver import run as run_rollout
 from funnel_jax.io import metrics_json, trajectory_frame, write_parquet_atomic
 from funnel_jax.preflight import check_memory, check_output_dir, check_output_file, simulate_bytes
@@ -30,10 +35,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="trajectory parquet path (default results/simulate/trajectory.parquet)")
     p.add_argument("--plot", metavar="DIR", help="write the paper-style figures (PNG) into DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = p.add_argument_group("verification (funnel_jax.verify)")
+    g.add_argument("--verify", action="store_true",
+                   help="repeat the run at dt / --verify-refine and from an initial state moved by 1e-10; "
+                        "the metrics JSON gains a 'verification' entry (fine verdicts and times, errors, status)")
+    g.add_argument("--verify-refine", type=int, default=2, metavar="N", help="fine step = dt / N (default 2)")
+    g.add_argument("--verify-integrator", metavar="NAME", help="fine run's integrator (default: the run's)")
 
 
 def run(args: argparse.Namespace) -> int:
     params, cfg = build(args)
+    check = None
+    if args.verify or args.verify_integrator or args.verify_refine != 2:
+        from funnel_jax.verify import Verification
+
+        try:
+            check = Verification(refine=args.verify_refine, integrator=args.verify_integrator)
+            check.fine_config(cfg)
+        except ValueError as e:
+            raise UsageError(str(e).replace("verify.refine", "--verify-refine")) from None
     check_output_file(args.out, "--out")
     if args.plot:
         check_output_dir(args.plot, "--plot")
@@ -43,7 +63,12 @@ def run(args: argparse.Namespace) -> int:
         print("funnel-jax: warning: the initial tracking error is outside the funnel (|ξ_i(0)| ≥ ϱ0); "
               "the paper's guarantees assume it starts inside", file=sys.stderr)
     show = not args.no_progress and cfg.n_steps >= 200_000 and sys.stderr.isatty()
-    res = run_rollout(params, cfg, progress=show)
+    if check is None:
+        res, checks = run_rollout(params, cfg, progress=show), None
+    else:
+        from funnel_jax.verify import run_verified
+
+        res, checks = run_verified(params, cfg, check, progress=show)
     df = trajectory_frame(res.log)
     meta = {"funnel_jax_version": __version__, "run_config": dataclasses.asdict(cfg),
             "metrics": metrics_json(res.metrics)}
@@ -53,5 +78,20 @@ def run(args: argparse.Namespace) -> int:
         from funnel_jax.plots import paper_figures
 
         paper_figures(df, pathlib.Path(args.plot), title=f"{cfg.plant} / {cfg.controller}")
-    print(metrics_json(res.metrics))
+    if checks is None:
+        print(metrics_json(res.metrics))
+    else:
+        out = json.loads(metrics_json(res.metrics))
+        out["verification"] = {k: _scalar(v[0]) for k, v in checks.items()}
+        print(json.dumps(out, indent=2, sort_keys=True))
     return 0
+
+
+def _scalar(v):
+    """A JSON value of one verification entry (NaN → null, inf → "inf")."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, str):
+        return v
+    v = float(v)
+    return None if math.isnan(v) else ("inf" if math.isinf(v) else v)
