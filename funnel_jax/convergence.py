@@ -2,6 +2,7 @@
 
 For each sweep spec, :func:`representative` picks a few runs spread over its plan; each is simulated
 with Euler and RK4 at a ladder of steps (:data:`LADDER`), and the finest RK4 step is the reference.
+Sweeps with the same static settings run together in one batch (:func:`study_group`).
 A chaos probe of the reference (initial state moved by 1e-10, funnel_jax.verify.perturbed) gives
 the reproducibility floor: where the loop is chaotic, no step brings event times closer to the
 reference than the probe does, and only verdicts and statistics of times are meaningful.
@@ -38,31 +39,55 @@ def representative(spec, k: int = 6) -> pd.DataFrame:
     return plan.iloc[idx].reset_index(drop=True)
 
 
-def _metrics_rows(spec, rows, cfg, params, label: dict) -> pd.DataFrame:
-    t0 = time.perf_counter()
-    m = run(params, cfg, segments=_segments(spec)[1], stop_when_all_diverged=True).metrics
-    wall = time.perf_counter() - t0
-    out = rows.copy()
-    for name in VERDICTS + EVENT_TIMES:
-        out[name] = np.asarray(m[name])
-    return out.assign(**label, wall_s=wall)
+def _joined(params_list, sizes):
+    """One batch of several batches' Params (every leaf broadcast to its batch, then concatenated)."""
+    import jax
+    import jax.numpy as jnp
+
+    from funnel_jax.params import leaf_axes
+
+    def full(p, n):
+        leaves, treedef = jax.tree_util.tree_flatten(p)
+        return [jnp.asarray(a) if ax == 0 else jnp.broadcast_to(jnp.asarray(a), (n,) + jnp.shape(a))
+                for a, ax in zip(leaves, leaf_axes(p))], treedef
+
+    parts = [full(p, n) for p, n in zip(params_list, sizes)]
+    leaves = [jnp.concatenate(col) for col in zip(*(lv for lv, _ in parts))]
+    return jax.tree_util.tree_unflatten(parts[0][1], leaves)
 
 
-def study_spec(spec, k: int = 6, log=print) -> pd.DataFrame:
-    """Rows of one sweep: every representative run at every rung of the ladder, plus the probe."""
-    rows = representative(spec, k)
-    params = batch_params(spec, rows)
-    base = _segments(spec)[0]
+def _key(spec):
+    """Specs whose runs can share a batch: the same static settings but for the norm times."""
+    return spec.cfg.replace(norm_times=())
+
+
+def study_group(specs, k: int = 6, log=print) -> pd.DataFrame:
+    """Rows of sweeps with the same static settings (``_key``), simulated together in one batch.
+
+    Every representative run at every rung of the ladder, plus the probe of the reference.
+    """
+    picks = [representative(s, k).assign(sweep=s.name) for s in specs]
+    params = _joined([batch_params(s, r) for s, r in zip(specs, picks)], [len(r) for r in picks])
+    rows = pd.concat(picks, ignore_index=True)
+    base, segments = _segments(specs[0])
+    names = "+".join(s.name for s in specs)
     frames = []
+
+    def one(cfg, p, label):
+        t0 = time.perf_counter()
+        m = run(p, cfg, segments=segments, stop_when_all_diverged=True).metrics
+        out = rows.copy()
+        for name in VERDICTS + EVENT_TIMES:
+            out[name] = np.asarray(m[name])
+        frames.append(out.assign(**label, wall_s=time.perf_counter() - t0))
+        log(f"  {names}: {label['integrator']} dt = {label['dt'] * 1e3:g} ms{' probe' if label['probe'] else ''} "
+            f"({frames[-1].wall_s.iloc[0]:.0f} s)")
+
     for scheme, dts in LADDER.items():
         for dt in dts:
-            cfg = base.replace(integrator=scheme, dt=dt)
-            frames.append(_metrics_rows(spec, rows, cfg, params, {"sweep": spec.name, "integrator": scheme, "dt": dt,
-                                                                    "probe": False}))
-            log(f"  {spec.name}: {scheme} dt = {dt * 1e3:g} ms ({frames[-1].wall_s.iloc[0]:.0f} s)")
-    cfg = base.replace(integrator=REFERENCE[0], dt=REFERENCE[1])
-    frames.append(_metrics_rows(spec, rows, cfg, perturbed(params, 1e-10),
-                                {"sweep": spec.name, "integrator": REFERENCE[0], "dt": REFERENCE[1], "probe": True}))
+            one(base.replace(integrator=scheme, dt=dt), params, {"integrator": scheme, "dt": dt, "probe": False})
+    one(base.replace(integrator=REFERENCE[0], dt=REFERENCE[1]), perturbed(params, 1e-10),
+        {"integrator": REFERENCE[0], "dt": REFERENCE[1], "probe": True})
     return pd.concat(frames, ignore_index=True)
 
 
@@ -147,14 +172,19 @@ def main(argv=None) -> int:
     out = pathlib.Path(argv[0] if argv else "results/convergence")
     names = argv[1:] or SPECS
     out.mkdir(parents=True, exist_ok=True)
-    frames = []
+    specs = []
     for name in names:
         path = pathlib.Path(name if name.endswith(".toml") else f"sweeps/{name}.toml")
-        spec = parse_spec(path.read_text(), default_name=path.stem)
-        print(f"{spec.name}: {spec.cfg.tf:g} s", flush=True)
-        frames.append(study_spec(spec, log=lambda s: print(s, flush=True)))
+        specs.append(parse_spec(path.read_text(), default_name=path.stem))
+    groups: dict = {}
+    for spec in specs:
+        groups.setdefault(_key(spec), []).append(spec)
+    frames = []
+    for group in groups.values():
+        print(f"{' + '.join(s.name for s in group)}: {group[0].cfg.tf:g} s", flush=True)
+        frames.append(study_group(group, log=lambda s: print(s, flush=True)))
         df = pd.concat(frames, ignore_index=True)
-        write_parquet_atomic(df, out / "convergence.parquet")  # finished sweeps survive an interrupt
+        write_parquet_atomic(df, out / "convergence.parquet")  # finished groups survive an interrupt
     res = against_reference(df)
     command = "python -m funnel_jax.convergence " + " ".join(argv)
     write_text_atomic(table(res, command.strip()), out / "convergence.md")
