@@ -27,8 +27,11 @@ def controller_of(cfg: RunConfig):
 
 
 def components(cfg: RunConfig) -> Components:
-    """The plant, controller, scenario and integrator named by ``cfg``."""
-    return Components(registry.plants.get(cfg.plant), controller_of(cfg), registry.scenarios.get(cfg.scenario),
+    """The plant, controller, scenario and integrator named by ``cfg`` (the scenario bound for the plants)."""
+    from funnel_jax.scenarios.base import bind
+
+    scenario = bind(registry.scenarios.get(cfg.scenario))
+    return Components(registry.plants.get(cfg.plant), controller_of(cfg), scenario,
                       registry.integrators.get(cfg.integrator))
 
 

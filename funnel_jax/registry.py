@@ -45,12 +45,15 @@ class Registry:
       kind: "controller", "plant", "scenario" or "integrator" (for messages).
       builtins: modules (or packages, whose every submodule is imported) holding the
         built-in components, imported on the first lookup.
+      on_make: ``"module:function"`` called with every component :meth:`get` makes (once per
+        name and options), e.g. to bind a scenario's environment for the plants; None = nothing.
     """
 
-    def __init__(self, kind: str, builtins: tuple[str, ...]):
+    def __init__(self, kind: str, builtins: tuple[str, ...], on_make: str | None = None):
         self.kind = kind
         self.group = f"funnel_jax.{kind}s"
         self._builtins = builtins
+        self._on_make = on_make
         self._factories: dict[str, Callable[..., Any]] = {}
         self._loaded = False
 
@@ -116,7 +119,11 @@ class Registry:
 
 @functools.lru_cache(maxsize=None)
 def _make(reg: Registry, name: str, opts: tuple) -> Any:
-    return reg.factory(name)(**dict(opts))
+    component = reg.factory(name)(**dict(opts))
+    if reg._on_make is not None:
+        modname, _, attr = reg._on_make.partition(":")
+        getattr(importlib.import_module(modname), attr)(component)
+    return component
 
 
 def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
@@ -138,5 +145,6 @@ def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
 
 controllers = Registry("controller", ("funnel_jax.controllers",))
 plants = Registry("plant", ("funnel_jax.plants",))
-scenarios = Registry("scenario", ("funnel_jax.scenarios",))
+# A scenario made by name is bound for the plants (current, disturbances): one file, no bind() call.
+scenarios = Registry("scenario", ("funnel_jax.scenarios",), on_make="funnel_jax.scenarios.base:bind")
 integrators = Registry("integrator", ("funnel_jax.integrators",))

@@ -217,8 +217,12 @@ def validate_params(params: Params) -> None:
             raise ParamError(msg)
 
 
-def initial_error(params: Params, controller: str = "paper") -> np.ndarray:
-    """Initial tracking error ξ(0) of eq (8) of the controller's tracked point, shape (..., 2), m (NumPy)."""
+def initial_error(params: Params, controller: str = "paper", scenario: str | None = None) -> np.ndarray:
+    """Initial tracking error ξ(0) of eq (8) of the controller's tracked point, shape (..., 2), m (NumPy).
+
+    ``scenario`` names the scenario whose reference p_d(0) is used; None = the one bound to the
+    class of ``params.scenario``.
+    """
     from funnel_jax import registry
     from funnel_jax.scenarios.base import of
 
@@ -228,14 +232,15 @@ def initial_error(params: Params, controller: str = "paper") -> np.ndarray:
     cp = type(params.controller)(*(np.asarray(a, np.float64) for a in params.controller))
     px, py = registry.controllers.get(controller).tracked_point(
         np.asarray(sc.x0, np.float64), np.asarray(sc.y0, np.float64), c, s, cp)
-    p_d = np.asarray(of(sc).reference(np.float64(0.0), sc).p)  # (2, ...) reference at t = 0
+    reference = (of(sc) if scenario is None else registry.scenarios.get(scenario)).reference
+    p_d = np.asarray(reference(np.float64(0.0), sc).p)  # (2, ...) reference at t = 0
     ex, ey = px - p_d[0], py - p_d[1]
     return np.stack(np.broadcast_arrays(c * ex + s * ey, -s * ex + c * ey), axis=-1)
 
 
-def initially_inside(params: Params, controller: str = "paper") -> np.ndarray:
+def initially_inside(params: Params, controller: str = "paper", scenario: str | None = None) -> np.ndarray:
     """Whether |ξ_i(0)| < ϱ0 on both axes (the task's funnel at t = 0), bool (...)."""
-    xi0 = initial_error(params, controller)
+    xi0 = initial_error(params, controller, scenario)
     return np.all(np.abs(xi0) < np.asarray(params.metrics.rho_0)[..., None], axis=-1)
 
 

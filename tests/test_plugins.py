@@ -1,4 +1,4 @@
-"""Components from outside the package: the README's one-file controller and a one-file plant, run and swept from the CLI."""
+"""Components from outside the package: the README's one-file controller and scenario and a one-file plant, run and swept from the CLI."""
 import os
 import re
 import subprocess
@@ -143,3 +143,69 @@ def test_a_plant_from_outside_the_package_is_simulated_and_swept(tmp_path):
     assert list(df.c_u) == [0.0, 5.0, 50.0] and df.iae_1.nunique() == 3
     bad = cli("simulate", "--plant", "myboat:factory", "--set", "c_v=1", "--tf", "0.2", "--out", "x.parquet", cwd=tmp_path)
     assert bad.returncode == 2 and "c_v" in bad.stderr and not (tmp_path / "x.parquet").exists()
+
+
+def _readme_block(name: str) -> str:
+    """The README's ```python block that starts with ``# NAME``."""
+    text = open(os.path.join(REPO, "README.md"), encoding="utf-8").read()
+    m = re.search(r"```python\n(# " + re.escape(name) + r".*?)```", text, re.S)
+    assert m, f"README 'Extending funnel_jax' has no {name} example"
+    return m.group(1)
+
+
+
+
+def test_a_scenario_from_outside_the_package_is_simulated_and_swept(tmp_path):
+    """The README's one file: `--scenario myscen:circle` (or an entry point); the logged reference is the analytic circle."""
+    (tmp_path / "myscen.py").write_text(_readme_block("myscen.py"))  # the README's example
+    # An installed distribution's entry point, as `pip install` of a package declaring
+    # [project.entry-points."funnel_jax.scenarios"] round = "myscen:circle" would leave it.
+    dist = tmp_path / "myscen-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: myscen\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[funnel_jax.scenarios]\nround = myscen:circle\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import funnel_jax as fj
+        from funnel_jax import registry
+
+        assert "round" in registry.scenarios.names()
+        cfg = fj.RunConfig(scenario="myscen:circle", controller="lookahead", tf=2.0, log_interval=0.5,
+                           norm_times=(2.0,))
+        p = fj.default_params(cfg)
+        res = fj.simulate(p._replace(scenario=p.scenario._replace(radius=12.0)), cfg)
+        t = np.asarray(res.log.t)
+        want = np.stack([12.0 * np.cos(0.05 * t), 12.0 * np.sin(0.05 * t)], axis=-1)
+        np.testing.assert_allclose(np.asarray(res.log.p_d), want, rtol=0, atol=1e-12)
+        assert not bool(res.metrics["diverged"]) and float(res.metrics["max_ratio"]) < 1.0
+        # The entry point is the same scenario; the drift is read (with a current) and changes the run.
+        same = fj.simulate(p, cfg.replace(scenario="round")).metrics
+        base = fj.simulate(p, cfg).metrics
+        assert float(same["iae_1"]) == float(base["iae_1"])
+        drift = fj.simulate(p._replace(scenario=p.scenario._replace(drift=0.3)), cfg).metrics
+        assert float(drift["iae_1"]) != float(base["iae_1"])
+    finally:
+        sys.path.remove(str(tmp_path))
+    spec = ('name = "circle"\nchunk_size = 2\n[base]\nscenario = "myscen:circle"\ncontroller = "lookahead"\n'
+            'tf = 0.4\nnorm_times = [0.4]\n[[axis]]\nname = "radius"\nvalues = [8.0, 10.0, 12.0]\n')
+    (tmp_path / "circle.toml").write_text(spec)
+    r = cli("sweep", "circle.toml", "--out", "out", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    df = pd.concat([pd.read_parquet(c) for c in sorted((tmp_path / "out").glob("chunk-*.parquet"))], ignore_index=True)
+    assert list(df.radius) == [8.0, 10.0, 12.0] and df.iae_1.nunique() == 3 and not df.diverged.any()
+    # The CLI run by the entry point's name logs the analytic reference.
+    r = cli("simulate", "--scenario", "round", "--controller", "lookahead", "--set", "omega=0.1", "--tf", "0.4",
+            "--log-interval", "0.1", "--out", "one.parquet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    one = pd.read_parquet(tmp_path / "one.parquet")
+    np.testing.assert_allclose(one.x_d, 10.0 * np.cos(0.1 * one.t), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(one.y_d, 10.0 * np.sin(0.1 * one.t), rtol=0, atol=1e-12)
+    # Simulation A's names do not exist here; the drift is never read without a current: exit 2, nothing written.
+    r = cli("simulate", "--scenario", "myscen:circle", "--set", "current_scale=0", "--tf", "0.4", "--out", "x.parquet",
+            cwd=tmp_path)
+    assert r.returncode == 2 and "current_scale" in r.stderr
+    (tmp_path / "bad.toml").write_text(spec.replace('tf = 0.4', 'tf = 0.4\ncurrent_layout = "none"')
+                                       .replace('name = "radius"', 'name = "drift"'))
+    r = cli("sweep", "bad.toml", "--out", "bad", cwd=tmp_path)
+    assert r.returncode == 2 and "never read" in r.stderr and "drift" in r.stderr and not (tmp_path / "bad").exists()
+    assert not (tmp_path / "x.parquet").exists()

@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(args.plot, "--plot")
     check_memory(simulate_bytes(cfg.n_logs), f"simulate with tf = {cfg.tf:g} s and log interval {cfg.log_interval:g} s "
                  f"({cfg.n_logs + 1} logged rows)", "shorten --tf or raise --log-interval")
-    if not bool(initially_inside(params, cfg.controller)):
+    if not bool(initially_inside(params, cfg.controller, cfg.scenario)):
         print("funnel-jax: warning: the initial tracking error is outside the funnel (|ξ_i(0)| ≥ ϱ0); "
               "the paper's guarantees assume it starts inside", file=sys.stderr)
     show = not args.no_progress and cfg.n_steps >= 200_000 and sys.stderr.isatty()

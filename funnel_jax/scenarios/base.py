@@ -55,7 +55,13 @@ _BY_PARAMS: dict[type, Scenario] = {}
 
 
 def bind(scenario: Scenario) -> Scenario:
-    """Make the plants' :func:`current_body` / :func:`disturbances` dispatch to ``scenario`` for its params class."""
+    """Make the plants' :func:`current_body` / :func:`disturbances` dispatch to ``scenario`` for its params class.
+
+    A scenario module need not call it: ``registry.scenarios.get`` binds every scenario it makes,
+    and :func:`funnel_jax.components.components` binds the scenario a ``RunConfig`` names each time
+    it is asked (so before every trace of a rollout), so that two scenarios sharing one params
+    class (a factory called with other options) each trace with their own functions.
+    """
     _BY_PARAMS[type(scenario.params)] = scenario
     return scenario
 

@@ -60,7 +60,7 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
         validate_params(params)
     except ParamError as e:
         raise SpecError(f"swept values: {e}") from None
-    inside = np.asarray(initially_inside(params, spec.cfg.controller), dtype=bool)
+    inside = np.asarray(initially_inside(params, spec.cfg.controller, spec.cfg.scenario), dtype=bool)
     return np.broadcast_to(inside, (len(plan),)).copy()  # no swept initial condition: one value for all
 
 

@@ -7,7 +7,7 @@ A spec is a base run plus axes::
     chunk_size = 64                     # runs per vmapped call (the last chunk is padded)
 
     [base]                              # static settings (RunConfig) …
-    plant = "vessel"
+    plant = "vessel"                    # components by name (or module:factory), as RunConfig
     controller = "lookahead"
     tf = 20.0
     [base.params]                       # … and fixed parameter overrides
@@ -44,7 +44,7 @@ from funnel_jax.components import default_params
 from funnel_jax.validate import ParamError, apply_overrides, check_read, groups_of, read_fragment, resolve, validate_params
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis"}
-BASE_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
+BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
              "params_file"}
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
