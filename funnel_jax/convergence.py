@@ -61,11 +61,13 @@ def _key(spec):
     return spec.cfg.replace(norm_times=())
 
 
-def study_group(specs, k: int = 6, log=print) -> pd.DataFrame:
+def study_group(specs, k: int = 6, log=print, ladder=None, reference=None) -> pd.DataFrame:
     """Rows of sweeps with the same static settings (``_key``), simulated together in one batch.
 
-    Every representative run at every rung of the ladder, plus the probe of the reference.
+    Every representative run at every rung of ``ladder`` (default LADDER), plus the probe of the
+    ``reference`` (default REFERENCE; it must be a rung of the ladder).
     """
+    ladder, reference = ladder or LADDER, reference or REFERENCE
     picks = [representative(s, k).assign(sweep=s.name) for s in specs]
     params = _joined([batch_params(s, r) for s, r in zip(specs, picks)], [len(r) for r in picks])
     rows = pd.concat(picks, ignore_index=True)
@@ -83,11 +85,11 @@ def study_group(specs, k: int = 6, log=print) -> pd.DataFrame:
         log(f"  {names}: {label['integrator']} dt = {label['dt'] * 1e3:g} ms{' probe' if label['probe'] else ''} "
             f"({frames[-1].wall_s.iloc[0]:.0f} s)")
 
-    for scheme, dts in LADDER.items():
+    for scheme, dts in ladder.items():
         for dt in dts:
             one(base.replace(integrator=scheme, dt=dt), params, {"integrator": scheme, "dt": dt, "probe": False})
-    one(base.replace(integrator=REFERENCE[0], dt=REFERENCE[1]), perturbed(params, 1e-10),
-        {"integrator": REFERENCE[0], "dt": REFERENCE[1], "probe": True})
+    one(base.replace(integrator=reference[0], dt=reference[1]), perturbed(params, 1e-10),
+        {"integrator": reference[0], "dt": reference[1], "probe": True})
     return pd.concat(frames, ignore_index=True)
 
 
@@ -101,8 +103,10 @@ def against_reference(df: pd.DataFrame) -> pd.DataFrame:
     """
     out = []
     for sweep, d in df.groupby("sweep", sort=False):
-        ref = d[(d.integrator == REFERENCE[0]) & (d.dt == REFERENCE[1]) & ~d.probe].set_index("_run_id")
+        p = d[d.probe].iloc[0]  # the reference is the rung its probe was run at
+        ref = d[(d.integrator == p["integrator"]) & (d["dt"] == p["dt"]) & ~d.probe].set_index("_run_id")
         for (scheme, dt, probe), g in d.groupby(["integrator", "dt", "probe"], sort=False):
+            is_ref = scheme == p["integrator"] and dt == p["dt"] and not probe
             g = g.set_index("_run_id").loc[ref.index]
             agree = np.ones(len(g), bool)
             for v in VERDICTS:
@@ -114,6 +118,7 @@ def against_reference(df: pd.DataFrame) -> pd.DataFrame:
                 errs.append(np.abs(a[both] - b[both]) / b[both])
             e = np.concatenate(errs) if errs else np.array([])
             out.append({"sweep": sweep, "integrator": scheme, "dt_ms": dt * 1e3, "probe": bool(probe),
+                        "reference": bool(is_ref),
                         "runs": len(g), "verdicts_agree": agree.mean(),
                         "time_err_median": float(np.median(e)) if e.size else np.nan,
                         "time_err_max": float(np.max(e)) if e.size else np.nan,
@@ -126,7 +131,8 @@ def against_reference(df: pd.DataFrame) -> pd.DataFrame:
 def table(res: pd.DataFrame, command: str) -> str:
     lines = ["# Convergence of verdicts and event times against the step", "",
              f"`{command}`. Representative runs of each example sweep (evenly spaced run ids of its plan), "
-             f"reference: {REFERENCE[0]} at dt = {REFERENCE[1] * 1e3:g} ms. *verdicts agree*: fraction of runs "
+             "reference: the finest RK4 step of each sweep (the row marked *ref*; its own error is judged by the "
+             "next coarser RK4 row). *verdicts agree*: fraction of runs "
              "whose violated / diverged / converged verdicts all equal the reference's; *time error*: "
              "|T − T_ref| / T_ref over the first-violation, divergence and convergence times both runs have. "
              "The *probe* row is the reference from an initial state moved by 1e-10: where its error is large "
@@ -134,7 +140,7 @@ def table(res: pd.DataFrame, command: str) -> str:
              "| sweep | integrator | dt ms | runs | verdicts agree | time error median | time error max | "
              f"converged (≤ {RTOL:.0%}) | wall s |", "|---|---|---:|---:|---:|---:|---:|---|---:|"]
     for r in res.itertuples():
-        name = "probe (reference)" if r.probe else r.integrator
+        name = "probe (of ref)" if r.probe else r.integrator + (" *ref*" if r.reference else "")
         lines.append(f"| {r.sweep} | {name} | {r.dt_ms:g} | {r.runs} | {r.verdicts_agree:.2f} | "
                      f"{r.time_err_median:.2e} | {r.time_err_max:.2e} | {'yes' if r.converged else 'no'} | "
                      f"{r.wall_s:.0f} |")
@@ -149,7 +155,7 @@ def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
     for ax, s in zip(axes[0], sweeps):
         d = res[res.sweep == s]
         for scheme, marker in (("euler", "o"), ("rk4", "s")):
-            g = d[(d.integrator == scheme) & ~d.probe & ~((d.integrator == REFERENCE[0]) & (d.dt_ms == REFERENCE[1] * 1e3))]
+            g = d[(d.integrator == scheme) & ~d.probe & ~d.reference]
             ax.loglog(g.dt_ms, np.maximum(g.time_err_max, 1e-12), marker + "-", label=f"{scheme} max")
             bad = g[g.verdicts_agree < 1]
             ax.scatter(bad.dt_ms, np.maximum(bad.time_err_max.fillna(1.0), 1e-12), s=120, facecolors="none",
@@ -160,7 +166,7 @@ def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
         ax.axhline(RTOL, color="0.6", ls="--", label=f"{RTOL:.0%}")
         ax.set_title(s, fontsize=9)
         ax.set_xlabel("dt [ms]")
-    axes[0][0].set_ylabel("max relative event-time error vs RK4 0.25 ms\n(red ring: a verdict differs)")
+    axes[0][0].set_ylabel("max relative event-time error vs the finest RK4\n(red ring: a verdict differs)")
     axes[0][0].legend(fontsize=7)
     fig.savefig(path, dpi=110)
 
@@ -168,10 +174,28 @@ def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
 def main(argv=None) -> int:
     from funnel_jax.io import write_parquet_atomic, write_text_atomic
 
-    argv = sys.argv[1:] if argv is None else argv
-    out = pathlib.Path(argv[0] if argv else "results/convergence")
-    names = argv[1:] or SPECS
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m funnel_jax.convergence", description=__doc__.split("\n")[0])
+    ap.add_argument("out", nargs="?", default="results/convergence")
+    ap.add_argument("specs", nargs="*", help=f"sweep names or spec paths (default: {', '.join(SPECS)})")
+    ap.add_argument("--euler", default=",".join(f"{d * 1e3:g}" for d in LADDER["euler"]), help="Euler steps, ms")
+    ap.add_argument("--rk4", default=",".join(f"{d * 1e3:g}" for d in LADDER["rk4"]), help="RK4 steps, ms")
+    ap.add_argument("--reference", type=float, default=REFERENCE[1] * 1e3, help="the reference RK4 step, ms")
+    ap.add_argument("--from", dest="sources", nargs="+", metavar="PARQUET",
+                    help="skip the simulations: report the rows of these convergence.parquet files (e.g. the "
+                         "sweeps' groups run as separate processes) into OUT")
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    ladder = {k: tuple(float(x) / 1e3 for x in getattr(args, k).split(",")) for k in ("euler", "rk4")}
+    reference = ("rk4", args.reference / 1e3)
+    if reference[1] not in ladder["rk4"]:
+        ladder["rk4"] += (reference[1],)
+    out, names = pathlib.Path(args.out), args.specs or SPECS
     out.mkdir(parents=True, exist_ok=True)
+    if args.sources:
+        df = pd.concat([pd.read_parquet(f) for f in args.sources], ignore_index=True)
+        write_parquet_atomic(df, out / "convergence.parquet")
+        return _report(df, out, "python -m funnel_jax.convergence (rows of " + ", ".join(args.sources) + ")")
     specs = []
     for name in names:
         path = pathlib.Path(name if name.endswith(".toml") else f"sweeps/{name}.toml")
@@ -182,11 +206,16 @@ def main(argv=None) -> int:
     frames = []
     for group in groups.values():
         print(f"{' + '.join(s.name for s in group)}: {group[0].cfg.tf:g} s", flush=True)
-        frames.append(study_group(group, log=lambda s: print(s, flush=True)))
+        frames.append(study_group(group, log=lambda s: print(s, flush=True), ladder=ladder, reference=reference))
         df = pd.concat(frames, ignore_index=True)
         write_parquet_atomic(df, out / "convergence.parquet")  # finished groups survive an interrupt
+    return _report(df, out, "python -m funnel_jax.convergence " + " ".join(sys.argv[1:] if argv is None else argv))
+
+
+def _report(df: pd.DataFrame, out: pathlib.Path, command: str) -> int:
+    from funnel_jax.io import write_text_atomic
+
     res = against_reference(df)
-    command = "python -m funnel_jax.convergence " + " ".join(argv)
     write_text_atomic(table(res, command.strip()), out / "convergence.md")
     figure(res, out / "convergence.png")
     print(out / "convergence.md")
