@@ -34,6 +34,13 @@ from funnel_jax.config import CONTROLLERS, PLANTS, RunConfig
 from funnel_jax.driver import run as run_rollout
 from funnel_jax.io import metrics_dict, trajectory_frame, write_parquet_atomic, write_text_atomic
 
+# The converged answer reported beside the paper's Euler 1 ms: RK4 at 0.25 ms (results/convergence).
+VERIFY_INTEGRATOR, VERIFY_REFINE = "rk4", 4
+VERIFIED_COLUMNS = ["plant", "controller", "verify_status", "diverged", "fine_diverged", "divergence_time",
+                    "fine_divergence_time", "chaos_divergence_time_shift", "violated", "fine_violated",
+                    "first_violation_time", "fine_first_violation_time", "converged", "fine_converged",
+                    "conv_time", "fine_conv_time"]
+
 HELP = "reproduce Simulation A on every plant × controller variant; figures + summary table"
 
 SUMMARY_COLUMNS = [
@@ -56,6 +63,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"controllers (default the paper's {' '.join(CONTROLLERS)}; registered: "
                         f"{', '.join(registry.controllers.names())})")
     p.add_argument("--no-trajectories", action="store_true", help="do not write the trajectory parquet files")
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the check of each variant at a finer integration (funnel_jax.verify; written to "
+                        "verified.csv and beside the summary table)")
+    p.add_argument("--verify-integrator", default=VERIFY_INTEGRATOR, metavar="NAME",
+                   help=f"the finer run's integrator (default {VERIFY_INTEGRATOR})")
+    p.add_argument("--verify-refine", type=int, default=VERIFY_REFINE, metavar="N",
+                   help=f"the finer run's step is 1 ms / N (default {VERIFY_REFINE})")
 
 
 def _markdown(rows: list[dict]) -> str:
@@ -72,6 +86,41 @@ def _markdown(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def _verified(metrics: dict, cfg: RunConfig, args) -> dict:
+    """The verification entries of one variant: its fine run and chaos probe (funnel_jax.verify)."""
+    import numpy as np
+
+    from funnel_jax.verify import Verification, compare, perturbed
+
+    v = Verification(refine=args.verify_refine, integrator=args.verify_integrator)
+    quick = cfg.replace(log_interval=cfg.tf)  # metrics only
+    params = default_params(cfg)
+    rows = lambda m: {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
+    probe = run_rollout(perturbed(params, v.chaos), quick).metrics
+    fine = run_rollout(params, v.fine_config(quick)).metrics
+    c = compare(rows(metrics), rows(fine), rows(probe), cfg, v)
+    prim = metrics_dict(metrics)
+    return {**{k: prim[k] for k in ("diverged", "divergence_time", "violated", "first_violation_time", "converged",
+                                    "conv_time")}, **{k: (a[0].item() if hasattr(a[0], "item") else a[0])
+                                                      for k, a in c.items() if k in VERIFIED_COLUMNS}}
+
+
+def _verified_markdown(rows: list[dict]) -> str:
+    cols = ["plant", "controller", "verify_status", "diverged", "fine_diverged", "divergence_time", "fine_divergence_time",
+            "violated", "fine_violated", "first_violation_time", "fine_first_violation_time", "converged",
+            "fine_converged", "conv_time", "fine_conv_time"]
+
+    def fmt(v):
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        if isinstance(v, float):
+            return "—" if v != v else f"{v:.4g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    return "\n".join(lines + ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in rows]) + "\n"
 
 
 def default_out(args: argparse.Namespace) -> pathlib.Path:
@@ -124,6 +173,13 @@ def preflight(args: argparse.Namespace) -> tuple[pathlib.Path, RunConfig]:
     check_memory(n * simulate_bytes(base.n_logs), f"reproduce with tf = {args.tf:g} s and log interval "
                  f"{args.log_interval:g} s ({n} runs of {base.n_logs + 1} logged rows, all kept for Figure 13)",
                  "shorten --tf or raise --log-interval")
+    if not args.no_verify:
+        from funnel_jax.verify import Verification
+
+        try:
+            Verification(refine=args.verify_refine, integrator=args.verify_integrator).fine_config(base)
+        except ValueError as e:
+            raise UsageError(str(e).replace("verify.refine", "--verify-refine")) from None
     held = _held_settings(out)
     want = [[p, c] for p in args.plants for c in args.controllers]
     if held is not None and not args.force and (held[0] != args.tf or held[1] != want):
@@ -137,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     from funnel_jax.plots import fig_error_norms, paper_figures
 
     out, base = preflight(args)
-    rows, frames = [], {}
+    rows, frames, checked = [], {}, []
     for plant in args.plants:
         for ctrl in args.controllers:
             cfg = base.replace(plant=plant, controller=ctrl)
@@ -154,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
                 write_parquet_atomic(df, out / "trajectories" / f"{name}.parquet",
                                      metadata={"run_config": dataclasses.asdict(cfg)})
             paper_figures(df, out / name, title=f"Simulation A — plant {plant}, controller {ctrl}")
+            if not args.no_verify:
+                checked.append({"plant": plant, "controller": ctrl, **_verified(res.metrics, cfg, args)})
             print(f"{name}: diverged={m['diverged']} violated={m['violated']} max_ratio={m['max_ratio']:.3g} "
                   f"err@end={m.get('err_norm_at_1800', float('nan')):.3g} ({wall:.1f} s)", file=sys.stderr)
     fig = fig_error_norms(frames, title="Figure 13 analogue: ‖ξ‖ of every plant / controller variant")
@@ -166,6 +224,14 @@ def run(args: argparse.Namespace) -> int:
     machine = f"{platform.processor() or platform.machine()}, {jax.devices()[0].platform}, jax {jax.__version__}"
     header = (f"# Simulation A summary\n\nGenerated by `funnel-jax reproduce --tf {args.tf:g}` "
               f"(funnel_jax {__version__}; Euler, dt = 1 ms, float64; {machine}).\n\n")
-    write_text_atomic(header + _markdown(rows), out / "summary.md")
+    body = _markdown(rows)
+    if checked:
+        v = pd.DataFrame(checked, columns=VERIFIED_COLUMNS)
+        write_text_atomic(v.to_csv(index=False), out / "verified.csv")
+        body += (f"\n## Beside it, the converged answer\n\nEach variant again with {args.verify_integrator} at dt = "
+                 f"{1e3 * base.dt / args.verify_refine:g} ms (*fine*) and, at Euler 1 ms, from an initial state moved by "
+                 "1e-10 (chaos probe); status as in funnel_jax.verify (README, \"Verified maps\"). verified.csv has "
+                 "every column.\n\n" + _verified_markdown(checked))
+    write_text_atomic(header + body, out / "summary.md")
     print(json.dumps(rows, indent=1, default=str))
     return 0
