@@ -106,7 +106,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
                   f"not yet written in {out}: {len(left)}")
             rate = _throughput(padded)
-            secs = steps / rate * (spec.verify.cost(spec.cfg) if spec.verify else 1.0)
+            from funnel_jax import registry
+
+            # the bench's rate is Euler's: a scheme of s stages costs s times as much per step (rk4: 4)
+            stages = registry.integrators.get(spec.cfg.integrator).order
+            secs = steps / rate * stages * (spec.verify.cost(spec.cfg) if spec.verify else 1.0)
             if spec.verify:
                 v = spec.verify
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
