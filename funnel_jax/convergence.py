@@ -147,6 +147,9 @@ def table(res: pd.DataFrame, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+FLOOR = 1e-5  # errors below are drawn at it (a probe that moves nothing, a run identical to the reference)
+
+
 def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
     from funnel_jax.plots import plt
 
@@ -156,16 +159,19 @@ def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
         d = res[res.sweep == s]
         for scheme, marker in (("euler", "o"), ("rk4", "s")):
             g = d[(d.integrator == scheme) & ~d.probe & ~d.reference]
-            ax.loglog(g.dt_ms, np.maximum(g.time_err_max, 1e-12), marker + "-", label=f"{scheme} max")
+            ax.loglog(g.dt_ms, np.maximum(g.time_err_max, FLOOR), marker + "-", label=f"{scheme} max")
             bad = g[g.verdicts_agree < 1]
-            ax.scatter(bad.dt_ms, np.maximum(bad.time_err_max.fillna(1.0), 1e-12), s=120, facecolors="none",
+            ax.scatter(bad.dt_ms, np.maximum(bad.time_err_max.fillna(1.0), FLOOR), s=120, facecolors="none",
                        edgecolors="r", zorder=3)
         p = d[d.probe]
         if len(p) and np.isfinite(p.time_err_max.iloc[0]):
-            ax.axhline(max(p.time_err_max.iloc[0], 1e-12), color="k", ls=":", label="chaos probe (floor)")
+            ax.axhline(max(p.time_err_max.iloc[0], FLOOR), color="k", ls=":", label="chaos probe (floor)")
         ax.axhline(RTOL, color="0.6", ls="--", label=f"{RTOL:.0%}")
         ax.set_title(s, fontsize=9)
         ax.set_xlabel("dt [ms]")
+        ax.set_ylim(FLOOR / 2, 3.0)
+        ax.set_xticks([0.125, 0.25, 0.5, 1, 2], ["⅛", "¼", "½", "1", "2"])
+        ax.minorticks_off()
     axes[0][0].set_ylabel("max relative event-time error vs the finest RK4\n(red ring: a verdict differs)")
     axes[0][0].legend(fontsize=7)
     fig.savefig(path, dpi=110)
