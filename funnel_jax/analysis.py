@@ -49,18 +49,20 @@ def verified_fraction(df: pd.DataFrame, by: list[str] | None = None):
     return v.groupby([df[b] for b in by]).mean().rename("verified_fraction").reset_index()
 
 
-def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool = True):
+def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool | tuple[bool, bool] = True):
     """Hatch the cells of a map over (x, y) that hold a run whose verification did not pass.
 
-    Returns the PatchCollection (None when the dataset has no verification columns).
+    log: logarithmic cell edges, for both axes or (x, y). Returns the PatchCollection (None when
+    the dataset has no verification columns).
     """
     if "verified" not in df:
         return None
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Rectangle
 
+    logx, logy = (log, log) if isinstance(log, bool) else log
     g = grid(df, x, y, "verified", agg="min")
-    xe, ye = _edges(g.columns.to_numpy(float), log), _edges(g.index.to_numpy(float), log)
+    xe, ye = _edges(g.columns.to_numpy(float), logx), _edges(g.index.to_numpy(float), logy)
     bad = np.argwhere(g.to_numpy(float) < 1.0)
     rects = [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i]) for i, j in bad]
     coll = PatchCollection(rects, facecolor=(0.5, 0.5, 0.5, 0.35), edgecolor="0.2", hatch="///", linewidth=0.0)
@@ -185,13 +187,15 @@ def fig_safe_initial_conditions(df: pd.DataFrame, rho0: float = 25.0, lookahead:
         g = sub.groupby(["y0", "x0"])["safe"].mean().unstack("x0")
         xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
         mesh = ax.pcolormesh(_edges(xs, False), _edges(ys, False), g.to_numpy(float), cmap="RdYlGn", vmin=0, vmax=1)
+        hatch_unverified(ax, sub, "x0", "y0", False)
         box = funnel_start_region(psi, rho0, lookahead)
         ax.plot(box[:, 0], box[:, 1], "k--", lw=1.2, label="|ξ_i(0)| < ϱ0")
         ax.plot(0, 0, "b*", ms=10, label="p_d(0)")
         ax.set_xlim(_edges(xs, False)[[0, -1]])
         ax.set_ylim(_edges(ys, False)[[0, -1]])
         ax.set_aspect("equal")
-        ax.set_title(f"ψ0 = {np.degrees(psi):.0f}°")
+        ax.set_title(f"ψ0 = {np.degrees(psi):.0f}°" + (f", verified {100 * verified_fraction(sub):.0f} %"
+                                                        if "verified" in sub else ""))
         ax.set_xlabel("x0 [m]")
         ax.set_ylabel("y0 [m]")
         ax.legend(fontsize=7, loc="lower right")
@@ -214,6 +218,7 @@ def fig_map(df: pd.DataFrame, x: str, y: str, value: str, label: str, title: str
         fig = ax.figure
     mesh = ax.pcolormesh(_edges(xs, log[0]), _edges(ys, log[1]), np.ma.masked_invalid(g.to_numpy(float)), cmap=cmap)
     fig.colorbar(mesh, ax=ax, label=label)
+    hatch_unverified(ax, df, x, y, log)  # nothing without verification columns
     ax.set_xscale("log" if log[0] else "linear")
     ax.set_yscale("log" if log[1] else "linear")
     ax.set_xlabel(x)
