@@ -13,6 +13,8 @@ class Components(NamedTuple):
     controller: object  # funnel_jax.controllers.base.Controller
     scenario: object  # funnel_jax.scenarios.base.Scenario
     integrator: object  # funnel_jax.integrators.Integrator
+    sensor: object  # funnel_jax.sensors.Sensor
+    actuator: object  # funnel_jax.actuators.Actuator
 
 
 # Static promises of RunConfig a controller factory may take as keyword options.
@@ -27,13 +29,15 @@ def controller_of(cfg: RunConfig):
 
 
 def components(cfg: RunConfig) -> Components:
-    """The plant, controller, scenario and integrator named by ``cfg``."""
+    """The plant, controller, scenario, integrator, sensor and actuator named by ``cfg``."""
     return Components(registry.plants.get(cfg.plant), controller_of(cfg), registry.scenarios.get(cfg.scenario),
-                      registry.integrators.get(cfg.integrator))
+                      registry.integrators.get(cfg.integrator), registry.sensors.get(cfg.sensor),
+                      registry.actuators.get(cfg.actuator))
 
 
 def default_params(cfg: RunConfig | None = None) -> Params:
     """Params with each group the default of the selected component (the task's MetricParams for metrics)."""
     cfg = cfg or RunConfig()
     c = components(cfg)
-    return Params(c.plant.params, c.controller.params, c.scenario.params, MetricParams())
+    return Params(c.plant.params, c.controller.params, c.scenario.params, MetricParams(), c.sensor.params,
+                  c.actuator.params)

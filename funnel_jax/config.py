@@ -18,6 +18,7 @@ CONTROLLERS = ("paper", "no-funnel", "lookahead")
 INTEGRATORS = ("euler", "rk4")
 DTYPES = ("float64", "float32")
 CURRENT_LAYOUTS = ("sectors", "uniform", "none")
+CONTROLS = ("continuous", "sampled")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +33,13 @@ class RunConfig:
       controller: "paper" (eqs 8-26), "no-funnel" (tanh(χ²) → 1), "lookahead", … (registry.controllers).
       integrator: "euler" (the paper's MATLAB setup), "heun", "midpoint" or "rk4" (registry.integrators).
       scenario: "simulation-a" (Section 5.1), … (registry.scenarios).
+      control: "continuous" (the controller evaluated at every integrator stage, its states
+        integrated with the plant's: the paper's setting, the default) or "sampled" (evaluated
+        every T_c = ``sensor.control_period`` with τ held in between, its states integrated by
+        forward Euler at T_c; funnel_jax.sampled).
+      sensor: "exact" or "noisy", … (registry.sensors); only with control = "sampled".
+      actuator: "ideal" or "lag" (saturation, rate limit, first-order lag), … (registry.actuators);
+        only with control = "sampled".
       dt: integration step, s.
       tf: final time, s (a whole number of log intervals).
       dtype: "float64" (faithful reproduction) or "float32".
@@ -62,10 +70,14 @@ class RunConfig:
     truncate_blocks: int = 0
     l_is_one: bool = False
     scenario: str = "simulation-a"
+    control: str = "continuous"
+    sensor: str = "exact"
+    actuator: str = "ideal"
 
     def __post_init__(self):
         for name, reg in (("plant", registry.plants), ("controller", registry.controllers),
-                          ("integrator", registry.integrators), ("scenario", registry.scenarios)):
+                          ("integrator", registry.integrators), ("scenario", registry.scenarios),
+                          ("sensor", registry.sensors), ("actuator", registry.actuators)):
             value = getattr(self, name)
             if not isinstance(value, str):
                 raise ValueError(f"{name}={value!r} must be a name (str)")
@@ -73,6 +85,7 @@ class RunConfig:
         for name, allowed in (
             ("dtype", DTYPES),
             ("current_layout", CURRENT_LAYOUTS),
+            ("control", CONTROLS),
         ):
             value = getattr(self, name)
             if value not in allowed:
@@ -88,6 +101,9 @@ class RunConfig:
         object.__setattr__(self, "norm_times", tuple(float(t) for t in nt))
         if isinstance(self.truncate_blocks, bool) or not isinstance(self.truncate_blocks, int) or self.truncate_blocks < 0:
             raise ValueError(f"truncate_blocks={self.truncate_blocks!r} must be an integer ≥ 0")
+        if self.control == "continuous" and (self.sensor != "exact" or self.actuator != "ideal"):
+            raise ValueError(f"sensor={self.sensor!r} / actuator={self.actuator!r} need control='sampled' "
+                             "(the continuous path has exact sensors and ideal actuators)")
         if self.log_interval < self.dt:
             raise ValueError(f"log_interval={self.log_interval} must be ≥ dt={self.dt}")
         _whole("log_interval / dt", self.log_interval / self.dt)

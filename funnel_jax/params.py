@@ -1,6 +1,6 @@
 """Parameter pytrees of one closed-loop run: plant, controller, scenario and the task's metrics.
 
-:class:`Params` has four groups. Three belong to the selected components and take their
+:class:`Params` has six groups (the last two, sensor and actuator, for the sampled loop only). Three belong to the selected components and take their
 parameter class (the defaults here are the paper's: the vessel of Table 1, the funnel law of
 Table 2, Simulation A of Section 5.1; another plant or controller brings its own class, see
 :func:`funnel_jax.components.default_params`). :class:`MetricParams` is the task's: the funnel
@@ -24,11 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from funnel_jax.actuators import ActuatorParams
 from funnel_jax.controllers.funnel import ControllerParams
 from funnel_jax.domains import NONNEG, POS
 from funnel_jax.plants.vessel import VesselParams
 from funnel_jax.pytrees import defaults_like, leaf_axes  # noqa: F401  (the batch-axis helpers' base)
 from funnel_jax.scenarios.simulation_a import ScenarioParams
+from funnel_jax.sensors import SensorParams
 
 Array = jax.Array
 
@@ -73,12 +75,20 @@ def funnel_width(t: Array, mp: MetricParams) -> Array:
 
 
 class Params(NamedTuple):
-    """All numeric parameters of one closed-loop run (or a batch of them)."""
+    """All numeric parameters of one closed-loop run (or a batch of them).
+
+    ``sensor`` and ``actuator`` (the sampling period, sensor noise and seed, thruster limits and
+    lag) are read only by the sampled loop (``RunConfig(control="sampled")``); they are the last
+    groups, with defaults, so ``Params(vessel, controller, scenario, metrics)`` and every name
+    of the other groups are unchanged.
+    """
 
     vessel: VesselParams = VesselParams()
     controller: ControllerParams = ControllerParams()
     scenario: ScenarioParams = ScenarioParams()
     metrics: MetricParams = MetricParams()
+    sensor: SensorParams = SensorParams()
+    actuator: ActuatorParams = ActuatorParams()
 
 
 def canonical_ndim(params: Params | None = None) -> Params:

@@ -1,4 +1,4 @@
-"""Registries of components: controllers, plants, scenarios, integrators.
+"""Registries of components: controllers, plants, scenarios, integrators, sensors, actuators.
 
 A component is a value (a NamedTuple of pure functions and its default parameters)
 made by a *factory* whose keyword arguments are the static choices, the way optax
@@ -140,3 +140,5 @@ controllers = Registry("controller", ("funnel_jax.controllers",))
 plants = Registry("plant", ("funnel_jax.plants",))
 scenarios = Registry("scenario", ("funnel_jax.scenarios",))
 integrators = Registry("integrator", ("funnel_jax.integrators",))
+sensors = Registry("sensor", ("funnel_jax.sensors",))
+actuators = Registry("actuator", ("funnel_jax.actuators",))

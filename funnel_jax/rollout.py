@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from funnel_jax import sampled
 from funnel_jax.components import components
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.controllers.base import ControlOutput, Measurement, Reference
@@ -139,6 +140,20 @@ def _log_row(t: Array, x: SimState, params: Params, cfg: RunConfig, trig=None) -
     return LogRecord(t, x.plant, ref.p, funnel_width(t, params.metrics), out, jnp.asarray(zone, jnp.int32))
 
 
+def _log_row_sampled(t, k, x: SimState, hold, params: Params, cfg: RunConfig, trig=None, with_hw: bool = False):
+    """The logged row of the sampled loop at step k: the true ξ, the τ applied from t on, the held command."""
+    comps = components(cfg)
+    trig = libm_sincos(x.plant.psi) if trig is None else trig
+    out, _, h, _, sat = sampled.control(t, k, x, hold, params, cfg, comps, trig)
+    zone = comps.scenario.zone(x.plant.x, x.plant.y, cfg.current_layout)
+    ref = comps.scenario.reference(t, params.scenario)
+    row = LogRecord(t, x.plant, ref.p, funnel_width(t, params.metrics), sampled.log_signals(out, h.tau_cmd),
+                    jnp.asarray(zone, jnp.int32))
+    if with_hw:  # the final sample counts for the maxima (weight 0)
+        return row, sampled.update_hw(hold.acc, h.tau_cmd, sat, jnp.zeros((), jnp.result_type(t)))
+    return row
+
+
 class Carry(NamedTuple):
     """Scan carry of a rollout: the shared clock, closed-loop state, metric accumulators.
 
@@ -160,6 +175,7 @@ class Carry(NamedTuple):
     acc: MetricsAcc  # per run
     x_prev: SimState  # per run: the settled state x was stepped from
     tau_bad: Array  # per run, bool: τ of the step that produced x was non-finite
+    aux: object = None  # per run: the sampled loop's sampled.Hold (None in the continuous loop)
 
 
 def _per_run(fn, axes, n_shared: int, n_state: int, state_axis: int = 0):
@@ -177,18 +193,21 @@ def _per_run(fn, axes, n_shared: int, n_state: int, state_axis: int = 0):
 def _move_batch(c: Carry, src: int, dst: int) -> Carry:
     """The carry with its per-run leaves' batch axis moved from ``src`` to ``dst`` (the clock has none)."""
     move = lambda tree: jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, src, dst), tree)
-    return Carry(c.k, *move((c.x, c.acc, c.x_prev, c.tau_bad)))
+    return Carry(c.k, *move((c.x, c.acc, c.x_prev, c.tau_bad, c.aux)))
 
 
 def init_carry(params: Params, cfg: RunConfig, axes=None) -> Carry:
     """Carry at t = 0 (params already cast to cfg.dtype); axes as in :func:`advance`."""
     dtype = jnp.dtype(cfg.dtype)
 
-    def one(p):
-        return initial_state(p, cfg), init_metrics(dtype, len(cfg.norm_times))
+    comps = components(cfg)
 
-    x, acc = one(params) if axes is None else jax.vmap(one, in_axes=(axes,))(params)
-    return Carry(jnp.zeros((), jnp.int32), x, acc, x, jnp.zeros_like(acc.diverged))
+    def one(p):
+        aux = sampled.init_hold(p, cfg, comps) if cfg.control == "sampled" else None
+        return initial_state(p, cfg), init_metrics(dtype, len(cfg.norm_times)), aux
+
+    x, acc, aux = one(params) if axes is None else jax.vmap(one, in_axes=(axes,))(params)
+    return Carry(jnp.zeros((), jnp.int32), x, acc, x, jnp.zeros_like(acc.diverged), aux)
 
 
 def _settle(c: Carry, params: Params, cfg: RunConfig) -> Carry:
@@ -226,7 +245,10 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
     # Inside the scan a batch runs in the trailing layout (funnel_jax.layout): every
     # per-run quantity is a contiguous row of B values, with no vmap, so no transposes.
     hot = params if axes is None else trailing_params(params)
-    log_row = _per_run(lambda t, x, trig, p: _log_row(t, x, p, cfg, trig), axes, 1, 2, -1)
+    if cfg.control == "sampled":
+        log_row = _per_run(lambda t, k, x, aux, trig, p: _log_row_sampled(t, k, x, aux, p, cfg, trig), axes, 2, 3, -1)
+    else:
+        log_row = _per_run(lambda t, x, trig, p: _log_row(t, x, p, cfg, trig), axes, 1, 2, -1)
 
     def fold(frozen: bool):
         """State update and metrics of one step; ``frozen``: some runs have diverged (mask them)."""
@@ -256,6 +278,34 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
             c.x, x_stepped, out, c.acc)
         return Carry(c.k + 1, x_new, acc, c.x, tau_bad), None
 
+    comps = components(cfg)
+
+    def step_sampled(c: Carry, _):
+        """One step of the sampled loop (funnel_jax.sampled): sample if due, hold, actuate, integrate the plant."""
+        c = _settle(c, hot, cfg)
+        t = c.k.astype(dtype) * dt
+        trig = heading_trig(c.x.plant.psi)
+        out, p_dot, hold, ctrl, sat = sampled.control(t, c.k, c.x, c.aux, hot, cfg, comps, trig)
+        incr = sampled.plant_increment(t, c.x, out.tau, hot, cfg, comps, p_dot, trig)
+        x_stepped = SimState(_axpy(dt, incr, c.x.plant), ctrl)
+        out = out._replace(signals={})
+
+        def fold_s(frozen: bool):
+            def apply(x, x_stepped, out, acc, old, new, sat):
+                x_new, new_acc, tau_bad = fold(frozen)(t, c.k, x, x_stepped, out, acc)
+                live = ~acc.diverged if frozen else None
+                hw = sampled.update_hw(old.acc, new.tau_cmd, sat, dt, live)
+                h = new if not frozen else jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, old)
+                return x_new, new_acc, tau_bad, h._replace(acc=hw)
+            return apply
+
+        x_new, acc, tau_bad, hold = jax.lax.cond(
+            jnp.any(c.acc.diverged), fold_s(True), fold_s(False), c.x, x_stepped, out, c.acc, c.aux, hold, sat)
+        return Carry(c.k + 1, x_new, acc, c.x, tau_bad, hold), None
+
+    if cfg.control == "sampled":
+        step = step_sampled  # noqa: F811
+
     # A checkpointed (gradient) program compiles the step into the forward, recomputed and transposed
     # scans: one step per iteration there compiles in 3/4 of the time and runs as fast. Each step is
     # rematerialised too (two-level checkpointing): the backward pass of a block stores only the
@@ -273,7 +323,10 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, axes=No
 
     def block(c: Carry, _):
         c = _settle(c, hot, cfg)
-        row = log_row(c.k.astype(dtype) * dt, c.x, heading_trig(c.x.plant.psi), params)
+        if cfg.control == "sampled":
+            row = log_row(c.k.astype(dtype) * dt, c.k, c.x, c.aux, heading_trig(c.x.plant.psi), params)
+        else:
+            row = log_row(c.k.astype(dtype) * dt, c.x, heading_trig(c.x.plant.psi), params)
         if axes is not None:  # rows are returned with the batch axis first
             row = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), row)
         if cfg.truncate_blocks:  # truncated backpropagation through time
@@ -299,6 +352,16 @@ def finish(carry: Carry, params: Params, cfg: RunConfig, axes=None) -> tuple[Log
         carry = _move_batch(_settle(_move_batch(carry, 0, -1), trailing_params(params), cfg), -1, 0)
     t_end = carry.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
     norm_steps = jnp.asarray(_norm_steps(cfg))
+
+    if cfg.control == "sampled":
+        def one_s(t, k, x, trig, acc, aux, p):
+            last, hw = _log_row_sampled(t, k, x, aux, p, cfg, trig, with_hw=True)
+            acc = update_metrics(acc, t, k, last.out, last.nu, x.plant, p.metrics, jnp.zeros((), dtype), norm_steps)
+            return last, {**finalize(acc, t, cfg.norm_times), **sampled.finalize_hw(hw)}
+
+        last, metrics = _per_run(one_s, axes, 2, 4)(t_end, carry.k, carry.x, heading_trig(carry.x.plant.psi),
+                                                     carry.acc, carry.aux, params)
+        return last, metrics, carry.x
 
     def one(t, k, x, trig, acc, p):
         last = _log_row(t, x, p, cfg, trig)
