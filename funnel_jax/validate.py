@@ -202,8 +202,11 @@ def check_value(group: str, field: str, value, cls: type | None = None) -> None:
         raise ParamError(f"{group}.{field} = {first:g} is outside the allowed range {_describe(dom)}")
 
 
-def validate_params(params: Params) -> None:
+def validate_params(params: Params, cfg=None) -> None:
     """Check every field (batched or not) against its domain and the cross-field rules.
+
+    With the run settings ``cfg``, also a class's rules that need them (``check_run``, e.g.
+    the sampling period a whole multiple of dt).
 
     Raises:
       ParamError naming the field and its allowed range.
@@ -213,6 +216,10 @@ def validate_params(params: Params) -> None:
             check_value(group, field, getattr(sub, field), type(sub))
         rule = getattr(type(sub), "check", None)  # a class's cross-field rule: a message or None
         msg = rule(sub) if rule is not None else None
+        if msg:
+            raise ParamError(msg)
+        run_rule = getattr(type(sub), "check_run", None)
+        msg = run_rule(sub, cfg) if run_rule is not None and cfg is not None else None
         if msg:
             raise ParamError(msg)
 
@@ -270,4 +277,5 @@ def check_read(names, params: Params, cfg, where: str = "") -> None:
         if f"{group}.{field}" in dead:
             raise ParamError(
                 f"{where}{n!r} is never read by plant {cfg.plant!r} / controller {cfg.controller!r} / scenario "
-                f"{cfg.scenario!r} (current_layout {cfg.current_layout!r}): varying it changes nothing")
+                f"{cfg.scenario!r} (current_layout {cfg.current_layout!r}; control {cfg.control!r}, sensor "
+                f"{cfg.sensor!r}, actuator {cfg.actuator!r}): varying it changes nothing")

@@ -7,12 +7,14 @@ from typing import Any
 
 from funnel_jax import registry
 from funnel_jax.components import default_params
-from funnel_jax.config import CURRENT_LAYOUTS, DTYPES, RunConfig
+from funnel_jax.config import CONTROLS, CURRENT_LAYOUTS, DTYPES, RunConfig
+from funnel_jax.profiles import PROFILES, ProfileError
+from funnel_jax.profiles import apply as apply_profile
 from funnel_jax.params import Params
 from funnel_jax.validate import ParamError, apply_overrides, check_read, parse_value, read_fragment, validate_params
 
 RUN_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "log_interval", "current_layout",
-            "norm_times"}
+            "norm_times", "control", "sensor", "actuator"}
 
 
 def component_help(reg: registry.Registry, default: str) -> str:
@@ -36,6 +38,12 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
     g.add_argument("--dtype", choices=DTYPES, help="float64 (default) or float32")
     g.add_argument("--log-interval", type=float, help="trajectory log interval, s (default 0.1)")
     g.add_argument("--current-layout", choices=CURRENT_LAYOUTS, help="water-current zones (default sectors)")
+    g.add_argument("--control", choices=CONTROLS, help="continuous (default) or sampled (every sensor.control_period, τ held)")
+    g.add_argument("--sensor", metavar="NAME", help="sensor (sampled control): " + component_help(registry.sensors, "exact"))
+    g.add_argument("--actuator", metavar="NAME",
+                   help="actuator (sampled control): " + component_help(registry.actuators, "ideal"))
+    g.add_argument("--profile", metavar="NAME", help="vehicle profile (run settings and parameters; yours override "
+                                                     "it): " + ", ".join(sorted(PROFILES)))
     g = p.add_argument_group("parameters")
     g.add_argument("--params", metavar="FILE.toml", action="append", default=[],
                    help="TOML fragment with [vessel], [controller], [scenario], [metrics] (and [run]) tables; "
@@ -75,6 +83,11 @@ def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[
         v = getattr(args, key, None)
         if v is not None:
             run[key] = v
+    user_names = list(overrides)
+    try:
+        run, overrides = apply_profile(getattr(args, "profile", None), run, overrides)
+    except ProfileError as e:
+        raise UsageError(str(e)) from None
     try:
         cfg = (base_cfg or RunConfig()).replace(**run)
     except (ValueError, TypeError) as e:
@@ -85,8 +98,8 @@ def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[
         check_norm_times(run["norm_times"], cfg.tf, "[run] norm_times")
     try:  # the names resolve among the selected components' parameters
         params = apply_overrides(default_params(cfg), overrides)
-        validate_params(params)
-        check_read(overrides, params, cfg, "--set/--params ")
+        validate_params(params, cfg)
+        check_read(user_names, params, cfg, "--set/--params ")
     except ParamError as e:
         raise UsageError(str(e)) from None
     return params, cfg

@@ -2,6 +2,7 @@
 
 example:
   funnel-jax map results/paper_gains --x k1 --y k2 --mark 8,39.5 --out results/paper_gains.png
+  funnel-jax map results/realistic_gains --x k1 --y k2 --probability --out results/realistic_gains.png
 """
 from __future__ import annotations
 
@@ -25,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mark", help="point to mark, e.g. 8,39.5")
     p.add_argument("--linear", action="store_true", help="linear axes (default logarithmic)")
     p.add_argument("--out", required=True, help="image path (PNG; .pdf and .svg work too)")
+    p.add_argument("--probability", action="store_true",
+                   help="P(violation), P(divergence), P(converged) over the other swept columns (e.g. seed), "
+                        "with Wilson 95 %% intervals (funnel_jax.probability)")
 
 
 def _mark(text: str | None) -> tuple[float, float] | None:
@@ -72,7 +76,13 @@ def run(args: argparse.Namespace) -> int:
         if not args.linear and np.any(v <= 0):
             raise UsageError(f"{flag} {c!r} has values ≤ 0, which a logarithmic axis cannot show; pass --linear")
     spec_name = pathlib.Path(args.dataset).name
-    fig = fig_gain_maps(df, args.x, args.y, title=f"{spec_name}: {len(df)} runs", mark=mark, log=not args.linear)
+    if getattr(args, "probability", False):
+        from funnel_jax.probability import fig_probability_maps
+
+        fig = fig_probability_maps(df, args.x, args.y, title=f"{spec_name}: {len(df)} runs", mark=mark,
+                                   log=not args.linear)
+    else:
+        fig = fig_gain_maps(df, args.x, args.y, title=f"{spec_name}: {len(df)} runs", mark=mark, log=not args.linear)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
     print(args.out)

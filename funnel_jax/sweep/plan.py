@@ -57,19 +57,35 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
     """
     params = batch_params(spec, plan)
     try:
-        validate_params(params)
+        validate_params(params, spec.cfg)
     except ParamError as e:
         raise SpecError(f"swept values: {e}") from None
     inside = np.asarray(initially_inside(params, spec.cfg.controller), dtype=bool)
     return np.broadcast_to(inside, (len(plan),)).copy()  # no swept initial condition: one value for all
 
 
+# Run settings and parameter groups added with the sampled loop (issue 16): left out of the hash while
+# at their defaults / unread, so every earlier dataset's _pset_hash stays what it was.
+SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal"}
+SAMPLED_GROUPS = ("sensor", "actuator")
+
+
+def _hashed_settings(cfg) -> dict:
+    d = dataclasses.asdict(cfg)
+    for k, default in SAMPLED_SETTINGS.items():
+        if d.get(k) == default:
+            del d[k]
+    return d
+
+
 def pset_hashes(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
     """Stable 16-hex-digit hash of each run's full parameter set and static settings."""
     params = batch_params(spec, plan)
-    cfg = json.dumps(dataclasses.asdict(spec.cfg), sort_keys=True)
+    cfg = json.dumps(_hashed_settings(spec.cfg), sort_keys=True)
     flat = []
     for group, sub, nd_sub in zip(Params._fields, params, canonical_ndim(params)):
+        if group in SAMPLED_GROUPS and spec.cfg.control == "continuous":  # never read: as before they existed
+            continue
         for field, leaf, nd in zip(sub._fields, sub, nd_sub):
             a = np.asarray(leaf, dtype=np.float64)
             if a.ndim == nd:  # not swept: shared by every run

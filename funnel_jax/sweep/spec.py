@@ -45,7 +45,7 @@ from funnel_jax.validate import ParamError, apply_overrides, check_read, groups_
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis"}
 BASE_KEYS = {"plant", "controller", "integrator", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
-             "params_file"}
+             "params_file", "control", "sensor", "actuator", "profile"}
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
 SAMPLER_KEYS = {"low", "high", "n", "seed"}
@@ -210,13 +210,21 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     if not isinstance(table, dict):
         raise SpecError(f"{where}: expected a table [{where}]")
     _unknown(table, BASE_KEYS, where)
-    run = {k: v for k, v in table.items() if k not in ("params", "params_file")}
+    run = {k: v for k, v in table.items() if k not in ("params", "params_file", "profile")}
     run.setdefault("log_interval", run.get("tf", RunConfig.tf))
+    from funnel_jax.profiles import ProfileError, get as get_profile
+
+    try:  # a named vehicle profile: its settings and parameters under the spec's own
+        prof = get_profile(table["profile"]) if "profile" in table else None
+    except ProfileError as e:
+        raise SpecError(f"{where}.profile: {e}") from None
+    if prof is not None:
+        run = {**prof.run, **run}
     try:
         cfg = RunConfig(**run)
     except (ValueError, TypeError) as e:
         raise SpecError(f"{where}: {e}") from None
-    overrides = {}
+    overrides = dict(prof.params) if prof is not None else {}
     if "params_file" in table:  # e.g. the best.toml written by `funnel-jax tune`
         overrides.update(_params_file(table["params_file"], where))
     if not isinstance(table.get("params", {}), dict):
@@ -235,8 +243,9 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
             overrides[k] = v
     try:
         params = apply_overrides(default_params(cfg), overrides)
-        validate_params(params)
-        check_read(overrides, params, cfg)
+        validate_params(params, cfg)
+        check_read([n for n in overrides if prof is None or n not in prof.params or n in table.get("params", {})],
+                   params, cfg)  # the profile's own names may go unread (e.g. its noise with sensor = "exact")
     except ParamError as e:
         raise SpecError(f"{where}.params: {e}") from None
     return cfg, params

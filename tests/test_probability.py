@@ -1,0 +1,57 @@
+"""Probability maps over the seed axis (funnel_jax.probability): Wilson intervals."""
+import math
+
+import numpy as np
+import pandas as pd
+
+from funnel_jax.probability import Z95, min_seeds, probability_table, wilson
+
+
+def _wilson_by_bisection(k, n, z=Z95):
+    """The Wilson interval's definition: the p with |k/n - p| = z √(p(1-p)/n), solved numerically."""
+    ph = k / n
+    f = lambda p: (ph - p) ** 2 - z * z * p * (1 - p) / n  # noqa: E731
+
+    def root(a, b):
+        for _ in range(200):
+            m = (a + b) / 2
+            if (f(a) > 0) == (f(m) > 0):
+                a = m
+            else:
+                b = m
+        return (a + b) / 2
+
+    lo = 0.0 if k == 0 else root(0.0, ph)
+    hi = 1.0 if k == n else root(ph, 1.0)
+    return lo, hi
+
+
+def test_wilson_against_known_cases():
+    # 0 of 10: the upper bound is z²/(n + z²) = 0.2775 (textbook); 16 of 16: lower n/(n + z²) = 0.8064
+    _, lo, hi = wilson(0, 10)
+    assert lo == 0.0 and math.isclose(hi, Z95**2 / (10 + Z95**2), rel_tol=1e-12) and round(float(hi), 4) == 0.2775
+    _, lo, hi = wilson(16, 16)
+    assert math.isclose(lo, 16 / (16 + Z95**2), rel_tol=1e-12) and round(float(lo), 4) == 0.8064 and hi == 1.0
+    # Newcombe (1998), Table I, example: 81 of 263 → 0.2553 – 0.3662
+    _, lo, hi = wilson(81, 263)
+    assert (round(float(lo), 4), round(float(hi), 4)) == (0.2553, 0.3662)
+    for k, n in [(1, 16), (5, 16), (8, 16), (15, 16), (3, 7), (50, 100)]:
+        p, lo, hi = wilson(k, n)
+        elo, ehi = _wilson_by_bisection(k, n)
+        assert p == k / n and math.isclose(lo, elo, abs_tol=1e-12) and math.isclose(hi, ehi, abs_tol=1e-12), (k, n)
+    assert min_seeds(0.95) == 73 and 73 / (73 + Z95**2) >= 0.95 > 72 / (72 + Z95**2)
+
+
+def test_probability_table_groups_over_the_seed_axis():
+    rng = np.random.default_rng(0)
+    rows = [dict(k1=k1, k2=k2, seed=s, violated=bool(k1 > 1 and s < 3), diverged=bool(k2 > 1 and s == 0),
+                 converged=bool(s % 2 == 0)) for k1 in (1.0, 2.0) for k2 in (1.0, 2.0) for s in range(16)]
+    df = pd.DataFrame(rows).sample(frac=1.0, random_state=1)
+    t = probability_table(df, ["k2", "k1"]).set_index(["k2", "k1"])
+    assert (t["n"] == 16).all()
+    assert t.loc[(1.0, 2.0), "k_violation"] == 3 and t.loc[(2.0, 1.0), "k_divergence"] == 1
+    assert t.loc[(1.0, 1.0), "k_safe"] == 16 and t.loc[(2.0, 2.0), "k_safe"] == 13
+    assert t.loc[(1.0, 1.0), "p_converged"] == 0.5
+    p, lo, hi = wilson(13, 16)
+    assert math.isclose(t.loc[(2.0, 2.0), "lo_safe"], lo) and math.isclose(t.loc[(2.0, 2.0), "hi_safe"], hi)
+    del rng
