@@ -69,7 +69,8 @@ def ideal() -> Actuator:
 def lag_step(tau_cmd: Array, tau_a: Array, p: ActuatorParams, dt) -> Array:
     """τ_a after one step dt: saturation, exact first-order lag, rate limit."""
     target = jnp.clip(tau_cmd, -p.tau_sat, p.tau_sat)
-    gain = -jnp.expm1(-dt / p.t_a)  # 1 - e^(-dt/T_a); T_a = 0: dt/0 = inf, gain 1
+    lagged = p.t_a > 0
+    gain = jnp.where(lagged, -jnp.expm1(-dt / jnp.where(lagged, p.t_a, 1.0)), 1.0)  # 1 - e^(-dt/T_a); T_a = 0: 1
     step = jnp.clip(gain * (target - tau_a), -p.rate_max * dt, p.rate_max * dt)
     return tau_a + step
 

@@ -67,7 +67,9 @@ def test_control_period_dt_is_the_continuous_loop_bit_for_bit(batched):
 def test_zero_order_hold_keeps_tau_constant_between_samples():
     cfg = CFG.replace(control="sampled", tf=0.5, log_interval=CFG.dt)
     n = 50  # T_c = 0.05 s
-    res = fj.simulate(fj.Params(sensor=SensorParams(control_period=n * cfg.dt)), cfg)
+    gains = fj.ControllerParams(k1=np.array([1.0, 1.0]), k2=np.array([4.0, 4.0]))  # Table 2's diverge at 20 Hz
+    res = fj.simulate(fj.Params(controller=gains, sensor=SensorParams(control_period=n * cfg.dt)), cfg)
+    assert not res.metrics["diverged"]
     tau = np.asarray(res.log.out.tau)[:-1]  # (500, 2): the τ applied over each step
     blocks = tau.reshape(-1, n, 2)
     assert np.all(blocks == blocks[:, :1]), "τ changed between samples"
@@ -84,7 +86,8 @@ def test_a_swept_control_period_equals_each_period_alone():
     ap = ActuatorParams(tau_sat=np.array([80.0, 24.0]), rate_max=np.array([400.0, 120.0]), t_a=np.array([0.1, 0.1]))
     batch = fj.simulate_batch(fj.Params(sensor=sp, actuator=ap), cfg)
     for i in range(3):
-        one = fj.simulate(fj.Params(sensor=jax.tree_util.tree_map(lambda a: a[i] if np.ndim(a) else a, sp), actuator=ap), cfg)
+        one = fj.simulate(fj.Params(sensor=sp._replace(control_period=sp.control_period[i], seed=sp.seed[i]), actuator=ap),
+                          cfg)
         for k in ("max_ratio", "iae_1", "max_abs_tau_cmd_u", "max_abs_tau_u", "time_saturated"):
             np.testing.assert_allclose(batch.metrics[k][i], one.metrics[k], rtol=1e-12, err_msg=k)
     assert np.all(np.asarray(batch.metrics["max_abs_tau_u"]) <= 80.0)
