@@ -28,7 +28,7 @@ PROFILES: dict[str, Profile] = {
             "sensor.sigma_p": 0.02,            # m, RTK (≈ 1 cm + 1 ppm CEP, doubled for water)
             "sensor.sigma_v": 0.05,            # m/s, GNSS velocity
             "sensor.sigma_psi": 0.0175,        # rad, 1° heading (MEMS AHRS)
-            "sensor.sigma_r": 0.001,           # rad/s, MEMS gyro (0.007 °/s/√Hz over 25 Hz, rounded up)
+            "sensor.sigma_yaw_rate": 0.001,           # rad/s, MEMS gyro (0.007 °/s/√Hz over 25 Hz, rounded up)
             "sensor.sigma_u": 0.05,            # m/s, surge speed (speed log / GNSS-derived)
             "actuator.tau_sat": [80.0, 24.0],  # N, N m: 2 thrusters × 40 N (reverse-limited), lever ±0.3 m
             "actuator.rate_max": [400.0, 120.0],  # N/s, N m/s: 0 → full in 0.2 s

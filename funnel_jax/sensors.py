@@ -51,12 +51,12 @@ class SensorParams(NamedTuple):
       sigma_p: GNSS position noise σ_p (per earth axis), m.
       sigma_v: GNSS velocity noise σ_v (per earth axis), m/s.
       sigma_psi: heading noise σ_ψ, rad.
-      sigma_r: yaw-rate noise σ_r, rad/s.
+      sigma_yaw_rate: yaw-rate noise σ_r, rad/s.
       sigma_u: surge-speed noise σ_u, m/s.
       bias_p: (2,) constant GNSS position bias (x, y), m.
       bias_v: (2,) constant GNSS velocity bias (ẋ, ẏ), m/s.
       bias_psi: constant heading bias, rad.
-      bias_r: constant yaw-rate bias, rad/s.
+      bias_yaw_rate: constant yaw-rate bias, rad/s.
       bias_u: constant surge-speed bias, m/s.
       seed: integer seed of the run's noise, in [0, 2³¹ - 1].
     """
@@ -66,17 +66,18 @@ class SensorParams(NamedTuple):
     sigma_p: Array | float = 0.0
     sigma_v: Array | float = 0.0
     sigma_psi: Array | float = 0.0
-    sigma_r: Array | float = 0.0
+    sigma_yaw_rate: Array | float = 0.0
     sigma_u: Array | float = 0.0
     bias_p: Array = _pair(0.0)
     bias_v: Array = _pair(0.0)
     bias_psi: Array | float = 0.0
-    bias_r: Array | float = 0.0
+    bias_yaw_rate: Array | float = 0.0
     bias_u: Array | float = 0.0
     seed: Array | float = 0.0
 
     DOMAINS = dict(control_period=NONNEG, gnss_period=NONNEG, sigma_p=NONNEG, sigma_v=NONNEG, sigma_psi=NONNEG,
-                   sigma_r=NONNEG, sigma_u=NONNEG, bias_p=ANY, bias_v=ANY, bias_psi=ANY, bias_r=ANY, bias_u=ANY,
+                   sigma_yaw_rate=NONNEG, sigma_u=NONNEG, bias_p=ANY, bias_v=ANY, bias_psi=ANY, bias_yaw_rate=ANY,
+                   bias_u=ANY,
                    seed=(0.0, float(SEED_MAX), True, True))
 
     @staticmethod
@@ -166,7 +167,7 @@ def _noisy_measure(j, meas: Measurement, state: GnssHold, p: SensorParams):
     g = GnssHold(*(jnp.where(fix, a, b) for a, b in zip(new, state)))
     psi = meas.psi + p.bias_psi + p.sigma_psi * z[4]
     c, s = heading_trig(psi)
-    r = meas.r + p.bias_r + p.sigma_r * z[5]
+    r = meas.r + p.bias_yaw_rate + p.sigma_yaw_rate * z[5]
     u = meas.u + p.bias_u + p.sigma_u * z[6]
     return Measurement(g.x, g.y, psi, u, r, g.x_dot, g.y_dot, c, s), g
 

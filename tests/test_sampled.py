@@ -117,3 +117,15 @@ def test_cli_profile_and_unread_names(tmp_path, capsys):
     assert main(["simulate", "--tf", "0.2", "--set", "sigma_p=0.1", "--out", str(out)]) == 2  # exact sensor: unread
     assert main(["simulate", "--tf", "0.2", "--profile", "asv-smal", "--out", str(out)]) == 2
     assert "did you mean 'asv-small'" in capsys.readouterr().err
+
+
+def test_new_parameter_names_take_no_existing_bare_name():
+    """Every --set name of the other groups still resolves as before (no new name shadows a bare one)."""
+    from funnel_jax import registry
+    from funnel_jax.params import MetricParams
+
+    names = set(MetricParams._fields)
+    for reg in (registry.controllers, registry.plants, registry.scenarios):
+        for n in reg.names():
+            names |= set(type(reg.get(n).params)._fields)
+    assert not (set(SensorParams._fields) | set(ActuatorParams._fields)) & names

@@ -9,8 +9,8 @@ from funnel_jax import registry
 from funnel_jax.controllers.base import Measurement
 from funnel_jax.sensors import SensorParams, normals
 
-SIG = SensorParams(sigma_p=0.02, sigma_v=0.05, sigma_psi=0.03, sigma_r=0.001, sigma_u=0.07,
-                   bias_p=np.array([0.5, -0.2]), bias_v=np.array([0.01, 0.0]), bias_psi=0.1, bias_r=-0.002,
+SIG = SensorParams(sigma_p=0.02, sigma_v=0.05, sigma_psi=0.03, sigma_yaw_rate=0.001, sigma_u=0.07,
+                   bias_p=np.array([0.5, -0.2]), bias_v=np.array([0.01, 0.0]), bias_psi=0.1, bias_yaw_rate=-0.002,
                    bias_u=0.03, seed=7.0)
 TRUE = Measurement(*(jnp.float64(v) for v in (3.0, -4.0, 0.5, 1.2, 0.01, 0.8, -0.3)))
 
@@ -30,8 +30,8 @@ def test_sample_mean_and_variance_of_the_injected_noise_match_sigma_and_bias():
     n = 40_000
     got = _measure_many(SIG, n)
     truth = np.array([TRUE.x, TRUE.y, TRUE.x_dot, TRUE.y_dot, TRUE.psi, TRUE.r, TRUE.u])
-    sigma = np.array([SIG.sigma_p, SIG.sigma_p, SIG.sigma_v, SIG.sigma_v, SIG.sigma_psi, SIG.sigma_r, SIG.sigma_u])
-    bias = np.array([*SIG.bias_p, *SIG.bias_v, SIG.bias_psi, SIG.bias_r, SIG.bias_u])
+    sigma = np.array([SIG.sigma_p, SIG.sigma_p, SIG.sigma_v, SIG.sigma_v, SIG.sigma_psi, SIG.sigma_yaw_rate, SIG.sigma_u])
+    bias = np.array([*SIG.bias_p, *SIG.bias_v, SIG.bias_psi, SIG.bias_yaw_rate, SIG.bias_u])
     err = got[:, :7] - truth
     # mean within 4 standard errors; variance within 4 standard errors of a normal sample variance (√(2/n))
     np.testing.assert_array_less(np.abs(err.mean(0) - bias), 4 * sigma / np.sqrt(n))
