@@ -25,11 +25,14 @@ from funnel_jax.params import (  # noqa: E402
     batch_size,
     broadcast_batch,
 )
+from funnel_jax.actuators import ActuatorParams  # noqa: E402
+from funnel_jax.sensors import SensorParams  # noqa: E402
 from funnel_jax.rollout import RolloutResult, rollout, rollout_batch, simulate, simulate_batch  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "ActuatorParams",
     "ControlOutput",
     "Controller",
     "ControllerParams",
@@ -46,6 +49,7 @@ __all__ = [
     "RolloutResult",
     "RunConfig",
     "ScenarioParams",
+    "SensorParams",
     "VesselParams",
     "batch_axes",
     "batch_size",
