@@ -68,11 +68,18 @@ def min_seeds(level: float = 0.95, z: float = Z95) -> int:
     return int(math.ceil(level * z * z / (1.0 - level)))
 
 
+def _edges(v: np.ndarray, log: bool) -> np.ndarray:
+    """Cell edges around sorted centres v (midpoints; in log10 for a log axis)."""
+    v = np.log10(v) if log else v
+    mid = (v[1:] + v[:-1]) / 2
+    e = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    return 10**e if log else e
+
+
 def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tuple | None = None,
                          log: bool = True, level: float = 0.95):
     """Maps over (x, y) of P(violation), P(divergence), P(converged) over the other axes (the seeds), each cell
     annotated with its Wilson 95 % interval; cells whose lower bound of P(safe) reaches ``level`` are outlined."""
-    from funnel_jax.analysis import _edges
     from funnel_jax.plots import plt
 
     t = probability_table(df, [y, x])

@@ -4,6 +4,7 @@ example:
   funnel-jax simulate --tf 60 --set k1=6 --out run.parquet --plot figs/
   funnel-jax simulate --controller lookahead --params results/tune_lookahead/best.toml   # gains from `funnel-jax tune`
   funnel-jax simulate --params sweeps/example_params.toml     # a hand-written [controller] / [run] fragment
+  funnel-jax simulate --controller lookahead --profile asv-small --tf 300   # sampled at 50 Hz, noisy sensors, thruster limits
 
 Writes results/simulate/trajectory.parquet unless --out is given.
 """
