@@ -55,3 +55,12 @@ def test_probability_table_groups_over_the_seed_axis():
     p, lo, hi = wilson(13, 16)
     assert math.isclose(t.loc[(2.0, 2.0), "lo_safe"], lo) and math.isclose(t.loc[(2.0, 2.0), "hi_safe"], hi)
     del rng
+
+
+def test_map_draws_probability_maps_of_a_committed_dataset(tmp_path):
+    from funnel_jax.cli.main import main
+
+    out = tmp_path / "p.png"
+    assert main(["map", "results/control_rate", "--x", "control_period", "--y", "k1", "--probability",
+                 "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
