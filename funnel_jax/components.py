@@ -13,6 +13,8 @@ class Components(NamedTuple):
     controller: object  # funnel_jax.controllers.base.Controller
     scenario: object  # funnel_jax.scenarios.base.Scenario
     integrator: object  # funnel_jax.integrators.Integrator
+    sensor: object  # funnel_jax.sensors.Sensor
+    actuator: object  # funnel_jax.actuators.Actuator
 
 
 # Static promises of RunConfig a controller factory may take as keyword options.
@@ -27,16 +29,18 @@ def controller_of(cfg: RunConfig):
 
 
 def components(cfg: RunConfig) -> Components:
-    """The plant, controller, scenario and integrator named by ``cfg`` (the scenario bound for the plants)."""
+    """The plant, controller, scenario (bound for the plants), integrator, sensor and actuator named by ``cfg``."""
     from funnel_jax.scenarios.base import bind
 
     scenario = bind(registry.scenarios.get(cfg.scenario))
     return Components(registry.plants.get(cfg.plant), controller_of(cfg), scenario,
-                      registry.integrators.get(cfg.integrator))
+                      registry.integrators.get(cfg.integrator), registry.sensors.get(cfg.sensor),
+                      registry.actuators.get(cfg.actuator))
 
 
 def default_params(cfg: RunConfig | None = None) -> Params:
     """Params with each group the default of the selected component (the task's MetricParams for metrics)."""
     cfg = cfg or RunConfig()
     c = components(cfg)
-    return Params(c.plant.params, c.controller.params, c.scenario.params, MetricParams())
+    return Params(c.plant.params, c.controller.params, c.scenario.params, MetricParams(), c.sensor.params,
+                  c.actuator.params)

@@ -1,4 +1,4 @@
-"""Registries of components: controllers, plants, scenarios, integrators.
+"""Registries of components: controllers, plants, scenarios, integrators, sensors, actuators.
 
 A component is a value (a NamedTuple of pure functions and its default parameters)
 made by a *factory* whose keyword arguments are the static choices, the way optax
@@ -148,3 +148,5 @@ plants = Registry("plant", ("funnel_jax.plants",))
 # A scenario made by name is bound for the plants (current, disturbances): one file, no bind() call.
 scenarios = Registry("scenario", ("funnel_jax.scenarios",), on_make="funnel_jax.scenarios.base:bind")
 integrators = Registry("integrator", ("funnel_jax.integrators",))
+sensors = Registry("sensor", ("funnel_jax.sensors",))
+actuators = Registry("actuator", ("funnel_jax.actuators",))
