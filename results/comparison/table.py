@@ -19,12 +19,11 @@ rows = []
 for law in LAWS:
     df = load_dataset(HERE / law)
     safe = ~df.violated & ~df.diverged
-    verified = f"{df.verified.mean():.0%}" if "verified" in df else "—"
-    rows.append([law, str(len(df)), verified, f"{safe.mean():.0%}", f"{df.diverged.mean():.0%}", f"{df.max_ratio.median():.3g}",
+    rows.append([law, str(len(df)), f"{safe.mean():.0%}", f"{df.diverged.mean():.0%}", f"{df.max_ratio.median():.3g}",
                  f"{df.max_ratio.max():.3g}", f"{np.nanmedian(df['err_norm_at_100']):.3g}",
                  f"{np.nanmedian(df['err_norm_at_300']):.3g}", f"{(df.iae_1 + df.iae_2).median():.3g}",
                  f"{df.max_abs_tau_u.median():.3g}", f"{df.max_abs_tau_r.median():.3g}"])
-cols = ["law", "runs", "verified (funnel_jax.verify)", "in funnel (no violation, no divergence)", "diverged", "median max_t ∣ξ_i∣/ν", "worst max_t ∣ξ_i∣/ν",
+cols = ["law", "runs", "in funnel (no violation, no divergence)", "diverged", "median max_t ∣ξ_i∣/ν", "worst max_t ∣ξ_i∣/ν",
         "median ‖ξ‖ at 100 s (m)", "median ‖ξ‖ at 300 s (m)", "median IAE₁+IAE₂ (m s)", "median max ∣τ_u∣ (N)",
         "median max ∣τ_r∣ (N m)"]
 lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)] + ["| " + " | ".join(r) + " |" for r in rows]
