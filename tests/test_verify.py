@@ -63,6 +63,7 @@ def test_smooth_converged_run_is_verified():
     assert 0 <= c["conv_time_err"][0] <= 0.05 * c["fine_conv_time"][0]
 
 
+@pytest.mark.slow
 def test_large_gain_blow_up_at_euler_1ms_is_flagged():
     # k1 k2 = 64 × 400: |λ| ~ 3.5e5 /s (results/convergence/stiffness.md), far beyond Euler at 1 ms
     cfg = RunConfig(controller="paper", tf=2.0, log_interval=2.0)
@@ -74,6 +75,7 @@ def test_large_gain_blow_up_at_euler_1ms_is_flagged():
     assert c4["verify_status"][0] != "verified"
 
 
+@pytest.mark.slow
 def test_chaos_probe_flags_a_perturbation_sensitive_event():
     # A divergence threshold set between the primary's and the probe's |y| after one step: the
     # primary "diverges" at 1 ms, the probe (moved by 1e-10) crosses it only later.
