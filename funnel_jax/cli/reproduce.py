@@ -72,9 +72,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"the finer run's step is 1 ms / N (default {VERIFY_REFINE})")
 
 
-def _markdown(rows: list[dict]) -> str:
-    cols = ["plant", "controller", "diverged", "divergence_time", "violated", "max_ratio", "first_violation_time",
-            "converged", "conv_time_1", "conv_time_2", "err_norm_at_1800", "max_abs_tau_u", "max_abs_tau_r", "max_abs_r"]
+TABLE_COLUMNS = ["plant", "controller", "diverged", "divergence_time", "violated", "max_ratio", "first_violation_time",
+                 "converged", "conv_time_1", "conv_time_2", "err_norm_at_1800", "max_abs_tau_u", "max_abs_tau_r",
+                 "max_abs_r"]
+VERIFIED_TABLE_COLUMNS = [c for c in VERIFIED_COLUMNS if c != "chaos_divergence_time_shift"]
+
+
+def _markdown(rows: list[dict], cols: list[str] = TABLE_COLUMNS) -> str:
+    """A markdown table of ``rows`` (dicts) with the columns ``cols``."""
 
     def fmt(v):
         if isinstance(v, bool):
@@ -105,22 +110,6 @@ def _verified(metrics: dict, cfg: RunConfig, args) -> dict:
     return {**{k: prim[k] for k in ("diverged", "divergence_time", "violated", "first_violation_time", "converged",
                                     "conv_time")}, **{k: (a[0].item() if hasattr(a[0], "item") else a[0])
                                                       for k, a in c.items() if k in VERIFIED_COLUMNS}}
-
-
-def _verified_markdown(rows: list[dict]) -> str:
-    cols = ["plant", "controller", "verify_status", "diverged", "fine_diverged", "divergence_time", "fine_divergence_time",
-            "violated", "fine_violated", "first_violation_time", "fine_first_violation_time", "converged",
-            "fine_converged", "conv_time", "fine_conv_time"]
-
-    def fmt(v):
-        if isinstance(v, bool):
-            return "yes" if v else "no"
-        if isinstance(v, float):
-            return "—" if v != v else f"{v:.4g}"
-        return str(v)
-
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    return "\n".join(lines + ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in rows]) + "\n"
 
 
 def default_out(args: argparse.Namespace) -> pathlib.Path:
@@ -231,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         body += (f"\n## Beside it, the converged answer\n\nEach variant again with {args.verify_integrator} at dt = "
                  f"{1e3 * base.dt / args.verify_refine:g} ms (*fine*) and, at Euler 1 ms, from an initial state moved by "
                  "1e-10 (chaos probe); status as in funnel_jax.verify (README, \"Verified maps\"). verified.csv has "
-                 "every column.\n\n" + _verified_markdown(checked))
+                 "every column.\n\n" + _markdown(checked, VERIFIED_TABLE_COLUMNS))
     write_text_atomic(header + body, out / "summary.md")
     print(json.dumps(rows, indent=1, default=str))
     return 0
