@@ -42,7 +42,8 @@ def wilson(k, n, z: float = Z95):
 def probability_table(df: pd.DataFrame, by: list[str], z: float = Z95) -> pd.DataFrame:
     """Per group of ``by`` (the grid; every other swept column, e.g. seed, is averaged over):
     n, and for each event of :data:`EVENTS` plus ``safe`` (neither violated nor diverged) its count
-    ``k_<event>``, estimate ``p_<event>`` and Wilson interval ``lo_<event>``, ``hi_<event>``."""
+    ``k_<event>``, estimate ``p_<event>`` and Wilson interval ``lo_<event>``, ``hi_<event>``; for a
+    verified sweep also ``n_verified`` and ``verified_fraction`` (runs whose verification passed)."""
     flags = pd.DataFrame({e: df[c].astype(bool) for e, c in EVENTS.items()})
     flags["safe"] = ~flags["violation"] & ~flags["divergence"]
     g = flags.groupby([df[b] for b in by])
@@ -53,6 +54,9 @@ def probability_table(df: pd.DataFrame, by: list[str], z: float = Z95) -> pd.Dat
         p, lo, hi = wilson(k.to_numpy(), n.to_numpy(), z)
         out += [k.rename(f"k_{e}"), pd.Series(p, k.index, name=f"p_{e}"), pd.Series(lo, k.index, name=f"lo_{e}"),
                 pd.Series(hi, k.index, name=f"hi_{e}")]
+    if "verified" in df:  # a verified sweep (funnel_jax.verify): how many of each cell's runs passed
+        v = df["verified"].astype(bool).groupby([df[b] for b in by])
+        out += [v.sum().astype(int).rename("n_verified"), v.mean().rename("verified_fraction")]
     return pd.concat(out, axis=1).reset_index()
 
 
@@ -79,7 +83,10 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tuple | None = None,
                          log: bool = True, level: float = 0.95):
     """Maps over (x, y) of P(violation), P(divergence), P(converged) over the other axes (the seeds), each cell
-    annotated with its Wilson 95 % interval; cells whose lower bound of P(safe) reaches ``level`` are outlined."""
+    annotated with its Wilson 95 % interval; cells whose lower bound of P(safe) reaches ``level`` are outlined.
+    For a verified sweep, cells holding a run whose verification did not pass are hatched grey and the title
+    gives the verified fraction (funnel_jax.verify)."""
+    from funnel_jax.analysis import hatch_unverified, verified_fraction
     from funnel_jax.plots import plt
 
     t = probability_table(df, [y, x])
@@ -104,6 +111,7 @@ def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark
             for j, xx in enumerate(xs):
                 if safe[i, j]:
                     ax.plot(xx, yy, "s", mfc="none", mec="k", ms=9)
+        hatch_unverified(ax, df, x, y, log)  # nothing without verification columns
         if mark is not None:
             ax.plot(*mark, "w*", ms=14, mec="k")
         if log:
@@ -112,5 +120,7 @@ def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark
         ax.set_xlabel(x)
         ax.set_ylabel(y)
         ax.set_title(f"{label}, Wilson 95 % interval in each cell")
-    fig.suptitle(f"{title}  (□: lower bound of P(safe) ≥ {level:g})")
+    checked = (f"; verified {100 * verified_fraction(df):.1f} % of runs (hatched: a cell with a run not verified)"
+               if "verified" in df else "")
+    fig.suptitle(f"{title}  (□: lower bound of P(safe) ≥ {level:g}){checked}")
     return fig

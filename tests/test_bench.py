@@ -113,3 +113,19 @@ def test_bench_gpu_without_a_gpu_is_a_clear_error_and_dry_run_needs_gpu(tmp_path
         assert main(["bench", "--device", "gpu", "--out", str(tmp_path)]) == 2
         assert "no GPU" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_verification_bench_table_reports_measured_and_predicted_factors_and_the_rk4_step_cost():
+    import funnel_jax as fj
+    from funnel_jax.bench import verification as vb
+
+    for fields, _ in vb.CASES.values():  # every case is a valid run configuration
+        fj.RunConfig(controller="lookahead", tf=vb.TF, **fields)
+    case = lambda plain, verified, rate: {"n_steps": 20000, "plain_s": plain, "verified_s": verified,  # noqa: E731
+                                          "factor": verified / plain, "predicted_factor": 4.0, "plain_cold_s": 9.0,
+                                          "verified_cold_s": 12.0, "run_steps_per_s": rate}
+    result = {"machine": {"cpu": "test cpu", "cores": 2, "jax": "0"},
+              "cases": {"lookahead, euler 1 ms": case(0.5, 2.25, 4.0e6), "lookahead, rk4 1 ms": case(4.0, 17.0, 5.0e5)}}
+    text = vb.table(result)
+    assert "| lookahead, euler 1 ms | 20000 | 0.500 | 2.250 | 4.50 | 4.00 | 4e+06 | 9.0 / 12.0 |" in text
+    assert "One RK4 step costs 8.0× an Euler step" in text and "test cpu, 2 cores" in text

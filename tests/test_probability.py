@@ -64,3 +64,21 @@ def test_map_draws_probability_maps_of_a_committed_dataset(tmp_path):
     assert main(["map", "results/control_rate", "--x", "control_period", "--y", "k1", "--probability",
                  "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
+
+
+def test_probability_maps_of_a_verified_sweep_count_and_hatch_unverified_cells():
+    from funnel_jax.probability import fig_probability_maps
+
+    # cell (k1=2, k2=1) holds one unverified run (seed 5); every other run passed its verification
+    rows = [dict(k1=k1, k2=k2, seed=s, violated=False, diverged=False, converged=True,
+                 verified=not (k1 == 2.0 and k2 == 1.0 and s == 5)) for k1 in (1.0, 2.0) for k2 in (1.0, 2.0)
+            for s in range(8)]
+    df = pd.DataFrame(rows)
+    t = probability_table(df, ["k2", "k1"]).set_index(["k2", "k1"])
+    assert t.loc[(1.0, 2.0), "n_verified"] == 7 and t.loc[(1.0, 2.0), "verified_fraction"] == 7 / 8
+    assert (t.drop(index=(1.0, 2.0))["n_verified"] == 8).all()
+    fig = fig_probability_maps(df, "k1", "k2")
+    hatched = [c for ax in fig.axes for c in ax.collections if c.get_hatch() == "///"]
+    assert len(hatched) == 3 and all(len(c.get_paths()) == 1 for c in hatched)  # one cell, on each of the 3 maps
+    assert "verified 96.9 % of runs" in fig._suptitle.get_text()
+    assert "n_verified" not in probability_table(df.drop(columns="verified"), ["k2", "k1"])
