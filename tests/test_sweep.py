@@ -197,3 +197,18 @@ def test_rerunning_a_complete_sweep_does_nothing(reference_run):
     res = run_sweep(parse_spec(SMALL), out)
     assert res.chunks_run == [] and len(res.chunks_skipped) == 3
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("chunk-*.parquet")} == before
+
+
+def test_dry_run_step_cost_comes_from_the_measured_verification_bench(tmp_path):
+    import json
+
+    from funnel_jax.cli.sweep import _step_cost
+
+    path = tmp_path / "verification.json"
+    cases = {"a": {"integrator": "euler", "control": "continuous", "run_steps_per_s": 4.0e6},
+             "b": {"integrator": "euler", "control": "continuous", "run_steps_per_s": 3.0e6},  # the fastest counts
+             "c": {"integrator": "rk4", "control": "continuous", "run_steps_per_s": 5.0e5},
+             "d": {"integrator": "euler", "control": "sampled", "run_steps_per_s": 2.0e6}}
+    path.write_text(json.dumps({"cases": cases}))
+    assert _step_cost("rk4", "continuous", path) == 8.0 and _step_cost("euler", "sampled", path) == 2.0
+    assert _step_cost("heun", "continuous", path) is None and _step_cost("rk4", "continuous", tmp_path / "none") is None

@@ -72,7 +72,7 @@ def time_case(run_fields: dict, overrides: dict, batch: int = BATCH, tf: float =
     verified_cold = time.perf_counter() - t0
     plain = _best(lambda: _block(run(params, cfg)))
     verified = _best(lambda: _block(run_verified(params, cfg, v)))
-    return {"batch": batch, "n_steps": cfg.n_steps, "plain_s": plain, "verified_s": verified,
+    return {"integrator": cfg.integrator, "control": cfg.control, "dt": cfg.dt, "batch": batch, "n_steps": cfg.n_steps, "plain_s": plain, "verified_s": verified,
             "factor": verified / plain, "predicted_factor": v.cost(cfg), "plain_cold_s": plain_cold,
             "verified_cold_s": verified_cold, "run_steps_per_s": batch * cfg.n_steps / plain}
 

@@ -78,6 +78,18 @@ def _throughput(chunk_size: int = 1024) -> float:
         return DEFAULT_THROUGHPUT
 
 
+def _step_cost(integrator: str, control: str, path="results/bench/verification.json") -> float | None:
+    """Measured cost of one step of (integrator, control) in Euler continuous-control steps, from the
+    committed figures of ``python -m funnel_jax.bench.verification`` (the fastest case of each kind);
+    None where that pair was not measured."""
+    try:
+        cases = json.loads(pathlib.Path(path).read_text())["cases"].values()
+        rate = lambda i, c: max(x["run_steps_per_s"] for x in cases if x["integrator"] == i and x["control"] == c)  # noqa: E731
+        return rate("euler", "continuous") / rate(integrator, control)
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
     path = pathlib.Path(args.spec)
     text = read_spec(args.spec)
@@ -108,16 +120,19 @@ def run(args: argparse.Namespace) -> int:
             rate = _throughput(padded)
             from funnel_jax import registry
 
-            # the bench's rate is Euler's: a scheme of s stages costs s times as much per step (rk4: 4)
-            stages = registry.integrators.get(spec.cfg.integrator).order
-            secs = steps / rate * stages * (spec.verify.cost(spec.cfg) if spec.verify else 1.0)
+            # the bench's rate is Euler's with continuous control: another scheme or the sampled loop costs
+            # what bench.verification measured per step; unmeasured, a scheme of s stages costs s× (rk4: 4)
+            cfg = spec.cfg
+            step = _step_cost(cfg.integrator, cfg.control) or float(registry.integrators.get(cfg.integrator).order)
+            secs = steps / rate * step * (spec.verify.cost(cfg) if spec.verify else 1.0)
             if spec.verify:
                 v = spec.verify
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
                       f"{f' and a chaos probe ({v.chaos:g})' if v.chaos else ''}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
             print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ "
                   f"{f'{secs / 60:.1f} min' if secs >= 60 else f'{secs:.1f} s'} "
-                  f"at {rate:.3g} run-steps/s (an upper bound: chunks whose runs all diverge stop early)")
+                  f"at {rate:.3g} Euler run-steps/s, {step:.2g}× per {cfg.integrator}{' sampled' if cfg.control == 'sampled' else ''} "
+                  "step (chunks whose runs all diverge stop early)")
             try:
                 check_memory(sweep_chunk_bytes(padded), f"one chunk of {padded} runs (chunk_size = {spec.chunk_size})",
                              "lower chunk_size in the spec")
