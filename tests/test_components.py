@@ -111,9 +111,11 @@ def _first_array_field(cls):
     raise AssertionError(f"{cls.__name__} has no finite nonzero field")
 
 
-# Every controller, plant and integrator once (rk4 is in the bit-identity test below).
-COMBOS = sorted({(c, "vessel", "euler") for c in CONTROLLERS} | {("paper", p, "euler") for p in PLANTS}
-                | {("lookahead", "vessel", i) for i in INTEGRATORS if i != "rk4"})
+# Every controller, plant and integrator once (rk4 is in the bit-identity test below). The second-order
+# schemes' contract runs in the slow set (their order and stages: tests/test_integrators.py, not slow).
+COMBOS = [c if c[2] == "euler" else pytest.param(*c, marks=pytest.mark.slow)
+          for c in sorted({(c, "vessel", "euler") for c in CONTROLLERS} | {("paper", p, "euler") for p in PLANTS}
+                          | {("lookahead", "vessel", i) for i in INTEGRATORS if i != "rk4"})]
 
 
 @pytest.mark.parametrize("controller, plant, integrator", COMBOS)

@@ -78,6 +78,7 @@ def test_ray_sweep_gives_the_local_executors_dataset(local_ray, local_result, tm
     same_dataset(local_result, tmp_path / "small")
 
 
+@pytest.mark.slow  # 2 of the suite's 15 min: every chunk restarts a worker, which compiles again
 def test_a_worker_killed_mid_chunk_is_retried_without_duplicate_rows(local_ray, local_result, tmp_path, monkeypatch):
     monkeypatch.setenv(KILL_HOOK, str(tmp_path / "killed"))
     writes = count_writes(monkeypatch)

@@ -2,6 +2,7 @@
 with the noise realisations held fixed (the same seeds), issue 16 item 6."""
 import jax
 import numpy as np
+import pytest
 
 from funnel_jax.tune import initial_u, make_loss, parse_tune_spec
 
@@ -44,6 +45,7 @@ def _fd(loss, u, name, i, h=1e-5):
     return (at(h) - at(-h)) / (2 * h)
 
 
+@pytest.mark.slow
 def test_seed_is_a_robust_axis_and_the_gradient_matches_finite_differences():
     spec = parse_tune_spec(SPEC)
     assert [a.names for a in spec.robust] == [("seed",)]
