@@ -7,7 +7,8 @@ import pandas as pd
 from funnel_jax.sweep.execute import load_dataset
 
 __all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_safe_initial_conditions", "funnel_start_region", "grid",
-           "hatch_unverified", "load_dataset", "safe_fraction", "shrink_spec", "verified_fraction", "verified_only_rows"]
+           "hatch_unverified", "load_dataset", "safe_fraction", "shrink_spec", "verdicts_verified", "verified_fraction",
+           "verified_only_rows"]
 
 
 def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.DataFrame:
@@ -49,18 +50,43 @@ def verified_fraction(df: pd.DataFrame, by: list[str] | None = None):
     return v.groupby([df[b] for b in by]).mean().rename("verified_fraction").reset_index()
 
 
-def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool | tuple[bool, bool] = True):
+def verdicts_verified(df: pd.DataFrame) -> pd.Series:
+    """Runs whose verdicts survived verification, whatever their event times did (bool per row).
+
+    A run passes when its violated, diverged and converged verdicts are the same at the finer
+    integration (not ``verdict_changed``) and the chaos probe neither adds nor removes a violation
+    or a divergence (its time shift is finite). This is the check a probability map over noise
+    seeds needs: it counts verdicts, and under noise an event time (above all the convergence
+    time, the last exit from the ε band) is a random variable that no step reproduces run by run.
+    The probe's converged verdict is not recorded in the columns and is not checked here.
+    """
+    if "verdict_changed" not in df:
+        raise ValueError("the dataset has no verification columns (run its sweep with a [verify] table)")
+    ok = ~df["verdict_changed"].astype(bool)
+    for t in ("first_violation_time", "divergence_time"):
+        if f"chaos_{t}_shift" in df:
+            ok &= ~np.isinf(df[f"chaos_{t}_shift"].astype(float))
+    return ok.rename("verdicts_verified")
+
+
+def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool | tuple[bool, bool] = True,
+                     check: str = "verified"):
     """Hatch the cells of a map over (x, y) that hold a run whose verification did not pass.
 
-    log: logarithmic cell edges, for both axes or (x, y). Returns the PatchCollection (None when
-    the dataset has no verification columns).
+    log: logarithmic cell edges, for both axes or (x, y). check: "verified" (every check of
+    funnel_jax.verify) or "verdicts" (:func:`verdicts_verified` only). Returns the
+    PatchCollection (None when the dataset has no verification columns).
     """
     if "verified" not in df:
         return None
+    if check not in ("verified", "verdicts"):
+        raise ValueError(f"check={check!r} must be 'verified' or 'verdicts'")
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Rectangle
 
     logx, logy = (log, log) if isinstance(log, bool) else log
+    if check == "verdicts":
+        df = df.assign(verified=verdicts_verified(df))
     g = grid(df, x, y, "verified", agg="min")
     xe, ye = _edges(g.columns.to_numpy(float), logx), _edges(g.index.to_numpy(float), logy)
     bad = np.argwhere(g.to_numpy(float) < 1.0)

@@ -43,7 +43,8 @@ def probability_table(df: pd.DataFrame, by: list[str], z: float = Z95) -> pd.Dat
     """Per group of ``by`` (the grid; every other swept column, e.g. seed, is averaged over):
     n, and for each event of :data:`EVENTS` plus ``safe`` (neither violated nor diverged) its count
     ``k_<event>``, estimate ``p_<event>`` and Wilson interval ``lo_<event>``, ``hi_<event>``; for a
-    verified sweep also ``n_verified`` and ``verified_fraction`` (runs whose verification passed)."""
+    verified sweep also ``n_verified``, ``verified_fraction`` (runs that passed every check) and
+    ``n_verdicts_verified`` (runs whose verdicts passed, :func:`funnel_jax.analysis.verdicts_verified`)."""
     flags = pd.DataFrame({e: df[c].astype(bool) for e, c in EVENTS.items()})
     flags["safe"] = ~flags["violation"] & ~flags["divergence"]
     g = flags.groupby([df[b] for b in by])
@@ -55,8 +56,12 @@ def probability_table(df: pd.DataFrame, by: list[str], z: float = Z95) -> pd.Dat
         out += [k.rename(f"k_{e}"), pd.Series(p, k.index, name=f"p_{e}"), pd.Series(lo, k.index, name=f"lo_{e}"),
                 pd.Series(hi, k.index, name=f"hi_{e}")]
     if "verified" in df:  # a verified sweep (funnel_jax.verify): how many of each cell's runs passed
-        v = df["verified"].astype(bool).groupby([df[b] for b in by])
-        out += [v.sum().astype(int).rename("n_verified"), v.mean().rename("verified_fraction")]
+        from funnel_jax.analysis import verdicts_verified
+
+        keys = [df[b] for b in by]
+        v, vv = df["verified"].astype(bool).groupby(keys), verdicts_verified(df).groupby(keys)
+        out += [v.sum().astype(int).rename("n_verified"), v.mean().rename("verified_fraction"),
+                vv.sum().astype(int).rename("n_verdicts_verified")]
     return pd.concat(out, axis=1).reset_index()
 
 
@@ -84,9 +89,11 @@ def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark
                          log: bool = True, level: float = 0.95):
     """Maps over (x, y) of P(violation), P(divergence), P(converged) over the other axes (the seeds), each cell
     annotated with its Wilson 95 % interval; cells whose lower bound of P(safe) reaches ``level`` are outlined.
-    For a verified sweep, cells holding a run whose verification did not pass are hatched grey and the title
-    gives the verified fraction (funnel_jax.verify)."""
-    from funnel_jax.analysis import hatch_unverified, verified_fraction
+    For a verified sweep, cells holding a run whose *verdicts* did not survive verification (a verdict changed at
+    the finer step, or the chaos probe added or removed a violation or a divergence:
+    :func:`funnel_jax.analysis.verdicts_verified`) are hatched grey: those cells' probabilities depend on the
+    integration. The title gives that fraction and the fraction that passed every check (event times too)."""
+    from funnel_jax.analysis import hatch_unverified, verdicts_verified, verified_fraction
     from funnel_jax.plots import plt
 
     t = probability_table(df, [y, x])
@@ -111,7 +118,7 @@ def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark
             for j, xx in enumerate(xs):
                 if safe[i, j]:
                     ax.plot(xx, yy, "s", mfc="none", mec="k", ms=9)
-        hatch_unverified(ax, df, x, y, log)  # nothing without verification columns
+        hatch_unverified(ax, df, x, y, log, check="verdicts")  # nothing without verification columns
         if mark is not None:
             ax.plot(*mark, "w*", ms=14, mec="k")
         if log:
@@ -120,7 +127,8 @@ def fig_probability_maps(df: pd.DataFrame, x: str, y: str, title: str = "", mark
         ax.set_xlabel(x)
         ax.set_ylabel(y)
         ax.set_title(f"{label}, Wilson 95 % interval in each cell")
-    checked = (f"; verified {100 * verified_fraction(df):.1f} % of runs (hatched: a cell with a run not verified)"
-               if "verified" in df else "")
+    checked = (f"\nverdicts verified in {100 * verdicts_verified(df).mean():.1f} % of runs (hatched: a cell with a "
+               f"run whose verdict changed at the finer step or under the probe); every check, event times too, "
+               f"{100 * verified_fraction(df):.1f} %" if "verified" in df else "")
     fig.suptitle(f"{title}  (□: lower bound of P(safe) ≥ {level:g}){checked}")
     return fig

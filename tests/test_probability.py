@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import pytest
 import pandas as pd
 
 from funnel_jax.probability import Z95, min_seeds, probability_table, wilson
@@ -66,19 +67,40 @@ def test_map_draws_probability_maps_of_a_committed_dataset(tmp_path):
     assert out.stat().st_size > 10_000
 
 
-def test_probability_maps_of_a_verified_sweep_count_and_hatch_unverified_cells():
+def test_probability_maps_of_a_verified_sweep_hatch_cells_whose_verdicts_did_not_survive():
     from funnel_jax.probability import fig_probability_maps
 
-    # cell (k1=2, k2=1) holds one unverified run (seed 5); every other run passed its verification
-    rows = [dict(k1=k1, k2=k2, seed=s, violated=False, diverged=False, converged=True,
-                 verified=not (k1 == 2.0 and k2 == 1.0 and s == 5)) for k1 in (1.0, 2.0) for k2 in (1.0, 2.0)
-            for s in range(8)]
+    # cell (k1=2, k2=1), seed 5: its violated verdict changes at the finer step; cell (k1=1, k2=2), seed 3: only
+    # its convergence time is not reproduced (verdicts fine, not "verified"); every other run passed every check
+    rows = []
+    for k1 in (1.0, 2.0):
+        for k2 in (1.0, 2.0):
+            for s in range(8):
+                flip, timing = (k1, k2, s) == (2.0, 1.0, 5), (k1, k2, s) == (1.0, 2.0, 3)
+                rows.append(dict(k1=k1, k2=k2, seed=s, violated=False, diverged=False, converged=True,
+                                 verdict_changed=flip, verified=not (flip or timing),
+                                 chaos_first_violation_time_shift=np.nan, chaos_divergence_time_shift=np.nan))
     df = pd.DataFrame(rows)
     t = probability_table(df, ["k2", "k1"]).set_index(["k2", "k1"])
-    assert t.loc[(1.0, 2.0), "n_verified"] == 7 and t.loc[(1.0, 2.0), "verified_fraction"] == 7 / 8
-    assert (t.drop(index=(1.0, 2.0))["n_verified"] == 8).all()
+    assert t.loc[(1.0, 2.0), "n_verified"] == 7 and t.loc[(1.0, 2.0), "n_verdicts_verified"] == 7
+    assert t.loc[(2.0, 1.0), "n_verified"] == 7 and t.loc[(2.0, 1.0), "n_verdicts_verified"] == 8
+    assert t.loc[(1.0, 1.0), "verified_fraction"] == 1.0
     fig = fig_probability_maps(df, "k1", "k2")
     hatched = [c for ax in fig.axes for c in ax.collections if c.get_hatch() == "///"]
     assert len(hatched) == 3 and all(len(c.get_paths()) == 1 for c in hatched)  # one cell, on each of the 3 maps
-    assert "verified 96.9 % of runs" in fig._suptitle.get_text()
+    text = fig._suptitle.get_text()
+    assert "verdicts verified in 96.9 % of runs" in text and "event times too, 93.8 %" in text
     assert "n_verified" not in probability_table(df.drop(columns="verified"), ["k2", "k1"])
+
+
+def test_verdicts_verified_counts_a_probe_that_adds_or_removes_an_event():
+    from funnel_jax.analysis import verdicts_verified
+
+    df = pd.DataFrame({"verdict_changed": [False, False, False, True],
+                       "chaos_first_violation_time_shift": [np.nan, np.inf, 3.0, np.nan],  # 3 s: a time, not a verdict
+                       "chaos_divergence_time_shift": [0.0, np.nan, np.nan, np.nan]})
+    assert verdicts_verified(df).tolist() == [True, False, True, False]
+    df.loc[0, "chaos_divergence_time_shift"] = np.inf
+    assert not verdicts_verified(df)[0]
+    with pytest.raises(ValueError, match="no verification columns"):
+        verdicts_verified(df.drop(columns="verdict_changed"))
