@@ -128,4 +128,4 @@ def test_verification_bench_table_reports_measured_and_predicted_factors_and_the
               "cases": {"lookahead, euler 1 ms": case(0.5, 2.25, 4.0e6), "lookahead, rk4 1 ms": case(4.0, 17.0, 5.0e5)}}
     text = vb.table(result)
     assert "| lookahead, euler 1 ms | 20000 | 0.500 | 2.250 | 4.50 | 4.00 | 4e+06 | 9.0 / 12.0 |" in text
-    assert "One RK4 step costs 8.0× an Euler step" in text and "test cpu, 2 cores" in text
+    assert "One RK4 step costs 8.0× an Euler step" in text and "reads this measured factor" in text and "test cpu, 2 cores" in text

@@ -95,7 +95,7 @@ def table(result: dict) -> str:
     e, r = cases.get("lookahead, euler 1 ms"), cases.get("lookahead, rk4 1 ms")
     if e and r:
         lines += ["", f"One RK4 step costs {e['run_steps_per_s'] / r['run_steps_per_s']:.1f}× an Euler step here "
-                      "(4 evaluations of the closed loop; `sweep --dry-run` assumes 4×)."]
+                      "(4 evaluations of the closed loop would be 4×; `sweep --dry-run` reads this measured factor)."]
     return "\n".join(lines) + "\n"
 
 
