@@ -63,6 +63,7 @@ def test_bad_input_exits_2_with_a_named_error_and_writes_nothing(tmp_path, args,
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_reproduce_writes_figures_and_summary(tmp_path):
     r = cli("reproduce", "--tf", "2", "--log-interval", "0.5", "--plants", "design-model",
             "--controllers", "paper", "lookahead", "--out", str(tmp_path / "paper"), cwd=tmp_path)
@@ -107,6 +108,7 @@ def test_sweep_executor_options_are_checked_before_anything_runs(tmp_path, args,
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_cpu_devices_option_splits_a_batch_and_rejects_zero(tmp_path):
     r = cli("--cpu-devices", "0", "sweep", "missing.toml", cwd=tmp_path)
     assert r.returncode == 2 and "--cpu-devices 0: must be ≥ 1" in r.stderr
