@@ -22,10 +22,9 @@ if __name__ == "__main__":
     use_cpu_devices()
 
 import jax
-import numpy as np
 
 import funnel_jax as fj
-from funnel_jax.bench.run import batch_params, machine
+from funnel_jax.bench.run import _best_of, batch_params, machine
 from funnel_jax.driver import run
 from funnel_jax.io import write_text_atomic
 from funnel_jax.profiles import get as get_profile
@@ -45,15 +44,6 @@ CASES = {  # name → (RunConfig fields, parameter overrides)
 }
 
 
-def _best(fn, repeats: int = REPEATS) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def _block(res):
     """Wait for a RolloutResult, or for run_verified's (primary, columns) pair."""
     jax.block_until_ready(res.metrics if hasattr(res, "metrics") else res[0].metrics)
@@ -70,8 +60,8 @@ def time_case(run_fields: dict, overrides: dict, batch: int = BATCH, tf: float =
     t0 = time.perf_counter()
     _block(run_verified(params, cfg, v))
     verified_cold = time.perf_counter() - t0
-    plain = _best(lambda: _block(run(params, cfg)))
-    verified = _best(lambda: _block(run_verified(params, cfg, v)))
+    plain = _best_of(lambda: _block(run(params, cfg)), REPEATS)
+    verified = _best_of(lambda: _block(run_verified(params, cfg, v)), REPEATS)
     return {"integrator": cfg.integrator, "control": cfg.control, "dt": cfg.dt, "batch": batch, "n_steps": cfg.n_steps, "plain_s": plain, "verified_s": verified,
             "factor": verified / plain, "predicted_factor": v.cost(cfg), "plain_cold_s": plain_cold,
             "verified_cold_s": verified_cold, "run_steps_per_s": batch * cfg.n_steps / plain}
