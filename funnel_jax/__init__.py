@@ -9,12 +9,12 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from funnel_jax import registry  # noqa: E402
-from funnel_jax.components import default_params  # noqa: E402
+from funnel_jax.sim.components import default_params  # noqa: E402
 from funnel_jax.config import RunConfig  # noqa: E402
-from funnel_jax.controllers.base import ControlOutput, Controller, Measurement, Reference  # noqa: E402
-from funnel_jax.integrators import Integrator  # noqa: E402
-from funnel_jax.plants.base import Plant, PlantState  # noqa: E402
-from funnel_jax.scenarios.base import Scenario  # noqa: E402
+from funnel_jax.model.controllers.base import ControlOutput, Controller, Measurement, Reference  # noqa: E402
+from funnel_jax.sim.integrators import Integrator  # noqa: E402
+from funnel_jax.model.plants.base import Plant, PlantState  # noqa: E402
+from funnel_jax.model.scenarios.base import Scenario  # noqa: E402
 from funnel_jax.params import (  # noqa: E402
     ControllerParams,
     MetricParams,
@@ -25,9 +25,9 @@ from funnel_jax.params import (  # noqa: E402
     batch_size,
     broadcast_batch,
 )
-from funnel_jax.actuators import ActuatorParams  # noqa: E402
-from funnel_jax.sensors import SensorParams  # noqa: E402
-from funnel_jax.rollout import RolloutResult, rollout, rollout_batch, simulate, simulate_batch  # noqa: E402
+from funnel_jax.model.actuators import ActuatorParams  # noqa: E402
+from funnel_jax.model.sensors import SensorParams  # noqa: E402
+from funnel_jax.sim.rollout import RolloutResult, rollout, rollout_batch, simulate, simulate_batch  # noqa: E402
 
 __version__ = "0.1.0"
 

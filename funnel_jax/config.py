@@ -36,7 +36,7 @@ class RunConfig:
       control: "continuous" (the controller evaluated at every integrator stage, its states
         integrated with the plant's: the paper's setting, the default) or "sampled" (evaluated
         every T_c = ``sensor.control_period`` with τ held in between, its states integrated by
-        forward Euler at T_c; funnel_jax.sampled).
+        forward Euler at T_c; funnel_jax.sim.sampled).
       sensor: "exact" or "noisy", … (registry.sensors); only with control = "sampled".
       actuator: "ideal" or "lag" (saturation, rate limit, first-order lag), … (registry.actuators);
         only with control = "sampled".

@@ -3,7 +3,7 @@
 :class:`Params` has six groups (the last two, sensor and actuator, for the sampled loop only). Three belong to the selected components and take their
 parameter class (the defaults here are the paper's: the vessel of Table 1, the funnel law of
 Table 2, Simulation A of Section 5.1; another plant or controller brings its own class, see
-:func:`funnel_jax.components.default_params`). :class:`MetricParams` is the task's: the funnel
+:func:`funnel_jax.sim.components.default_params`). :class:`MetricParams` is the task's: the funnel
 ν(t) of eq (10) that every law is measured against, and the metric thresholds.
 
 Every numeric field is a leaf that may carry a leading batch axis, so ``jax.vmap``
@@ -24,13 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from funnel_jax.actuators import ActuatorParams
-from funnel_jax.controllers.funnel import ControllerParams
+from funnel_jax.model.actuators import ActuatorParams
+from funnel_jax.model.controllers.funnel import ControllerParams
 from funnel_jax.domains import NONNEG, POS
-from funnel_jax.plants.vessel import VesselParams
-from funnel_jax.pytrees import defaults_like, leaf_axes  # noqa: F401  (the batch-axis helpers' base)
-from funnel_jax.scenarios.simulation_a import ScenarioParams
-from funnel_jax.sensors import SensorParams
+from funnel_jax.model.plants.vessel import VesselParams
+from funnel_jax.model.pytrees import defaults_like, leaf_axes  # noqa: F401  (the batch-axis helpers' base)
+from funnel_jax.model.scenarios.simulation_a import ScenarioParams
+from funnel_jax.model.sensors import SensorParams
 
 Array = jax.Array
 

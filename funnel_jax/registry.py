@@ -11,7 +11,7 @@ builds a ``GradientTransformation`` and gymnax / brax ``make`` an environment::
 A name is found, in this order, among
 
 1. the registered names (the built-in components register themselves: every module of
-   ``funnel_jax.controllers`` / ``.plants`` / ``.scenarios`` and ``funnel_jax.integrators``
+   ``funnel_jax.model.controllers`` / ``.plants`` / ``.scenarios`` and ``funnel_jax.sim.integrators``
    is imported on the first lookup);
 2. a module-qualified name ``package.module:factory`` (imported on use; no registration
    needed), e.g. ``--controller mypkg.ctrl:my_law``;
@@ -45,15 +45,12 @@ class Registry:
       kind: "controller", "plant", "scenario" or "integrator" (for messages).
       builtins: modules (or packages, whose every submodule is imported) holding the
         built-in components, imported on the first lookup.
-      on_make: ``"module:function"`` called with every component :meth:`get` makes (once per
-        name and options), e.g. to bind a scenario's environment for the plants; None = nothing.
     """
 
-    def __init__(self, kind: str, builtins: tuple[str, ...], on_make: str | None = None):
+    def __init__(self, kind: str, builtins: tuple[str, ...]):
         self.kind = kind
         self.group = f"funnel_jax.{kind}s"
         self._builtins = builtins
-        self._on_make = on_make
         self._factories: dict[str, Callable[..., Any]] = {}
         self._loaded = False
 
@@ -119,11 +116,7 @@ class Registry:
 
 @functools.lru_cache(maxsize=None)
 def _make(reg: Registry, name: str, opts: tuple) -> Any:
-    component = reg.factory(name)(**dict(opts))
-    if reg._on_make is not None:
-        modname, _, attr = reg._on_make.partition(":")
-        getattr(importlib.import_module(modname), attr)(component)
-    return component
+    return reg.factory(name)(**dict(opts))
 
 
 def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
@@ -143,10 +136,9 @@ def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
     return obj
 
 
-controllers = Registry("controller", ("funnel_jax.controllers",))
-plants = Registry("plant", ("funnel_jax.plants",))
-# A scenario made by name is bound for the plants (current, disturbances): one file, no bind() call.
-scenarios = Registry("scenario", ("funnel_jax.scenarios",), on_make="funnel_jax.scenarios.base:bind")
-integrators = Registry("integrator", ("funnel_jax.integrators",))
-sensors = Registry("sensor", ("funnel_jax.sensors",))
-actuators = Registry("actuator", ("funnel_jax.actuators",))
+controllers = Registry("controller", ("funnel_jax.model.controllers",))
+plants = Registry("plant", ("funnel_jax.model.plants",))
+scenarios = Registry("scenario", ("funnel_jax.model.scenarios",))
+integrators = Registry("integrator", ("funnel_jax.sim.integrators",))
+sensors = Registry("sensor", ("funnel_jax.model.sensors",))
+actuators = Registry("actuator", ("funnel_jax.model.actuators",))

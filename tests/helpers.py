@@ -63,3 +63,18 @@ def interrupt_sweep(cmd, out, *, cwd, env, after_chunks: int = 2):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     return proc.returncode, err, sorted(out.glob("chunk-*.parquet"))
+
+
+def environment(t, s, sc, layout="sectors"):
+    """Simulation A's environment (current, disturbances) at (t, s.x, s.y): what the loop hands a plant."""
+    from funnel_jax.model.scenarios.simulation_a import simulation_a
+
+    return simulation_a().environment(t, s.x, s.y, sc, layout)
+
+
+def in_simulation_a(derivative):
+    """``derivative(t, s, tau, params, env, p_dot)`` called as ``(t, s, tau, params, scenario_params, layout)``."""
+    def f(t, s, tau, p, sc, layout, p_dot=None):
+        return derivative(t, s, tau, p, environment(t, s, sc, layout), p_dot)
+
+    return f

@@ -1,11 +1,11 @@
-"""Actuator models (funnel_jax.actuators): lag step response, rate limit, saturation."""
+"""Actuator models (funnel_jax.model.actuators): lag step response, rate limit, saturation."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import funnel_jax as fj
-from funnel_jax.actuators import ActuatorParams, lag_step
-from funnel_jax.sensors import SensorParams
+from funnel_jax.model.actuators import ActuatorParams, lag_step
+from funnel_jax.model.sensors import SensorParams
 
 
 def test_lag_step_response_is_one_minus_exp():

@@ -38,7 +38,7 @@ def test_gain_map_figure_has_three_maps_and_marks_the_point():
 def test_funnel_start_region_is_the_set_where_initial_error_is_inside():
     import funnel_jax as fj
     from funnel_jax.analysis import funnel_start_region
-    from funnel_jax.validate import initial_error
+    from funnel_jax.sim.validate import initial_error
 
     psi0, rho0 = 0.7, 10.0
     box = funnel_start_region(psi0, rho0)

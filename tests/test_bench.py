@@ -8,7 +8,7 @@ import funnel_jax as fj
 from funnel_jax.bench import pack, peer_numpy
 from funnel_jax.bench.flops import count_step
 from funnel_jax.cli.main import main
-from funnel_jax.rollout import simulate_batch
+from funnel_jax.sim.rollout import simulate_batch
 
 
 def _batch(n=6):

@@ -10,8 +10,8 @@ import pyarrow.parquet as pq
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.io import TRAJECTORY_COLUMNS
-from funnel_jax.validate import ParamError, apply_overrides, parse_value, validate_params
+from funnel_jax.sim.io import TRAJECTORY_COLUMNS
+from funnel_jax.sim.validate import ParamError, apply_overrides, parse_value, validate_params
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

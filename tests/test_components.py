@@ -11,10 +11,10 @@ import pytest
 import funnel_jax as fj
 import reference_numpy as ref
 from funnel_jax import registry
-from funnel_jax.components import components, default_params
-from funnel_jax.controllers.base import Measurement, Reference
-from funnel_jax.rollout import _rollout_jit, simulate
-from funnel_jax.validate import ParamError, apply_overrides, check_read, unread, validate_params
+from funnel_jax.sim.components import components, default_params
+from funnel_jax.model.controllers.base import Measurement, Reference
+from funnel_jax.sim.rollout import _rollout_jit, simulate
+from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, unread, validate_params
 from helpers import as_dicts
 
 CONTROLLERS = registry.controllers.names()
@@ -62,7 +62,7 @@ def test_unknown_names_suggest_the_closest_registered_one():
 
 def test_module_qualified_name_and_entry_point_find_a_factory(tmp_path, monkeypatch):
     (tmp_path / "extctl.py").write_text(
-        "from funnel_jax.controllers.funnel import funnel\n"
+        "from funnel_jax.model.controllers.funnel import funnel\n"
         "def law(**opts):\n    return funnel(variant='lookahead', **opts)\n")
     dist = tmp_path / "extctl-0.1.dist-info"
     dist.mkdir()
@@ -140,11 +140,12 @@ def test_contract_finite_batch_equals_one_by_one_no_recompile_finite_gradient(co
     simulate(base._replace(controller=base.controller._replace(**{field: 1.2 * v})), cfg)
     assert _rollout_jit._cache_size() == n
     # Gradients of one integration step w.r.t. every controller and plant parameter are finite.
-    from funnel_jax.rollout import increment, initial_state
+    from funnel_jax.sim.rollout import increment, initial_state
 
     def step_norm(q):
-        x = initial_state(q, cfg)
-        d, out = increment(jnp.float64(1.0), x, q, cfg)
+        comps = components(cfg)
+        x = initial_state(q, comps)
+        d, out = increment(jnp.float64(1.0), x, q, cfg, comps)
         return sum(jnp.sum(a**2) for a in jax.tree_util.tree_leaves(d)) + jnp.sum(out.tau**2)
 
     q = jax.tree_util.tree_map(jnp.asarray, base)
@@ -160,21 +161,22 @@ def test_no_controller_reads_the_sway_velocity_except_through_gnss(controller):
     import inspect
 
     from funnel_jax.params import funnel_width
-    from funnel_jax.plants.vessel import earth_velocity
-    from funnel_jax.rollout import closed_loop, initial_state
-    from funnel_jax.scenario import reference
+    from funnel_jax.model.plants.base import earth_velocity
+    from funnel_jax.sim.rollout import closed_loop, initial_state
+    from funnel_jax.model.scenarios.simulation_a import reference
 
     assert "v" not in Measurement._fields
     law = registry.controllers.get(controller)
     assert list(inspect.signature(law.apply).parameters)[1] == "meas" or len(inspect.signature(law.apply).parameters) == 5
     cfg = _cfg(controller)
     p = jax.tree_util.tree_map(jnp.asarray, default_params(cfg))
-    x = initial_state(p, cfg)
+    comps = components(cfg)
+    x = initial_state(p, comps)
     x = x._replace(plant=x.plant._replace(u=jnp.float64(0.4), r=jnp.float64(0.1)))
     t = jnp.float64(3.0)
 
     def via_loop(v):
-        return closed_loop(t, x._replace(plant=x.plant._replace(v=v)), p, cfg)[1].tau
+        return closed_loop(t, x._replace(plant=x.plant._replace(v=v)), p, cfg, comps)[1].tau
 
     def via_meas(pdot):
         s = x.plant
@@ -183,7 +185,8 @@ def test_no_controller_reads_the_sway_velocity_except_through_gnss(controller):
         return law.apply(t, meas, r, x.ctrl, p.controller)[0].tau
 
     v0 = jnp.float64(0.3)
-    pdot0 = earth_velocity(t, x.plant._replace(v=v0), p.scenario, cfg.current_layout)
+    s0 = x.plant._replace(v=v0)
+    pdot0 = earth_velocity(s0, comps.scenario.environment(t, s0.x, s0.y, p.scenario, cfg.current_layout))
     np.testing.assert_allclose(np.asarray(jax.jit(via_loop)(v0)), np.asarray(jax.jit(via_meas)(pdot0)), rtol=1e-12)
     psi = float(x.plant.psi)
     chain = np.asarray(jax.jit(jax.jacfwd(via_meas))(pdot0)) @ np.array([-np.sin(psi), np.cos(psi)])

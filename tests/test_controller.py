@@ -9,10 +9,10 @@ from hypothesis import strategies as st
 import funnel_jax as fj
 import reference_numpy as ref
 from funnel_jax import registry
-from funnel_jax.controllers.base import Measurement, Reference
-from funnel_jax.controllers.funnel import ControllerState, funnel_gain, fuzzy_regressor, memberships
+from funnel_jax.model.controllers.base import Measurement, Reference
+from funnel_jax.model.controllers.funnel import ControllerState, funnel_gain, fuzzy_regressor, memberships
 from funnel_jax.params import funnel_width
-from funnel_jax.scenario import reference
+from funnel_jax.model.scenarios.simulation_a import reference
 from helpers import as_dicts, random_params
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)

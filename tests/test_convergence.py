@@ -1,8 +1,8 @@
-"""The convergence study's reduction against the reference (funnel_jax.convergence)."""
+"""The convergence study's reduction against the reference (funnel_jax.analysis.convergence)."""
 import numpy as np
 import pandas as pd
 
-from funnel_jax.convergence import REFERENCE, RTOL, against_reference, representative
+from funnel_jax.analysis.convergence import REFERENCE, RTOL, against_reference, representative
 from funnel_jax.sweep import parse_spec
 
 

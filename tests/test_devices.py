@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.devices import pad_batch
+from funnel_jax.sim.devices import pad_batch
 
 SCRIPT = textwrap.dedent("""
     import sys, numpy as np
-    from funnel_jax.devices import use_cpu_devices
+    from funnel_jax.sim.devices import use_cpu_devices
     n = use_cpu_devices(int(sys.argv[1]))
     import jax, funnel_jax as fj
-    from funnel_jax.driver import run
+    from funnel_jax.sim.driver import run
     k1 = np.stack([np.linspace(5, 11, 7)] * 2, -1)   # 7 runs: padded to a multiple of the devices
     res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), fj.RunConfig(tf=0.5, log_interval=0.1), segments=2)
     assert res.metrics["iae_1"].shape == (7,) and res.log.plant.x.shape == (7, 6)
@@ -48,7 +48,7 @@ def test_pad_batch_repeats_the_last_member():
 
 
 def test_jit_compiles_with_the_cpu_options_only_on_the_cpu():
-    from funnel_jax.devices import CPU_COMPILER_OPTIONS, compiler_options, jit
+    from funnel_jax.sim.devices import CPU_COMPILER_OPTIONS, compiler_options, jit
 
     assert compiler_options("cpu") == CPU_COMPILER_OPTIONS and compiler_options("gpu") is None
     f = jit(lambda x, n: x * n + 1.0, static_argnums=1)

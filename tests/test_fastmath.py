@@ -1,10 +1,10 @@
-"""funnel_jax.fastmath: the vectorisable float64 sincos against NumPy's libm."""
+"""funnel_jax.model.fastmath: the vectorisable float64 sincos against NumPy's libm."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from funnel_jax.fastmath import FAST_LIMIT, heading_trig, log1p_unit, sincos
+from funnel_jax.model.fastmath import FAST_LIMIT, heading_trig, log1p_unit, sincos
 
 
 def _ulps(got, want):
@@ -87,7 +87,7 @@ def test_log1p_unit_is_within_two_ulps_of_libm():
 
 
 def test_softplus_uses_it_and_keeps_its_values():
-    from funnel_jax.metrics import _softplus
+    from funnel_jax.sim.metrics import _softplus
 
     a = np.concatenate([np.linspace(-800.0, 800.0, 20001), [0.0, -1e-12, 1e-12, 36.0, 37.0, 710.0]])
     got = np.asarray(jax.jit(_softplus)(jnp.asarray(a)))

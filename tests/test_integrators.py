@@ -1,4 +1,4 @@
-"""Integrators (funnel_jax/integrators.py): the observed order of every registered scheme.
+"""Integrators (funnel_jax/sim/integrators.py): the observed order of every registered scheme.
 
 Two checks: on a linear ODE with a known exact solution (nothing but the scheme's own
 ``increment``), and on the smooth closed loop (lookahead law, Table 2 gains, no current
@@ -17,8 +17,9 @@ from scipy.linalg import expm
 
 import funnel_jax as fj
 from funnel_jax import registry
-from funnel_jax.integrators import axpy
-from funnel_jax.rollout import closed_loop, initial_state
+from funnel_jax.sim.integrators import axpy
+from funnel_jax.sim.components import components
+from funnel_jax.sim.rollout import closed_loop, initial_state
 
 ORDERS = {"euler": 1, "heun": 2, "midpoint": 2, "rk4": 4}
 
@@ -97,14 +98,15 @@ def test_the_readme_integrator_from_outside_the_package(tmp_path):
 
 CFG = fj.RunConfig(plant="vessel", controller="lookahead", current_layout="none", tf=2.0, log_interval=2.0)
 PARAMS = fj.Params(scenario=fj.ScenarioParams(x0=-1.0, y0=0.3, psi0=0.0))  # near the path: a smooth transient
+COMPS = components(CFG)
 
 
 def _loop(t, x, trig=None):
-    return closed_loop(t, x, PARAMS, CFG, trig)
+    return closed_loop(t, x, PARAMS, CFG, COMPS, trig)
 
 
 def _plant_final(name, n):
-    x = _integrate(name, _loop, initial_state(PARAMS, CFG), CFG.tf / n, int(n))
+    x = _integrate(name, _loop, initial_state(PARAMS, COMPS), CFG.tf / n, int(n))
     return np.array([float(a) for a in x.plant])  # (x, y, ψ, u, v, r)
 
 

@@ -1,4 +1,4 @@
-"""The Otter USV plant (funnel_jax.otter) against independent derivations.
+"""The Otter USV plant (funnel_jax.model.plants.otter) against independent derivations.
 
 The NumPy oracle here builds Fossen's 6-DOF matrices (M_RB = Hᵀ M_CG H, C_RB from the
 CG form, C_A from Kirchhoff's formula) and takes rows/columns (u, v, r); the module
@@ -15,14 +15,19 @@ from scipy import optimize
 
 import funnel_jax as fj
 import reference_numpy as ref
-from funnel_jax.otter import (OtterParams, otter_coriolis, otter_delivered_tau, otter_derivative,
+from funnel_jax.model.plants.otter import (OtterParams, otter_coriolis, otter_delivered_tau,
                               otter_mass_matrices, otter_nominal_inertia, otter_nu_dot, otter_thrust)
-from funnel_jax.layout import trailing_params
-from funnel_jax.plant import PlantState
+from funnel_jax.model.layout import trailing_params
+from funnel_jax.model.plants.base import PlantState
 from helpers import as_dicts
 
 G = 9.81
 IDX = [0, 1, 5]  # (u, v, r) in Fossen's 6-DOF ordering
+from funnel_jax.model.plants.otter import otter_derivative as _otter_derivative  # noqa: E402
+from helpers import in_simulation_a  # noqa: E402
+
+otter_derivative = in_simulation_a(_otter_derivative)  # called with Simulation A's environment
+
 QUIET = fj.ScenarioParams(current_scale=0.0, kin_scale=0.0, dyn_scale=0.0)  # no current, no disturbances
 
 

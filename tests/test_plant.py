@@ -5,9 +5,12 @@ import pytest
 
 import funnel_jax as fj
 import reference_numpy as ref
-from funnel_jax.plant import PLANT_DERIVATIVES, PlantState, earth_velocity
-from funnel_jax.scenario import reference
-from helpers import as_dicts, random_params
+from funnel_jax.model.plants.base import PlantState, earth_velocity
+from funnel_jax.model.plants.vessel import design_model_derivative, vessel_derivative
+from funnel_jax.model.scenarios.simulation_a import reference
+from helpers import as_dicts, environment, in_simulation_a, random_params
+
+PLANT_DERIVATIVES = {"vessel": in_simulation_a(vessel_derivative), "design-model": in_simulation_a(design_model_derivative)}
 
 
 def _random_state(rng):
@@ -105,7 +108,7 @@ def test_earth_velocity_does_not_depend_on_tau_and_matches_oracle():
     _, _, scd = as_dicts(params)
     for _ in range(20):
         s, t = _random_state(rng), rng.uniform(0, 1800)
-        got = np.asarray(earth_velocity(np.float64(t), PlantState(*s), params.scenario, "sectors"))
+        got = np.asarray(earth_velocity(PlantState(*s), environment(np.float64(t), PlantState(*s), params.scenario, "sectors")))
         np.testing.assert_allclose(got, ref.earth_velocity(t, s, scd), rtol=1e-12, atol=1e-13)
         g = jax.grad(lambda tau: PLANT_DERIVATIVES["vessel"](t, PlantState(*s), tau, params.vessel, params.scenario, "sectors").x)(np.zeros(2))
         np.testing.assert_array_equal(np.asarray(g), 0.0)

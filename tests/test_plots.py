@@ -1,4 +1,4 @@
-"""Tests for funnel_jax.plots on synthetic logged trajectories (no simulator needed)."""
+"""Tests for funnel_jax.analysis.plots on synthetic logged trajectories (no simulator needed)."""
 from __future__ import annotations
 
 import io
@@ -15,7 +15,7 @@ import pytest  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from funnel_jax import plots  # noqa: E402
+from funnel_jax.analysis import plots  # noqa: E402
 
 THETA_COLS = [f"theta_{i}_{j}" for i in (1, 2) for j in range(1, 10)]
 ALL_COLS = (["t", "x", "y", "psi", "u", "v", "r", "x_d", "y_d", "xi_1", "xi_2", "nu",

@@ -88,8 +88,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from funnel_jax.plants.base import Plant, initial_plant_state
-from funnel_jax.plants.vessel import VesselParams, vessel_derivative
+from funnel_jax.model.plants.base import Plant, initial_plant_state
+from funnel_jax.model.plants.vessel import VesselParams, vessel_derivative
 
 POS = (0.0, None, False, False)
 
@@ -106,8 +106,8 @@ class DragParams(NamedTuple):
     DOMAINS = dict(m_u=POS, m_v=POS, m_r=POS, d_u=POS, d_v=POS, d_r=POS, c_u=(0.0, None, True, False))
 
 
-def derivative(t, s, tau, p, sc, layout, p_dot=None):
-    ds = vessel_derivative(t, s, tau, VesselParams(*p[:6]), sc, layout, p_dot)
+def derivative(t, s, tau, p, env, p_dot=None):
+    ds = vessel_derivative(t, s, tau, VesselParams(*p[:6]), env, p_dot)
     return ds._replace(u=ds.u - p.c_u * s.u * jnp.abs(s.u) / p.m_u)
 
 

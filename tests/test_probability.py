@@ -1,11 +1,11 @@
-"""Probability maps over the seed axis (funnel_jax.probability): Wilson intervals."""
+"""Probability maps over the seed axis (funnel_jax.analysis.probability): Wilson intervals."""
 import math
 
 import numpy as np
 import pytest
 import pandas as pd
 
-from funnel_jax.probability import Z95, min_seeds, probability_table, wilson
+from funnel_jax.analysis.probability import Z95, min_seeds, probability_table, wilson
 
 
 def _wilson_by_bisection(k, n, z=Z95):
@@ -68,7 +68,7 @@ def test_map_draws_probability_maps_of_a_committed_dataset(tmp_path):
 
 
 def test_probability_maps_of_a_verified_sweep_hatch_cells_whose_verdicts_did_not_survive():
-    from funnel_jax.probability import fig_probability_maps
+    from funnel_jax.analysis.probability import fig_probability_maps
 
     # cell (k1=2, k2=1), seed 5: its violated verdict changes at the finer step; cell (k1=1, k2=2), seed 3: only
     # its convergence time is not reproduced (verdicts fine, not "verified"); every other run passed every check

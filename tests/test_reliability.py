@@ -195,7 +195,7 @@ learning_rate = 0.1
 
 
 def test_tune_saves_its_state_every_step_and_resume_continues_exactly(tmp_path):
-    import funnel_jax.tune as tune
+    import funnel_jax.sweep.tune as tune
 
     spec = tune.parse_tune_spec(TUNE)
     state = tmp_path / tune.STATE_FILE

@@ -5,8 +5,8 @@ import pytest
 
 import funnel_jax as fj
 import reference_numpy as ref
-from funnel_jax.driver import run
-from funnel_jax.rollout import _rollout_jit, simulate
+from funnel_jax.sim.driver import run
+from funnel_jax.sim.rollout import _rollout_jit, simulate
 from helpers import as_dicts
 
 
@@ -155,7 +155,7 @@ def test_batch_in_blocks_equals_whole_batch(monkeypatch):
     """rollout.in_blocks (cache-sized blocks of a large batch): same numbers, log and metrics, incl. the driver."""
     import importlib
 
-    R = importlib.import_module("funnel_jax.rollout")  # the module (fj.rollout is the function)
+    R = importlib.import_module("funnel_jax.sim.rollout")  # the module (fj.rollout is the function)
     cfg = fj.RunConfig(tf=0.37, log_interval=0.01)
     k1 = np.stack([np.linspace(3.0, 12.0, 8)] * 2, -1)
     k2 = np.full((8, 2), 39.5)

@@ -1,4 +1,4 @@
-"""Sampled-data control (funnel_jax.sampled): off by default, T_c = dt is the continuous loop, zero-order hold."""
+"""Sampled-data control (funnel_jax.sim.sampled): off by default, T_c = dt is the continuous loop, zero-order hold."""
 import json
 
 import jax
@@ -7,9 +7,9 @@ import pandas as pd
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.actuators import ActuatorParams
-from funnel_jax.sensors import SensorParams
-from funnel_jax.validate import ParamError, check_read, validate_params
+from funnel_jax.model.actuators import ActuatorParams
+from funnel_jax.model.sensors import SensorParams
+from funnel_jax.sim.validate import ParamError, check_read, validate_params
 
 CFG = fj.RunConfig(controller="lookahead", tf=0.3, log_interval=0.1)
 

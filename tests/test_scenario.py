@@ -4,7 +4,7 @@ import pytest
 
 import reference_numpy as ref
 from funnel_jax.params import ScenarioParams
-from funnel_jax.scenario import current_body, disturbances, reference, zone_index
+from funnel_jax.model.scenarios.simulation_a import current_body, disturbances, reference, zone_index
 from helpers import as_dicts
 import funnel_jax as fj
 

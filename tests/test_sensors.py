@@ -1,4 +1,4 @@
-"""Sensor models (funnel_jax.sensors): injected noise statistics, biases, GNSS hold, seeds."""
+"""Sensor models (funnel_jax.model.sensors): injected noise statistics, biases, GNSS hold, seeds."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 import funnel_jax as fj
 from funnel_jax import registry
-from funnel_jax.controllers.base import Measurement
-from funnel_jax.sensors import SensorParams, normals
+from funnel_jax.model.controllers.base import Measurement
+from funnel_jax.model.sensors import SensorParams, normals
 
 SIG = SensorParams(sigma_p=0.02, sigma_v=0.05, sigma_psi=0.03, sigma_yaw_rate=0.001, sigma_u=0.07,
                    bias_p=np.array([0.5, -0.2]), bias_v=np.array([0.01, 0.0]), bias_psi=0.1, bias_yaw_rate=-0.002,

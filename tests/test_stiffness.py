@@ -5,8 +5,9 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import funnel_jax as fj
-from funnel_jax.rollout import closed_loop, simulate
-from funnel_jax.stiffness import jacobian_eigenvalues, logged_states, max_stable_dt
+from funnel_jax.sim.components import components
+from funnel_jax.sim.rollout import closed_loop, simulate
+from funnel_jax.analysis.stiffness import jacobian_eigenvalues, logged_states, max_stable_dt
 
 
 def test_stable_steps_match_the_closed_forms():
@@ -28,7 +29,7 @@ def test_jacobian_of_the_closed_loop_matches_central_differences():
     np.testing.assert_allclose(np.asarray(states.ctrl.integral[0]), 0.0, atol=1e-15)
     x1 = jax.tree_util.tree_map(lambda a: a[1], states)
     flat, unravel = ravel_pytree(x1)
-    f = lambda v: ravel_pytree(closed_loop(jnp.asarray(1.0), unravel(v), params, cfg)[0])[0]
+    f = lambda v: ravel_pytree(closed_loop(jnp.asarray(1.0), unravel(v), params, cfg, components(cfg))[0])[0]
     jac = np.asarray(jax.jacfwd(f)(flat))
     h = 1e-6 * np.maximum(np.abs(np.asarray(flat)), 1.0)
     fd = np.stack([(np.asarray(f(flat.at[j].add(h[j]))) - np.asarray(f(flat.at[j].add(-h[j])))) / (2 * h[j])

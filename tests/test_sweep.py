@@ -178,7 +178,7 @@ def test_every_example_spec_parses():
 
 
 def test_early_stop_when_all_diverged_gives_the_full_horizon_metrics():
-    from funnel_jax.driver import run
+    from funnel_jax.sim.driver import run
 
     k2 = np.array([[1e6, 1e6], [3e5, 3e5]])  # Euler-unstable: both diverge within a fraction of a second
     params = fj.Params(controller=fj.ControllerParams(k2=k2))

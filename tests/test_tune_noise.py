@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from funnel_jax.tune import initial_u, make_loss, parse_tune_spec
+from funnel_jax.sweep.tune import initial_u, make_loss, parse_tune_spec
 
 SPEC = """
 name = "t"

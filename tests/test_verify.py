@@ -1,4 +1,4 @@
-"""Verification of verdicts against a finer integration and a chaos probe (funnel_jax.verify)."""
+"""Verification of verdicts against a finer integration and a chaos probe (funnel_jax.sim.verify)."""
 import math
 
 import numpy as np
@@ -6,14 +6,14 @@ import pandas as pd
 import pytest
 
 from funnel_jax.analysis import fig_gain_maps, safe_fraction, verified_fraction
-from funnel_jax.components import default_params
+from funnel_jax.sim.components import default_params
 from funnel_jax.config import RunConfig
-from funnel_jax.driver import run
+from funnel_jax.sim.driver import run
 from funnel_jax.sweep import parse_spec, run_sweep
 from funnel_jax.sweep.execute import load_dataset
 from funnel_jax.sweep.spec import SpecError
-from funnel_jax.validate import apply_overrides
-from funnel_jax.verify import STATUSES, Verification, compare, perturbed, run_verified
+from funnel_jax.sim.validate import apply_overrides
+from funnel_jax.sim.verify import STATUSES, Verification, compare, perturbed, run_verified
 
 
 def _metrics(**cols):

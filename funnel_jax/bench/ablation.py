@@ -18,15 +18,15 @@ from __future__ import annotations
 import sys
 import time
 
-from funnel_jax.devices import use_cpu_devices
+from funnel_jax.sim.devices import use_cpu_devices
 
 if __name__ == "__main__":
     use_cpu_devices()
 
 import jax
 
-from funnel_jax.bench.run import _cfg, batch_params
-from funnel_jax.devices import (
+from funnel_jax.bench.timing import batch_params, bench_config
+from funnel_jax.sim.devices import (
     compiler_options,
     mesh,
     on_each_device,
@@ -35,7 +35,7 @@ from funnel_jax.devices import (
     shard_batch,
 )
 from funnel_jax.params import batch_axes
-from funnel_jax.rollout import rollout, rollout_batch
+from funnel_jax.sim.rollout import rollout, rollout_batch
 
 
 def _rate(fn, params, batch, n_steps, options=None) -> tuple[float, float]:
@@ -55,7 +55,7 @@ def _timed(c, params) -> float:
 
 def ablation(batch: int = 1024, n_steps: int = 2000, controller: str = "paper") -> list[tuple[str, float, float]]:
     params = batch_params(batch)
-    base = _cfg(controller, n_steps)
+    base = bench_config(controller, n_steps)
     one_dev = shard_batch(params, mesh(jax.local_devices()[:1]))
     rows = []
     general, lin = base.replace(l_is_one=False), base.replace(l_is_one=True)

@@ -61,17 +61,19 @@ def count_step(cfg, params=None) -> dict[str, int]:
 
     from funnel_jax.config import specialise
     from funnel_jax.params import Params, as_dtype
-    from funnel_jax.rollout import advance, init_carry
+    from funnel_jax.sim.components import components
+    from funnel_jax.sim.rollout import advance, init_carry
 
     params = params if params is not None else Params()
     cfg = specialise(cfg.replace(log_interval=cfg.dt, tf=cfg.dt), params)
     p = as_dtype(params, jnp.dtype(cfg.dtype))
-    carry = init_carry(p, cfg)
-    jaxpr = jax.make_jaxpr(lambda c, q: advance(c, q, cfg, 1))(carry, p).jaxpr
+    comps = components(cfg)
+    carry = init_carry(p, cfg, comps)
+    jaxpr = jax.make_jaxpr(lambda c, q: advance(c, q, cfg, comps, 1))(carry, p).jaxpr
     # advance(…, 1) = one logged row + one step: count both, then take away one log row.
     total = _count(jaxpr, {"flops": 0, "transcendentals": 0})
-    from funnel_jax.rollout import _log_row
+    from funnel_jax.sim.rollout import _log_row
 
-    row = _count(jax.make_jaxpr(lambda q, x: _log_row(jnp.zeros((), p.scenario.x0.dtype), x, q, cfg))(p, carry.x).jaxpr,
+    row = _count(jax.make_jaxpr(lambda q, x: _log_row(jnp.zeros((), p.scenario.x0.dtype), x, q, cfg, comps))(p, carry.x).jaxpr,
                  {"flops": 0, "transcendentals": 0})
     return {k: total.get(k, 0) - row.get(k, 0) for k in set(total) | set(row)}

@@ -37,7 +37,7 @@ def pack(params: Params, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([np.asarray(a, np.float64).reshape(n, -1) for a in leaves], axis=1))
 
 
-# Accumulator layout shared by the peers (one row per run); see funnel_jax.metrics.MetricsAcc.
+# Accumulator layout shared by the peers (one row per run); see funnel_jax.sim.metrics.MetricsAcc.
 ACC_FIELDS = (
     ("max_ratio", 2), ("first_violation", 2), ("time_outside", 2), ("time_outside_any", 1),
     ("last_exceed", 2), ("iae", 2), ("ise", 2), ("effort", 1), ("max_tau", 2), ("max_r", 1),
@@ -62,7 +62,7 @@ def n_acc(n_norm: int) -> int:
 
 
 def init_acc(n: int, n_norm: int) -> np.ndarray:
-    """Empty accumulators, as funnel_jax.metrics.init_metrics: NaN times, -inf last exceedance."""
+    """Empty accumulators, as funnel_jax.sim.metrics.init_metrics: NaN times, -inf last exceedance."""
     a = np.zeros((n, n_acc(n_norm)))
     for name, size in (("first_violation", 2), ("divergence_time", 1)):
         a[:, ACC[name]:ACC[name] + size] = np.nan
@@ -72,7 +72,7 @@ def init_acc(n: int, n_norm: int) -> np.ndarray:
 
 
 def finalize(acc: np.ndarray, t_final: float, norm_times) -> dict[str, np.ndarray]:
-    """The named metrics of funnel_jax.metrics.finalize, from peer accumulators (B, n_acc)."""
+    """The named metrics of funnel_jax.sim.metrics.finalize, from peer accumulators (B, n_acc)."""
     g = lambda name, i=0: acc[:, ACC[name] + i]
     diverged = g("diverged") > 0.5
     m = {}
@@ -104,6 +104,6 @@ def finalize(acc: np.ndarray, t_final: float, norm_times) -> dict[str, np.ndarra
 
 
 def norm_steps(norm_times, dt: float, n_steps: int) -> np.ndarray:
-    """Step index of each norm time, -1 beyond the horizon (as funnel_jax.rollout._norm_steps)."""
+    """Step index of each norm time, -1 beyond the horizon (as funnel_jax.sim.rollout._norm_steps)."""
     idx = np.round(np.asarray(norm_times, np.float64) / dt).astype(np.int64)
     return np.where(idx <= n_steps, idx, -1).astype(np.int64)

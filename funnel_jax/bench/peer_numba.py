@@ -47,7 +47,7 @@ jit = numba.njit(cache=False, fastmath=False, error_model="numpy")
 
 @jit
 def _zone(x, y):
-    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.scenario.zone_index)."""
+    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.model.scenarios.simulation_a.zone_index)."""
     if x == 0.0 and y == 0.0:
         return 2 if math.copysign(1.0, x) < 0.0 else 0
     if x > abs(y):
@@ -59,7 +59,7 @@ def _zone(x, y):
 
 @jit
 def _spow(a, p):
-    """|a|^p sign(a); p = 1 short-cut (l = 1) as in funnel_jax.controller."""
+    """|a|^p sign(a); p = 1 short-cut (l = 1) as in funnel_jax.model.controllers.funnel."""
     if p == 1.0:
         return a
     return math.copysign(abs(a) ** p, a) if a != 0.0 else 0.0
@@ -166,7 +166,7 @@ def _closed_loop(t, X, p, look, dX, out):
 
 @jit
 def _update(acc, t, k, out, X, p, weight, norm_steps):
-    """Fold one sample into the accumulators (funnel_jax.metrics.update_metrics)."""
+    """Fold one sample into the accumulators (funnel_jax.sim.metrics.update_metrics)."""
     if acc[A_DIV] > 0.5:
         return
     eps = p[CONV_EPS] if p[CONV_EPS] > 0 else 2.0 * p[RHOINF]
@@ -204,7 +204,7 @@ def _update(acc, t, k, out, X, p, weight, norm_steps):
 
 @jit
 def _run_one(p, n_steps, dt, look, norm_steps, X, acc):
-    """One run: Euler steps with divergence freezing (funnel_jax.rollout.advance), then the final sample."""
+    """One run: Euler steps with divergence freezing (funnel_jax.sim.rollout.advance), then the final sample."""
     dX = np.zeros(N_STATE)
     Xn = np.zeros(N_STATE)
     out = np.zeros(5)

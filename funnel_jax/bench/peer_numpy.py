@@ -19,7 +19,7 @@ def _p(P: np.ndarray, name: str, i: int = 0) -> np.ndarray:
 
 
 def _zone(x, y):
-    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.scenario.zone_index)."""
+    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.model.scenarios.simulation_a.zone_index)."""
     origin = (x == 0) & (y == 0)
     z1 = (x > np.abs(y)) | (origin & ~np.signbit(x))
     z3 = ((x < 0) & (np.abs(y) <= -x)) | (origin & np.signbit(x))
@@ -142,7 +142,7 @@ def _closed_loop(t: float, X: np.ndarray, p: _Params):
 
 
 def _update(A, t, k, tau, xi, nu, X, p: _Params, weight, norm_steps):
-    """Fold one sample into the accumulators of the live runs (funnel_jax.metrics.update_metrics)."""
+    """Fold one sample into the accumulators of the live runs (funnel_jax.sim.metrics.update_metrics)."""
     live = A[:, ACC["diverged"]] < 0.5
     a = np.abs(xi)  # (2, B)
     ratio = a / nu

@@ -4,8 +4,8 @@ from __future__ import annotations
 import json
 import pathlib
 
-from funnel_jax.io import write_text_atomic
-from funnel_jax.tune import FORWARD_MAX_PARAMS
+from funnel_jax.sim.io import write_text_atomic
+from funnel_jax.sweep.tune import FORWARD_MAX_PARAMS
 
 
 def best_peer(cases: list[dict], controller: str) -> dict | None:
@@ -54,7 +54,7 @@ def gradient_table(g: dict) -> list[str]:
     """The gradient section: autodiff through the rollout against Numba finite differences."""
     p = g["problem"]
     lines = ["## gradient of the tuning loss", "",
-             f"`jax.value_and_grad` of funnel_jax.tune's loss (default weights) of `{p['controller']}` on the "
+             f"`jax.value_and_grad` of funnel_jax.sweep.tune's loss (default weights) of `{p['controller']}` on the "
              f"{p['plant']}, Simulation A (water current scaled by {p.get('current_scale', 1.0):g}: with the sector currents the loss "
              "jumps at zone crossings and finite differences of it are ill-posed; a step costs the same), "
              f"{p['integrator']} dt = {p['dt'] * 1e3:g} ms, {p['batch']} runs "

@@ -10,8 +10,6 @@ measured apart (ahead-of-time compilation for JAX, the first call for Numba).
 from __future__ import annotations
 
 import dataclasses
-import os
-import platform
 import time
 import tracemalloc
 
@@ -21,7 +19,7 @@ import numpy as np
 import funnel_jax as fj
 from funnel_jax.bench import pack
 from funnel_jax.config import specialise
-from funnel_jax.devices import (
+from funnel_jax.sim.devices import (
     compiler_options,
     mesh,
     on_each_device,
@@ -29,10 +27,9 @@ from funnel_jax.devices import (
     param_specs,
     shard_batch,
 )
-from funnel_jax.rollout import rollout, rollout_batch
+from funnel_jax.sim.rollout import rollout, rollout_batch
 
-DT = 1e-3
-LOG_STEPS = 100  # horizons are whole multiples of this many steps
+from funnel_jax.bench.timing import DT, LOG_STEPS, batch_params, bench_config, best_of, machine, memory_mb  # noqa: F401
 
 
 @dataclasses.dataclass
@@ -54,31 +51,10 @@ class Case:
         return self.batch * self.n_steps / self.run_s
 
 
-def batch_params(n: int) -> fj.Params:
-    """The bench's batch: k1 spread over [6, 10] on both axes (k1 = 8 for a single run)."""
-    k1 = np.linspace(6.0, 10.0, n) if n > 1 else np.array([8.0])
-    return fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)))
-
-
-def _cfg(controller: str, n_steps: int, dtype: str = "float64") -> fj.RunConfig:
-    tf = n_steps * DT
-    return fj.RunConfig(controller=controller, dt=DT, tf=tf, log_interval=tf / max(1, n_steps // LOG_STEPS) if n_steps >= LOG_STEPS else tf,
-                        dtype=dtype)
-
-
 def horizon(target_run_steps: float, batch: int, lo: int = 200, hi: int = 400_000) -> int:
     """Steps (a multiple of LOG_STEPS) so that batch × steps ≈ target."""
     n = int(np.clip(target_run_steps / batch, lo, hi))
     return max(LOG_STEPS, n // LOG_STEPS * LOG_STEPS)
-
-
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 # --- funnel_jax ---------------------------------------------------------------------------------
@@ -86,7 +62,7 @@ def _best_of(fn, repeats: int) -> float:
 def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float64", devices=None):
     """(compiled function, its argument, compile seconds) for funnel_jax on this batch."""
     params = batch_params(batch)
-    cfg = specialise(_cfg(controller, n_steps, dtype), params)
+    cfg = specialise(bench_config(controller, n_steps, dtype), params)
     if batch == 1:
         params = jax.tree_util.tree_map(lambda a: np.asarray(a)[0] if np.ndim(a) == 2 and a.shape[0] == 1 else a, params)
         fn = jax.jit(lambda p: rollout(p, cfg))
@@ -104,19 +80,10 @@ def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float6
     return compiled, params, time.perf_counter() - t0
 
 
-def memory_mb(compiled) -> float:
-    """XLA's accounting of a compiled program: arguments + outputs + temporaries, MB."""
-    mem = compiled.memory_analysis()
-    if mem is None:
-        return float("nan")
-    return sum(getattr(mem, f, 0) or 0 for f in ("argument_size_in_bytes", "output_size_in_bytes",
-                                                 "temp_size_in_bytes")) / 1e6
-
-
 def time_jax(controller: str, batch: int, n_steps: int, dtype: str = "float64", repeats: int = 2, devices=None) -> Case:
     compiled, params, t_compile = jax_compiled(controller, batch, n_steps, dtype, devices)
     jax.block_until_ready(compiled(params))  # first execution: allocation, thread start-up
-    run_s = _best_of(lambda: jax.block_until_ready(compiled(params)), repeats)
+    run_s = best_of(lambda: jax.block_until_ready(compiled(params)), repeats)
     n_dev = 1 if batch == 1 else len(devices if devices is not None else jax.local_devices())
     return Case("funnel_jax", controller, dtype, batch, n_steps, t_compile, run_s, memory_mb(compiled), f"{n_dev} device(s)")
 
@@ -146,7 +113,7 @@ def _peer(impl: str):
 
 def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int = 1) -> Case:
     run = _peer(impl)
-    cfg = _cfg(controller, n_steps)
+    cfg = bench_config(controller, n_steps)
     P = pack.pack(batch_params(batch), batch)
     ns = pack.norm_steps(cfg.norm_times, DT, n_steps)
     t0 = time.perf_counter()
@@ -156,7 +123,7 @@ def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int
     run(P, LOG_STEPS, controller, ns)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    run_s = _best_of(lambda: run(P, n_steps, controller, ns), repeats)
+    run_s = best_of(lambda: run(P, n_steps, controller, ns), repeats)
     per_step = run_s / n_steps
     compile_s = max(0.0, t_first - per_step * LOG_STEPS) if impl.startswith("numba") else 0.0
     threads = ""
@@ -168,7 +135,7 @@ def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int
 
 
 def peer_final(impl: str, controller: str, batch: int, n_steps: int):
-    cfg = _cfg(controller, n_steps)
+    cfg = bench_config(controller, n_steps)
     X, A = _peer(impl)(pack.pack(batch_params(batch), batch), n_steps, controller, pack.norm_steps(cfg.norm_times, DT, n_steps))
     return X, pack.finalize(A, cfg.tf, cfg.norm_times)
 
@@ -204,44 +171,6 @@ def float32_agreement(controller: str, batch: int = 16, n_steps: int = 2000) -> 
             "heading_rad": float(np.max(np.abs(X32[:, 2] - X64[:, 2]))),
             "max_ratio": float(np.max(np.abs(M32["max_ratio"] - M64["max_ratio"]))),
             "iae_rel": float(np.max(np.abs(M32["iae_1"] - M64["iae_1"]) / np.abs(M64["iae_1"])))}
-
-
-# --- machine ------------------------------------------------------------------------------------
-
-def machine() -> dict:
-    """What ran the bench: CPU model, cores, memory, library versions."""
-    cpu, flags, mhz = platform.processor() or "unknown", "", None
-    try:
-        with open("/proc/cpuinfo") as f:
-            lines = f.readlines()
-    except OSError:
-        lines = []
-    for line in lines:
-        if line.startswith("model name") and cpu in ("unknown", "", "x86_64"):
-            cpu = line.split(":", 1)[1].strip()
-        elif line.startswith("flags") and not flags:
-            flags = line
-        elif line.startswith("cpu MHz") and mhz is None:
-            mhz = float(line.split(":", 1)[1])
-    try:
-        mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError, AttributeError):
-        mem_gb = float("nan")
-    simd = 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
-    versions = {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__}
-    try:
-        import numba
-
-        versions["numba"] = numba.__version__
-    except ImportError:
-        versions["numba"] = None
-    cores = os.cpu_count() or 1
-    ghz = (mhz or 0) / 1000
-    return {"cpu": cpu, "cores": cores, "memory_gb": round(mem_gb, 1), "ghz": round(ghz, 3),
-            "simd_f64_lanes": simd,
-            # 2 FMA pipes × lanes × 2 flops: an assumption for current x86 server cores.
-            "peak_f64_gflops": round(cores * ghz * simd * 2 * 2, 1),
-            "jax_devices": [str(d) for d in jax.local_devices()], **versions}
 
 
 # --- the whole bench ----------------------------------------------------------------------------

@@ -3,8 +3,8 @@
     python -m funnel_jax.bench.verification [OUT]     # → OUT/verification.{md,json} (default results/bench)
 
 Each case is one batch of ``BATCH`` runs (k1 spread as in the bench, lookahead law on the vessel,
-float64), simulated through :func:`funnel_jax.driver.run` as a sweep chunk is: plain, then with the
-default :class:`~funnel_jax.verify.Verification` (the run again at dt / 2 with the same scheme, and a
+float64), simulated through :func:`funnel_jax.sim.driver.run` as a sweep chunk is: plain, then with the
+default :class:`~funnel_jax.sim.verify.Verification` (the run again at dt / 2 with the same scheme, and a
 chaos probe). Times are the best of ``REPEATS`` warm calls (compiled programs reused, as within a
 sweep); the compile time of the first call is reported apart. The predicted factor is
 :meth:`Verification.cost` (2 + refine × stages ratio), what ``sweep --dry-run`` prints.
@@ -16,7 +16,7 @@ import pathlib
 import sys
 import time
 
-from funnel_jax.devices import use_cpu_devices
+from funnel_jax.sim.devices import use_cpu_devices
 
 if __name__ == "__main__":
     use_cpu_devices()
@@ -24,12 +24,12 @@ if __name__ == "__main__":
 import jax
 
 import funnel_jax as fj
-from funnel_jax.bench.run import _best_of, batch_params, machine
-from funnel_jax.driver import run
-from funnel_jax.io import write_text_atomic
-from funnel_jax.profiles import get as get_profile
-from funnel_jax.validate import apply_overrides
-from funnel_jax.verify import Verification, run_verified
+from funnel_jax.bench.timing import batch_params, best_of, machine
+from funnel_jax.sim.driver import run
+from funnel_jax.sim.io import write_text_atomic
+from funnel_jax.model.profiles import get as get_profile
+from funnel_jax.sim.validate import apply_overrides
+from funnel_jax.sim.verify import Verification, run_verified
 
 BATCH = 64
 TF = 20.0  # s of Simulation A per run
@@ -60,8 +60,8 @@ def time_case(run_fields: dict, overrides: dict, batch: int = BATCH, tf: float =
     t0 = time.perf_counter()
     _block(run_verified(params, cfg, v))
     verified_cold = time.perf_counter() - t0
-    plain = _best_of(lambda: _block(run(params, cfg)), REPEATS)
-    verified = _best_of(lambda: _block(run_verified(params, cfg, v)), REPEATS)
+    plain = best_of(lambda: _block(run(params, cfg)), REPEATS)
+    verified = best_of(lambda: _block(run_verified(params, cfg, v)), REPEATS)
     return {"integrator": cfg.integrator, "control": cfg.control, "dt": cfg.dt, "batch": batch, "n_steps": cfg.n_steps, "plain_s": plain, "verified_s": verified,
             "factor": verified / plain, "predicted_factor": v.cost(cfg), "plain_cold_s": plain_cold,
             "verified_cold_s": verified_cold, "run_steps_per_s": batch * cfg.n_steps / plain}

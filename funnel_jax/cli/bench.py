@@ -52,7 +52,7 @@ def _gpu(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = "gpu-dry-run.json" if args.dry_run else "gpu.json"
-    from funnel_jax.io import write_text_atomic
+    from funnel_jax.sim.io import write_text_atomic
 
     write_text_atomic(json.dumps({"machine": machine(), "command": "funnel-jax " + " ".join(map(shlex.quote, sys.argv[2:])),
                                   "cases": cases}, indent=1) + "\n", out / name)
@@ -73,7 +73,7 @@ def _holds_full_bench(out: pathlib.Path) -> bool:
 def run(args: argparse.Namespace) -> int:
     import math
 
-    from funnel_jax.preflight import check_output_dir
+    from funnel_jax.sim.preflight import check_output_dir
 
     if args.dry_run and args.device != "gpu":
         raise UsageError("--dry-run goes with --device gpu")

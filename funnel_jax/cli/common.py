@@ -6,12 +6,12 @@ import sys
 from typing import Any
 
 from funnel_jax import registry
-from funnel_jax.components import default_params
+from funnel_jax.sim.components import default_params
 from funnel_jax.config import CONTROLS, CURRENT_LAYOUTS, DTYPES, RunConfig
-from funnel_jax.profiles import PROFILES, ProfileError
-from funnel_jax.profiles import apply as apply_profile
+from funnel_jax.model.profiles import PROFILES, ProfileError
+from funnel_jax.model.profiles import apply as apply_profile
 from funnel_jax.params import Params
-from funnel_jax.validate import ParamError, apply_overrides, check_read, parse_value, read_fragment, validate_params
+from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, parse_value, read_fragment, validate_params
 
 RUN_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "log_interval", "current_layout",
             "norm_times", "control", "sensor", "actuator"}
@@ -93,7 +93,7 @@ def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     if "norm_times" in run:  # given by the user: must lie in the horizon (the defaults beyond it read NaN)
-        from funnel_jax.preflight import check_norm_times
+        from funnel_jax.sim.preflight import check_norm_times
 
         check_norm_times(run["norm_times"], cfg.tf, "[run] norm_times")
     try:  # the names resolve among the selected components' parameters

@@ -29,16 +29,16 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; bad input → exit 2 with a named error, an internal error → exit 1 (cli.errors)."""
-    from funnel_jax.preflight import PreflightError
+    from funnel_jax.sim.preflight import PreflightError
     from funnel_jax.sweep.integrity import DatasetError
     from funnel_jax.sweep.spec import SpecError
-    from funnel_jax.validate import ParamError
+    from funnel_jax.sim.validate import ParamError
 
     args = parser().parse_args(argv)
     try:
         if args.cpu_devices is not None and args.cpu_devices < 1:
             raise UsageError(f"--cpu-devices {args.cpu_devices}: must be ≥ 1")
-        from funnel_jax.devices import use_cpu_devices
+        from funnel_jax.sim.devices import use_cpu_devices
 
         use_cpu_devices(args.cpu_devices)  # before any JAX computation; no-op if JAX is already running
         return args._run(args) or 0

@@ -13,7 +13,7 @@ import pathlib
 import numpy as np
 
 from funnel_jax.cli.common import UsageError
-from funnel_jax.preflight import check_input_dir, check_output_file
+from funnel_jax.sim.preflight import check_input_dir, check_output_file
 from funnel_jax.sweep.integrity import read_manifest
 
 HELP = "violation / first-violation-time / divergence-time maps of a sweep dataset (PNG)"
@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="image path (PNG; .pdf and .svg work too)")
     p.add_argument("--probability", action="store_true",
                    help="P(violation), P(divergence), P(converged) over the other swept columns (e.g. seed), "
-                        "with Wilson 95 %% intervals (funnel_jax.probability)")
+                        "with Wilson 95 %% intervals (funnel_jax.analysis.probability)")
 
 
 def _mark(text: str | None) -> tuple[float, float] | None:
@@ -44,14 +44,14 @@ def _mark(text: str | None) -> tuple[float, float] | None:
 
 
 def _formats() -> tuple[str, ...]:
-    from funnel_jax.plots import plt
+    from funnel_jax.analysis.plots import plt
 
     return tuple("." + k for k in plt.figure().canvas.get_supported_filetypes())
 
 
 def run(args: argparse.Namespace) -> int:
     from funnel_jax.analysis import fig_gain_maps, load_dataset
-    from funnel_jax.plots import plt
+    from funnel_jax.analysis.plots import plt
 
     if args.x == args.y:
         raise UsageError(f"--x and --y are both {args.x!r}: a map needs two different swept columns")
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{flag} {c!r} has values ≤ 0, which a logarithmic axis cannot show; pass --linear")
     spec_name = pathlib.Path(args.dataset).name
     if getattr(args, "probability", False):
-        from funnel_jax.probability import fig_probability_maps
+        from funnel_jax.analysis.probability import fig_probability_maps
 
         fig = fig_probability_maps(df, args.x, args.y, title=f"{spec_name}: {len(df)} runs", mark=mark,
                                    log=not args.linear)

@@ -29,10 +29,10 @@ import jax
 
 from funnel_jax import __version__
 from funnel_jax import registry
-from funnel_jax.components import default_params
+from funnel_jax.sim.components import default_params
 from funnel_jax.config import CONTROLLERS, PLANTS, RunConfig
-from funnel_jax.driver import run as run_rollout
-from funnel_jax.io import metrics_dict, trajectory_frame, write_parquet_atomic, write_text_atomic
+from funnel_jax.sim.driver import run as run_rollout
+from funnel_jax.sim.io import metrics_dict, trajectory_frame, write_parquet_atomic, write_text_atomic
 
 # The converged answer reported beside the paper's Euler 1 ms: RK4 at 0.25 ms (results/convergence).
 VERIFY_INTEGRATOR, VERIFY_REFINE = "rk4", 4
@@ -64,7 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"{', '.join(registry.controllers.names())})")
     p.add_argument("--no-trajectories", action="store_true", help="do not write the trajectory parquet files")
     p.add_argument("--no-verify", action="store_true",
-                   help="skip the check of each variant at a finer integration (funnel_jax.verify; written to "
+                   help="skip the check of each variant at a finer integration (funnel_jax.sim.verify; written to "
                         "verified.csv and beside the summary table)")
     p.add_argument("--verify-integrator", default=VERIFY_INTEGRATOR, metavar="NAME",
                    help=f"the finer run's integrator (default {VERIFY_INTEGRATOR})")
@@ -94,10 +94,10 @@ def _markdown(rows: list[dict], cols: list[str] = TABLE_COLUMNS) -> str:
 
 
 def _verified(metrics: dict, cfg: RunConfig, args) -> dict:
-    """The verification entries of one variant: its fine run and chaos probe (funnel_jax.verify)."""
+    """The verification entries of one variant: its fine run and chaos probe (funnel_jax.sim.verify)."""
     import numpy as np
 
-    from funnel_jax.verify import Verification, compare, perturbed
+    from funnel_jax.sim.verify import Verification, compare, perturbed
 
     v = Verification(refine=args.verify_refine, integrator=args.verify_integrator)
     quick = cfg.replace(log_interval=cfg.tf)  # metrics only
@@ -144,7 +144,7 @@ def _held_settings(out: pathlib.Path) -> tuple[float | None, list] | None:
 def preflight(args: argparse.Namespace) -> tuple[pathlib.Path, RunConfig]:
     """Every check before the first rollout: settings, output directory, memory, what OUT holds."""
     from funnel_jax.cli.common import UsageError
-    from funnel_jax.preflight import check_memory, check_output_dir, simulate_bytes
+    from funnel_jax.sim.preflight import check_memory, check_output_dir, simulate_bytes
 
     try:
         base = RunConfig(tf=args.tf, log_interval=args.log_interval)  # Euler, dt = 1 ms, float64
@@ -163,7 +163,7 @@ def preflight(args: argparse.Namespace) -> tuple[pathlib.Path, RunConfig]:
                  f"{args.log_interval:g} s ({n} runs of {base.n_logs + 1} logged rows, all kept for Figure 13)",
                  "shorten --tf or raise --log-interval")
     if not args.no_verify:
-        from funnel_jax.verify import Verification
+        from funnel_jax.sim.verify import Verification
 
         try:
             Verification(refine=args.verify_refine, integrator=args.verify_integrator).fine_config(base)
@@ -179,7 +179,7 @@ def preflight(args: argparse.Namespace) -> tuple[pathlib.Path, RunConfig]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from funnel_jax.plots import fig_error_norms, paper_figures
+    from funnel_jax.analysis.plots import fig_error_norms, paper_figures
 
     out, base = preflight(args)
     rows, frames, checked = [], {}, []
@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         write_text_atomic(v.to_csv(index=False), out / "verified.csv")
         body += (f"\n## Beside it, the converged answer\n\nEach variant again with {args.verify_integrator} at dt = "
                  f"{1e3 * base.dt / args.verify_refine:g} ms (*fine*) and, at Euler 1 ms, from an initial state moved by "
-                 "1e-10 (chaos probe); status as in funnel_jax.verify (README, \"Verified maps\"). verified.csv has "
+                 "1e-10 (chaos probe); status as in funnel_jax.sim.verify (README, \"Verified maps\"). verified.csv has "
                  "every column.\n\n" + _markdown(checked, VERIFIED_TABLE_COLUMNS))
     write_text_atomic(header + body, out / "summary.md")
     print(json.dumps(rows, indent=1, default=str))

@@ -22,10 +22,10 @@ import numpy as np
 
 from funnel_jax import __version__
 from funnel_jax.cli.common import UsageError, add_run_options, build
-from funnel_jax.driver import run as run_rollout
-from funnel_jax.io import metrics_json, trajectory_frame, write_parquet_atomic
-from funnel_jax.preflight import check_memory, check_output_dir, check_output_file, simulate_bytes
-from funnel_jax.validate import initially_inside
+from funnel_jax.sim.driver import run as run_rollout
+from funnel_jax.sim.io import metrics_json, trajectory_frame, write_parquet_atomic
+from funnel_jax.sim.preflight import check_memory, check_output_dir, check_output_file, simulate_bytes
+from funnel_jax.sim.validate import initially_inside
 
 HELP = "simulate one run; trajectory → parquet, metrics → JSON on stdout"
 
@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="trajectory parquet path (default results/simulate/trajectory.parquet)")
     p.add_argument("--plot", metavar="DIR", help="write the paper-style figures (PNG) into DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    g = p.add_argument_group("verification (funnel_jax.verify)")
+    g = p.add_argument_group("verification (funnel_jax.sim.verify)")
     g.add_argument("--verify", action="store_true",
                    help="repeat the run at dt / --verify-refine and from an initial state moved by 1e-10; "
                         "the metrics JSON gains a 'verification' entry (fine verdicts and times, errors, status)")
@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     params, cfg = build(args)
     check = None
     if args.verify or args.verify_integrator or args.verify_refine != 2:
-        from funnel_jax.verify import Verification
+        from funnel_jax.sim.verify import Verification
 
         try:
             check = Verification(refine=args.verify_refine, integrator=args.verify_integrator)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if check is None:
         res, checks = run_rollout(params, cfg, progress=show), None
     else:
-        from funnel_jax.verify import run_verified
+        from funnel_jax.sim.verify import run_verified
 
         res, checks = run_verified(params, cfg, check, progress=show)
     df = trajectory_frame(res.log)
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     write_parquet_atomic(df, args.out, metadata=meta)
     print(f"funnel-jax: wrote {args.out} ({len(df)} rows)", file=sys.stderr)
     if args.plot:
-        from funnel_jax.plots import paper_figures
+        from funnel_jax.analysis.plots import paper_figures
 
         paper_figures(df, pathlib.Path(args.plot), title=f"{cfg.plant} / {cfg.controller}")
     if checks is None:

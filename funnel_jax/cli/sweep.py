@@ -32,7 +32,7 @@ from funnel_jax.sweep.execute import (
     run_sweep,
     shard_chunks,
 )
-from funnel_jax.preflight import PreflightError, check_memory, check_output_dir, sweep_chunk_bytes
+from funnel_jax.sim.preflight import PreflightError, check_memory, check_output_dir, sweep_chunk_bytes
 from funnel_jax.sweep.integrity import ChunksClaimed
 from funnel_jax.sweep.plan import check_plan, plan_table
 from funnel_jax.sweep.spec import SpecError, parse_spec

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from funnel_jax.cli.common import UsageError, read_spec
-from funnel_jax.io import metrics_dict, write_parquet_atomic, write_text_atomic
+from funnel_jax.sim.io import metrics_dict, write_parquet_atomic, write_text_atomic
 from funnel_jax.sweep.spec import SpecError
 
 # Bytes per carry stored for the backward pass, per run: the plant, controller and metric state with
@@ -47,11 +47,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _figures(spec, res, out: pathlib.Path) -> None:
-    from funnel_jax.plots import plt  # headless by default, keeps a notebook's backend
+    from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
 
-    from funnel_jax.driver import run as run_rollout
-    from funnel_jax.io import trajectory_frame
-    from funnel_jax.tune import apply_values
+    from funnel_jax.sim.driver import run as run_rollout
+    from funnel_jax.sim.io import trajectory_frame
+    from funnel_jax.sweep.tune import apply_values
 
     h = res.history
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
@@ -80,8 +80,8 @@ def _figures(spec, res, out: pathlib.Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from funnel_jax.preflight import check_memory, check_output_dir, sweep_chunk_bytes
-    from funnel_jax.tune import STATE_FILE, apply_values, best_toml, parse_tune_spec, run_tune
+    from funnel_jax.sim.preflight import check_memory, check_output_dir, sweep_chunk_bytes
+    from funnel_jax.sweep.tune import STATE_FILE, apply_values, best_toml, parse_tune_spec, run_tune
 
     path = pathlib.Path(args.spec)
     text = read_spec(args.spec)
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     write_text_atomic(best_toml(spec, res), out / "best.toml")
     if not args.no_figures:
         _figures(spec, res, out)
-    from funnel_jax.driver import run as run_rollout
+    from funnel_jax.sim.driver import run as run_rollout
 
     cfg = spec.cfg.replace(checkpoint=False, truncate_blocks=0)
     before = metrics_dict(run_rollout(spec.base, cfg).metrics)

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pandas as pd
 
-from funnel_jax.driver import run as run_rollout
+from funnel_jax.sim.driver import run as run_rollout
 from funnel_jax.sweep.plan import batch_params
 from funnel_jax.sweep.spec import SweepSpec
 
@@ -80,8 +80,8 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
     params = batch_params(spec, padded)
     if spec.verify is None:
         metrics = run_rollout(params, cfg, **kw).metrics
-    else:  # the primary's numbers are those of the plain run; the checks add columns (funnel_jax.verify)
-        from funnel_jax.verify import run_verified
+    else:  # the primary's numbers are those of the plain run; the checks add columns (funnel_jax.sim.verify)
+        from funnel_jax.sim.verify import run_verified
 
         res, checks = run_verified(params, cfg, spec.verify, run=run_rollout, **kw)
         metrics = {**res.metrics, **checks}

@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from funnel_jax import __version__
-from funnel_jax.io import write_parquet_atomic, write_text_atomic
+from funnel_jax.sim.io import write_parquet_atomic, write_text_atomic
 from funnel_jax.sweep import integrity
 from funnel_jax.sweep.chunk import (  # noqa: F401  (re-exported: the chunk / executor interface)
     ChunksFailed,
@@ -226,7 +226,7 @@ def run_sweep(
                   smoothing=0.1) as bar:
             def on_progress(j: int, runs: float) -> None:
                 partial[j] = runs
-                bar.update(finished + sum(partial.values()) - bar.n)
+                bar.update(int(finished + sum(partial.values())) - bar.n)  # whole runs: the count stays "n/N"
 
             with contextlib.closing(runner.run(spec, list(jobs.items()), on_progress if progress else None)) as chunks:
                 for j, metrics, where in chunks:
@@ -239,7 +239,7 @@ def run_sweep(
                     integrity.record_chunk(out, j)
                     partial.pop(j, None)
                     finished += len(rows)
-                    bar.update(finished + sum(partial.values()) - bar.n)
+                    bar.update(int(finished + sum(partial.values())) - bar.n)  # whole runs: the count stays "n/N"
                     written.add(j)
                     done.append(j)
     return SweepResult(out, spec.n_runs, n_chunks(spec), sorted(done), skipped, time.perf_counter() - t0)

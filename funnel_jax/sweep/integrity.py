@@ -80,7 +80,7 @@ def _mutex(out: pathlib.Path) -> Iterator[None]:
 
 def write_manifest(out: pathlib.Path, manifest: dict) -> None:
     """Write ``manifest``, keeping the chunk records already there when it is the same sweep."""
-    from funnel_jax.io import write_text_atomic
+    from funnel_jax.sim.io import write_text_atomic
 
     with _mutex(out):
         old = read_manifest(out) or {}
@@ -90,7 +90,7 @@ def write_manifest(out: pathlib.Path, manifest: dict) -> None:
 
 def record_chunk(out: pathlib.Path, j: int) -> None:
     """Add chunk j's size and sha256 to the manifest (after its file is in place)."""
-    from funnel_jax.io import write_text_atomic
+    from funnel_jax.sim.io import write_text_atomic
 
     rec = file_record(chunk_file(out, j))
     with _mutex(out):

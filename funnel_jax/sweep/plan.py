@@ -10,7 +10,7 @@ import pandas as pd
 
 from funnel_jax.params import Params, canonical_ndim
 from funnel_jax.sweep.spec import SpecError, SweepSpec, target
-from funnel_jax.validate import ParamError, initially_inside, set_param, validate_params
+from funnel_jax.sim.validate import ParamError, initially_inside, set_param, validate_params
 
 
 def plan_table(spec: SweepSpec) -> pd.DataFrame:

@@ -21,7 +21,7 @@ A spec is a base run plus axes::
     names = ["x0", "y0"]
     lhs = { low = [-10.0, -10.0], high = [10.0, 10.0], n = 16, seed = 1 }
 
-    [verify]                            # optional: every run repeated at dt / refine (funnel_jax.verify)
+    [verify]                            # optional: every run repeated at dt / refine (funnel_jax.sim.verify)
     refine = 2
     integrator = "rk4"                  # the fine run's scheme (default: the base's)
 
@@ -44,8 +44,8 @@ import numpy as np
 
 from funnel_jax.config import RunConfig
 from funnel_jax.params import Params
-from funnel_jax.components import default_params
-from funnel_jax.validate import ParamError, apply_overrides, check_read, groups_of, read_fragment, resolve, validate_params
+from funnel_jax.sim.components import default_params
+from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, groups_of, read_fragment, resolve, validate_params
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
 BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
@@ -87,7 +87,7 @@ class SweepSpec:
     base: Params
     axes: tuple[Axis, ...]
     chunk_size: int
-    verify: Any = None  # funnel_jax.verify.Verification of a [verify] table, or None
+    verify: Any = None  # funnel_jax.sim.verify.Verification of a [verify] table, or None
 
     @property
     def digest(self) -> str:
@@ -217,7 +217,7 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     _unknown(table, BASE_KEYS, where)
     run = {k: v for k, v in table.items() if k not in ("params", "params_file", "profile")}
     run.setdefault("log_interval", run.get("tf", RunConfig.tf))
-    from funnel_jax.profiles import ProfileError, get as get_profile
+    from funnel_jax.model.profiles import ProfileError, get as get_profile
 
     try:  # a named vehicle profile: its settings and parameters under the spec's own
         prof = get_profile(table["profile"]) if "profile" in table else None
@@ -235,7 +235,7 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     if not isinstance(table.get("params", {}), dict):
         raise SpecError(f"{where}.params: expected a table [{where}.params] of parameter = value")
     if "norm_times" in table:
-        from funnel_jax.preflight import PreflightError, check_norm_times
+        from funnel_jax.sim.preflight import PreflightError, check_norm_times
 
         try:
             check_norm_times(table["norm_times"], cfg.tf, f"{where}.norm_times")
@@ -313,8 +313,8 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
         raise SpecError(str(e)) from None
     check_distinct_targets(cols, "axis", params)
     verify = None
-    if "verify" in doc:  # every run repeated at a finer integration (funnel_jax.verify)
-        from funnel_jax.verify import from_table
+    if "verify" in doc:  # every run repeated at a finer integration (funnel_jax.sim.verify)
+        from funnel_jax.sim.verify import from_table
 
         try:
             verify = from_table(doc["verify"])

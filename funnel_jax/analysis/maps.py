@@ -1,0 +1,256 @@
+"""Sweep-dataset analysis: pivoted maps of a metric over two swept parameters, and their figures."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from funnel_jax.sweep.execute import load_dataset
+
+__all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_safe_initial_conditions", "funnel_start_region", "grid",
+           "hatch_unverified", "load_dataset", "safe_fraction", "shrink_spec", "verdicts_verified", "verified_fraction",
+           "verified_only_rows"]
+
+
+def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.DataFrame:
+    """``value`` pivoted over the swept columns (rows = y, columns = x), aggregated by ``agg``.
+
+    Booleans aggregate to fractions (e.g. the fraction of runs that violated the funnel).
+    """
+    v = df[value].astype(float) if df[value].dtype == bool else df[value]
+    return v.groupby([df[y], df[x]]).agg(agg).unstack(x)  # keeps all-NaN cells (pivot_table drops them)
+
+
+def safe_fraction(df: pd.DataFrame, by: list[str], verified_only: bool = False) -> pd.DataFrame:
+    """Fraction of runs that stayed inside the funnel and did not diverge, grouped by ``by``.
+
+    verified_only: count only the runs whose verification passed (:func:`verified_only_rows`); the
+    column ``n_runs`` says how many each group kept.
+    """
+    if verified_only:
+        df = verified_only_rows(df)
+    safe = ~df["violated"] & ~df["diverged"]
+    g = safe.groupby([df[b] for b in by])
+    return pd.concat([g.mean().rename("safe_fraction"), g.size().rename("n_runs")], axis=1).reset_index()
+
+
+def verified_only_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows whose verification passed (verify_status == "verified"; funnel_jax.sim.verify)."""
+    if "verified" not in df:
+        raise ValueError("the dataset has no verification columns (run its sweep with a [verify] table)")
+    return df[df["verified"].astype(bool)]
+
+
+def verified_fraction(df: pd.DataFrame, by: list[str] | None = None):
+    """Fraction of verified runs: one number, or per group of ``by`` (a DataFrame)."""
+    if "verified" not in df:
+        raise ValueError("the dataset has no verification columns (run its sweep with a [verify] table)")
+    v = df["verified"].astype(float)
+    if not by:
+        return float(v.mean())
+    return v.groupby([df[b] for b in by]).mean().rename("verified_fraction").reset_index()
+
+
+def verdicts_verified(df: pd.DataFrame) -> pd.Series:
+    """Runs whose verdicts survived verification, whatever their event times did (bool per row).
+
+    A run passes when its violated, diverged and converged verdicts are the same at the finer
+    integration (not ``verdict_changed``) and the chaos probe neither adds nor removes a violation
+    or a divergence (its time shift is finite). This is the check a probability map over noise
+    seeds needs: it counts verdicts, and under noise an event time (above all the convergence
+    time, the last exit from the ε band) is a random variable that no step reproduces run by run.
+    The probe's converged verdict is not recorded in the columns and is not checked here.
+    """
+    if "verdict_changed" not in df:
+        raise ValueError("the dataset has no verification columns (run its sweep with a [verify] table)")
+    ok = ~df["verdict_changed"].astype(bool)
+    for t in ("first_violation_time", "divergence_time"):
+        if f"chaos_{t}_shift" in df:
+            ok &= ~np.isinf(df[f"chaos_{t}_shift"].astype(float))
+    return ok.rename("verdicts_verified")
+
+
+def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool | tuple[bool, bool] = True,
+                     check: str = "verified"):
+    """Hatch the cells of a map over (x, y) that hold a run whose verification did not pass.
+
+    log: logarithmic cell edges, for both axes or (x, y). check: "verified" (every check of
+    funnel_jax.sim.verify) or "verdicts" (:func:`verdicts_verified` only). Returns the
+    PatchCollection (None when the dataset has no verification columns).
+    """
+    if "verified" not in df:
+        return None
+    if check not in ("verified", "verdicts"):
+        raise ValueError(f"check={check!r} must be 'verified' or 'verdicts'")
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    logx, logy = (log, log) if isinstance(log, bool) else log
+    if check == "verdicts":
+        df = df.assign(verified=verdicts_verified(df))
+    g = grid(df, x, y, "verified", agg="min")
+    xe, ye = _edges(g.columns.to_numpy(float), logx), _edges(g.index.to_numpy(float), logy)
+    bad = np.argwhere(g.to_numpy(float) < 1.0)
+    rects = [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i]) for i, j in bad]
+    coll = PatchCollection(rects, facecolor=(0.5, 0.5, 0.5, 0.35), edgecolor="0.2", hatch="///", linewidth=0.0)
+    ax.add_collection(coll)
+    return coll
+
+
+def _edges(v: np.ndarray, log: bool) -> np.ndarray:
+    v = np.log10(v) if log else v
+    mid = (v[1:] + v[:-1]) / 2
+    e = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    return 10**e if log else e
+
+
+def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "", mark: tuple | None = None,
+                  log: bool = True):
+    """Three maps over (x, y): funnel violated, first violation time, divergence time.
+
+    Args:
+      df: sweep dataset (one row per run).
+      x, y: swept columns for the axes.
+      title: figure title (e.g. the spec name).
+      mark: (x, y) point to mark, e.g. Table 2's gains.
+      log: logarithmic axes.
+    """
+    from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
+
+    panels = [
+        ("violated", "funnel violated (fraction)", "RdYlGn_r", (0, 1)),
+        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None),
+        ("divergence_time", "divergence time [s]\n(white: never)", "magma", None),
+    ]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
+    verified = "verified" in df
+    for ax, (col, label, cmap, lim) in zip(axes, panels):
+        g = grid(df, x, y, col)
+        xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
+        data = np.ma.masked_invalid(g.to_numpy(float))
+        kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
+        mesh = ax.pcolormesh(_edges(xs, log), _edges(ys, log), data, cmap=cmap, shading="flat", **kw)
+        fig.colorbar(mesh, ax=ax, label=label)
+        if verified:  # cells with an unverified run: hatched grey (funnel_jax.sim.verify)
+            hatch_unverified(ax, df, x, y, log)
+        if log:
+            from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            for axis in (ax.xaxis, ax.yaxis):
+                axis.set_major_formatter(ScalarFormatter())
+                axis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel(x)
+        ax.set_ylabel(y)
+        if mark is not None:
+            ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k", label="Table 2")
+            ax.legend(loc="upper right", fontsize=8)
+    if verified:
+        title = (title + "; " if title else "") + (f"verified {100 * verified_fraction(df):.1f} % of runs "
+                                                   "(hatched: a cell with a run not verified)")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def shrink_spec(spec, max_per_axis: int = 3, tf: float | None = 2.0):
+    """A small version of a sweep spec (a few values per axis, short horizon) for quick looks and CI."""
+    import dataclasses
+
+    from funnel_jax.sweep.spec import Axis
+
+    axes = []
+    for a in spec.axes:
+        idx = np.unique(np.linspace(0, len(a.values) - 1, min(max_per_axis, len(a.values))).round().astype(int))
+        axes.append(Axis(a.names, a.values[idx]))
+    cfg = spec.cfg if tf is None else spec.cfg.replace(tf=min(tf, spec.cfg.tf), log_interval=min(tf, spec.cfg.tf))
+    return dataclasses.replace(spec, axes=tuple(axes), cfg=cfg, name=spec.name + "-small",
+                               text=spec.text + f"\n# shrunk: {max_per_axis} per axis, tf = {cfg.tf}\n")
+
+
+def dataset_or_run(spec_path, results="results", small: bool = False, log=print) -> tuple[pd.DataFrame, str]:
+    """The dataset of a sweep spec from ``results/<name>/``, running the spec when it is missing.
+
+    With ``small`` (or when the full dataset is missing and running it would be long) a shrunk
+    version is run into a temporary directory instead. Returns (dataset, description of its origin).
+    """
+    import pathlib
+    import tempfile
+
+    from funnel_jax.sweep import parse_spec, run_sweep
+    from funnel_jax.sweep.execute import n_chunks
+
+    spec_path = pathlib.Path(spec_path)
+    spec = parse_spec(spec_path.read_text(), default_name=spec_path.stem)
+    full = pathlib.Path(results) / spec.name
+    complete = full.exists() and len(list(full.glob("chunk-*.parquet"))) == n_chunks(spec)
+    if complete and not small:
+        return load_dataset(full), f"{spec_path.name}: {full} ({spec.n_runs} runs, tf = {spec.cfg.tf:g} s)"
+    tiny = shrink_spec(spec)
+    out = pathlib.Path(tempfile.mkdtemp(prefix="funnel-jax-")) / tiny.name
+    log(f"{spec.name}: running a small version ({tiny.n_runs} runs, tf = {tiny.cfg.tf:g} s) into {out}")
+    run_sweep(tiny, out)
+    return load_dataset(out), f"{spec_path.name} SHRUNK to {tiny.n_runs} runs, tf = {tiny.cfg.tf:g} s (small data)"
+
+
+def funnel_start_region(psi0: float, rho0: float, lookahead: float = 0.0, p_d0=(0.0, 0.0)) -> np.ndarray:
+    """Corners (5, 2) of the initial positions with |ξ_i(0)| < ϱ0: a square of side 2ϱ0 rotated by ψ0."""
+    c, s = np.cos(psi0), np.sin(psi0)
+    corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1]], dtype=float) * rho0  # in ξ coordinates
+    rot = np.array([[c, -s], [s, c]])
+    return (rot @ corners.T).T + np.asarray(p_d0) - lookahead * np.array([c, s])
+
+
+def fig_safe_initial_conditions(df: pd.DataFrame, rho0: float = 25.0, lookahead: float = 0.0, title: str = ""):
+    """Safe fraction over (x0, y0) for each ψ0 in the dataset, with the funnel's initial width drawn."""
+    from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
+
+    psis = sorted(df["psi0"].unique())
+    fig, axes = plt.subplots(1, len(psis), figsize=(4.2 * len(psis), 4.2), constrained_layout=True, squeeze=False)
+    safe = (~df["violated"] & ~df["diverged"]).astype(float)
+    for ax, psi in zip(axes[0], psis):
+        sub = df[df.psi0 == psi].assign(safe=safe[df.psi0 == psi])
+        g = sub.groupby(["y0", "x0"])["safe"].mean().unstack("x0")
+        xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
+        mesh = ax.pcolormesh(_edges(xs, False), _edges(ys, False), g.to_numpy(float), cmap="RdYlGn", vmin=0, vmax=1)
+        hatch_unverified(ax, sub, "x0", "y0", False)
+        box = funnel_start_region(psi, rho0, lookahead)
+        ax.plot(box[:, 0], box[:, 1], "k--", lw=1.2, label="|ξ_i(0)| < ϱ0")
+        ax.plot(0, 0, "b*", ms=10, label="p_d(0)")
+        ax.set_xlim(_edges(xs, False)[[0, -1]])
+        ax.set_ylim(_edges(ys, False)[[0, -1]])
+        ax.set_aspect("equal")
+        ax.set_title(f"ψ0 = {np.degrees(psi):.0f}°" + (f", verified {100 * verified_fraction(sub):.0f} %"
+                                                        if "verified" in sub else ""))
+        ax.set_xlabel("x0 [m]")
+        ax.set_ylabel("y0 [m]")
+        ax.legend(fontsize=7, loc="lower right")
+    fig.colorbar(mesh, ax=axes[0].tolist(), label="safe (inside the funnel, no divergence)")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def fig_map(df: pd.DataFrame, x: str, y: str, value: str, label: str, title: str = "", log: tuple = (True, True),
+            cmap: str = "viridis", mark: tuple | None = None, ax=None):
+    """One pcolormesh map of ``value`` over (x, y) (NaN cells white)."""
+    from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
+
+    g = grid(df, x, y, value)
+    xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 4.8), constrained_layout=True)
+    else:
+        fig = ax.figure
+    mesh = ax.pcolormesh(_edges(xs, log[0]), _edges(ys, log[1]), np.ma.masked_invalid(g.to_numpy(float)), cmap=cmap)
+    fig.colorbar(mesh, ax=ax, label=label)
+    hatch_unverified(ax, df, x, y, log)  # nothing without verification columns
+    ax.set_xscale("log" if log[0] else "linear")
+    ax.set_yscale("log" if log[1] else "linear")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    if mark is not None:
+        ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k")
+    if title:
+        ax.set_title(title)
+    return fig

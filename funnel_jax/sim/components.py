@@ -1,0 +1,48 @@
+"""The components a :class:`~funnel_jax.config.RunConfig` selects, resolved once, and their default parameters.
+
+:func:`components` turns the names of a RunConfig into one :class:`Components` value; the rollout
+resolves it once per trace and passes it down to every stage, so nothing below looks a name up
+again and no module keeps dispatch state.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from funnel_jax import registry
+from funnel_jax.config import RunConfig
+from funnel_jax.params import MetricParams, Params
+
+
+class Components(NamedTuple):
+    plant: object  # funnel_jax.model.plants.base.Plant
+    controller: object  # funnel_jax.model.controllers.base.Controller
+    scenario: object  # funnel_jax.model.scenarios.base.Scenario
+    integrator: object  # funnel_jax.sim.integrators.Integrator
+    sensor: object  # funnel_jax.model.sensors.Sensor
+    actuator: object  # funnel_jax.model.actuators.Actuator
+
+
+# Static promises of RunConfig a controller factory may take as keyword options.
+_PROMISES = ("l_is_one",)
+
+
+def controller_of(cfg: RunConfig):
+    """The controller ``cfg.controller`` made with the static promises of cfg it accepts (l_is_one)."""
+    name = cfg.controller
+    opts = {k: getattr(cfg, k) for k in _PROMISES if registry.controllers.accepts(name, k)}
+    return registry.controllers.get(name, **opts)
+
+
+def components(cfg: RunConfig) -> Components:
+    """The plant, controller, scenario, integrator, sensor and actuator named by ``cfg`` (registry lookups, cached)."""
+    return Components(registry.plants.get(cfg.plant), controller_of(cfg), registry.scenarios.get(cfg.scenario),
+                      registry.integrators.get(cfg.integrator), registry.sensors.get(cfg.sensor),
+                      registry.actuators.get(cfg.actuator))
+
+
+def default_params(cfg: RunConfig | None = None) -> Params:
+    """Params with each group the default of the selected component (the task's MetricParams for metrics)."""
+    cfg = cfg or RunConfig()
+    c = components(cfg)
+    return Params(c.plant.params, c.controller.params, c.scenario.params, MetricParams(), c.sensor.params,
+                  c.actuator.params)

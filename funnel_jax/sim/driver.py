@@ -1,0 +1,139 @@
+"""Run a rollout in jitted segments so that long runs show progress and can be stopped.
+
+:func:`run` gives the same numbers as :func:`funnel_jax.sim.rollout.rollout`; it only
+splits the outer log scan into segments (at most two compiled lengths) and
+drives them from Python, with a tqdm progress bar when asked.
+"""
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from tqdm import tqdm
+
+from funnel_jax.config import RunConfig, specialise
+from funnel_jax.sim.devices import (
+    jit,
+    leading_specs,
+    mesh,
+    on_each_device,
+    pad_batch,
+    param_specs,
+    shard_batch,
+)
+from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
+from funnel_jax.sim.components import components
+from funnel_jax.sim.rollout import (
+    Carry,
+    RolloutResult,
+    advance,
+    finish,
+    in_blocks,
+    init_carry,
+)
+
+
+def _axes(params: Params, batched: bool):
+    return batch_axes(params) if batched else None
+
+
+def _spmd(fn, m, *args):
+    """fn(*args) as is, or on every device of mesh ``m`` on its slice of the batch (funnel_jax.sim.devices)."""
+    if m is None:
+        return fn(*args)
+    specs = [param_specs(a) if isinstance(a, Params) else leading_specs(a) for a in args]
+    return on_each_device(fn, m, tuple(specs))(*args)
+
+
+@functools.partial(jit, static_argnums=(1, 2, 3))
+def _init(params: Params, cfg: RunConfig, batched: bool, m) -> Carry:
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    comps = components(cfg)  # resolved once per trace, handed to every stage
+    return _spmd(lambda p: init_carry(p, cfg, comps, _axes(p, batched)), m, params)
+
+
+@functools.partial(jit, static_argnums=(2, 3, 4, 5))
+def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batched: bool, m):
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    comps = components(cfg)
+
+    def local(c, p):
+        c, rows = advance(c, p, cfg, comps, n_blocks, _axes(p, batched))
+        if batched:  # the scan stacks time first; results put the batch axis first
+            rows = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
+        return c, rows
+
+    if batched:  # large batches in blocks of rollout.BLOCK runs (rollout.in_blocks)
+        return _spmd(lambda c, p: in_blocks(lambda q, d: local(d, q), p, c), m, carry, params)
+    return _spmd(local, m, carry, params)
+
+
+@functools.partial(jit, static_argnums=(2, 3, 4))
+def _finish(carry: Carry, params: Params, cfg: RunConfig, batched: bool, m):
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    comps = components(cfg)
+    return _spmd(lambda c, p: finish(c, p, cfg, comps, _axes(p, batched)), m, carry, params)
+
+
+def run(
+    params: Params,
+    cfg: RunConfig,
+    *,
+    segments: int = 20,
+    progress: bool = False,
+    desc: str = "simulate",
+    on_segment: Callable[[float], None] | None = None,
+    stop_when_all_diverged: bool = False,
+) -> RolloutResult:
+    """Simulate one run or a batch (any leaf with a leading batch axis), in segments.
+
+    Args:
+      params: parameters; batched leaves make a batch run.
+      cfg: static settings.
+      segments: number of outer-scan pieces (progress granularity).
+      progress: show a tqdm bar (simulated seconds).
+      desc: bar label.
+      on_segment: called after each segment with the fraction of the horizon done.
+      stop_when_all_diverged: skip the remaining segments once every run has diverged.
+        The metrics are exactly those of the full horizon (a diverged run's metrics are
+        frozen); the log then ends at the time of the stop. Sweeps use it.
+    Returns:
+      RolloutResult (leading batch axis on every leaf for a batch).
+    """
+    batched = batch_size(params) is not None
+    cfg = specialise(cfg, params)
+    n_real, m = None, None
+    if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.sim.devices)
+        params, n_real = pad_batch(params, len(jax.local_devices()))
+        m = mesh()
+        params = shard_batch(params, m)
+    n = cfg.n_logs
+    seg = max(1, -(-n // max(1, segments)))
+    carry = _init(params, cfg, batched, m)
+    pieces = []
+    axis = 1 if batched else 0
+    with tqdm(total=cfg.tf, unit="sim-s", desc=desc, disable=not progress, leave=False) as bar:
+        done = 0
+        while done < n:
+            n_seg = min(seg, n - done)
+            carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
+            jax.block_until_ready(carry)
+            pieces.append(rows)
+            done += n_seg
+            bar.update(n_seg * cfg.log_interval)
+            if on_segment is not None:
+                on_segment(done / n)
+            if stop_when_all_diverged and done < n and bool(jnp.all(carry.acc.diverged)):
+                bar.update((n - done) * cfg.log_interval)
+                if on_segment is not None:
+                    on_segment(1.0)
+                break
+    last, metrics, final = _finish(carry, params, cfg, batched, m)
+    last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
+    log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)
+    res = RolloutResult(log, metrics, final)
+    if n_real is not None:  # drop the padding, gather to one device
+        res = jax.tree_util.tree_map(lambda a: jax.device_put(a[:n_real], jax.local_devices()[0]), res)
+    return res

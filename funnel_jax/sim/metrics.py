@@ -1,0 +1,185 @@
+"""Per-run metrics, accumulated in the scan carry at every integration step.
+
+Memory is O(1) per run whatever the horizon. Definitions (README, "Metrics"):
+integrals use the rectangle rule at the step times t_k = k dt, k = 0 … N-1; maxima,
+first/last crossing times and the convergence test also include the final state
+at t_N = tf. "Never happened" times are NaN.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from funnel_jax.model.controllers.base import ControlOutput
+from funnel_jax.model.fastmath import log1p_unit
+from funnel_jax.params import MetricParams
+from funnel_jax.model.plants.base import PlantState
+
+Array = jax.Array
+
+
+class MetricsAcc(NamedTuple):
+    """Running accumulators (one run)."""
+
+    max_ratio: Array  # (2,) max_t |ξ_i| / ν
+    first_violation: Array  # (2,) first t with |ξ_i| ≥ ν, NaN if never, s
+    time_outside: Array  # (2,) time with |ξ_i| ≥ ν, s
+    time_outside_any: Array  # () time with any axis outside, s
+    last_exceed: Array  # (2,) last t with |ξ_i| ≥ ε, -inf if never, s
+    iae: Array  # (2,) ∫|ξ_i| dt, m s
+    ise: Array  # (2,) ∫ξ_i² dt, m² s
+    effort: Array  # () ∫‖τ‖² dt
+    max_tau: Array  # (2,) max |τ_u| (N), max |τ_r| (N m)
+    max_r: Array  # () max |r|, rad/s
+    max_v: Array  # () max |v_r|, m/s
+    norm_at: Array  # (n_times,) ‖ξ‖ at the configured times, NaN if not reached, m
+    diverged: Array  # () bool
+    divergence_time: Array  # () s, NaN if never
+    safety: Array  # () ∫ Σ_i softplus(κ(|ξ_i|/ν - 1 + m))/κ dt, smooth funnel penalty, s
+    band_time: Array  # () ∫ Σ_i σ((|ξ_i| - ε)/(s ε)) dt, smooth time outside the ε band, s
+
+
+def init_metrics(dtype, n_times: int) -> MetricsAcc:
+    """Empty accumulators."""
+    z2 = jnp.zeros(2, dtype)
+    nan = jnp.array(jnp.nan, dtype)
+    return MetricsAcc(
+        max_ratio=z2,
+        first_violation=jnp.full(2, jnp.nan, dtype),
+        time_outside=z2,
+        time_outside_any=jnp.zeros((), dtype),
+        last_exceed=jnp.full(2, -jnp.inf, dtype),
+        iae=z2,
+        ise=z2,
+        effort=jnp.zeros((), dtype),
+        max_tau=z2,
+        max_r=jnp.zeros((), dtype),
+        max_v=jnp.zeros((), dtype),
+        norm_at=jnp.full(n_times, jnp.nan, dtype),
+        diverged=jnp.array(False),
+        divergence_time=nan,
+        safety=jnp.zeros((), dtype),
+        band_time=jnp.zeros((), dtype),
+    )
+
+
+def _softplus(a: Array) -> Array:
+    """log(1 + e^a) = max(a, 0) + log1p(e^-|a|): jax.nn.softplus's formula without its extra checks.
+
+    e^-|a| is in [0, 1], where fastmath.log1p_unit is a vectorised log1p (XLA:CPU's float64
+    log1p runs one element at a time).
+    """
+    return jnp.maximum(a, 0.0) + log1p_unit(jnp.exp(-jnp.abs(a)))
+
+
+def _at_step(k: Array, steps: Array, like: Array) -> Array:
+    """k == steps, shaped to broadcast against ``like`` (n_times, ...) (trailing batch axes)."""
+    hit = k == steps
+    return hit.reshape(hit.shape + (1,) * (jnp.ndim(like) - 1))
+
+
+def _sum2(a: Array) -> Array:
+    """a[0] + a[1] for the two axes: XLA:CPU fuses the add, a reduce becomes a separate loop."""
+    return a[0] + a[1]
+
+
+def convergence_band(mp: MetricParams) -> Array:
+    """ε of the finite-time convergence metric: conv_eps if > 0, else 2 ϱ∞ (the task's funnel), m."""
+    return jnp.where(mp.conv_eps > 0, mp.conv_eps, 2.0 * mp.rho_inf)
+
+
+def update_metrics(
+    acc: MetricsAcc,
+    t: Array,
+    k: Array,
+    out: ControlOutput,
+    nu: Array,
+    s: PlantState,
+    mp: MetricParams,
+    weight: Array,
+    norm_steps: Array,
+    all_live: bool = False,
+) -> MetricsAcc:
+    """Fold the sample at (t, step k) into the accumulators; frozen once diverged.
+
+    nu is the task's funnel width ν(t) of eq (10) that ξ is measured against.
+    weight is dt for the steps 0 … N-1 and 0 for the final state (no integral part).
+    norm_steps (n_times,) are the step indices where ‖ξ‖ is recorded.
+    all_live: static promise that the run has not diverged (no freeze masks).
+    """
+    live = ~acc.diverged
+    abs_xi = jnp.abs(out.xi)
+    ratio = abs_xi / nu
+    outside = ratio >= 1.0
+    eps = convergence_band(mp)
+    kappa = mp.safety_sharpness
+    new = MetricsAcc(
+        max_ratio=jnp.maximum(acc.max_ratio, ratio),
+        first_violation=jnp.where(outside & jnp.isnan(acc.first_violation), t, acc.first_violation),
+        time_outside=acc.time_outside + weight * outside,
+        time_outside_any=acc.time_outside_any + weight * (outside[0] | outside[1]),
+        last_exceed=jnp.where(abs_xi >= eps, t, acc.last_exceed),
+        iae=acc.iae + weight * abs_xi,
+        ise=acc.ise + weight * out.xi**2,
+        effort=acc.effort + weight * _sum2(out.tau**2),
+        max_tau=jnp.maximum(acc.max_tau, jnp.abs(out.tau)),
+        max_r=jnp.maximum(acc.max_r, jnp.abs(s.r)),
+        max_v=jnp.maximum(acc.max_v, jnp.abs(s.v)),
+        norm_at=jnp.where(_at_step(k, norm_steps, acc.norm_at), jnp.sqrt(_sum2(out.xi**2)), acc.norm_at),
+        diverged=acc.diverged,
+        divergence_time=acc.divergence_time,
+        safety=acc.safety + weight * _sum2(_softplus(kappa * (ratio - 1.0 + mp.safety_margin)) / kappa),
+        band_time=acc.band_time + weight * _sum2(jax.nn.sigmoid((abs_xi - eps) / (mp.band_softness * eps))),
+    )
+    if all_live:
+        return new
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, acc)
+
+
+def mark_divergence(acc: MetricsAcc, bad: Array, t: Array) -> MetricsAcc:
+    """Flag the run as diverged at time t if ``bad`` and not already flagged."""
+    first = bad & ~acc.diverged
+    return acc._replace(
+        diverged=acc.diverged | bad, divergence_time=jnp.where(first, t, acc.divergence_time)
+    )
+
+
+def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> dict[str, Array]:
+    """Named scalar metrics of one run (README, "Metrics")."""
+    conv_time = jnp.maximum(acc.last_exceed, 0.0)
+    converged = (acc.last_exceed < t_final) & ~acc.diverged
+    conv_time = jnp.where(acc.diverged, jnp.nan, conv_time)
+    first_any = jnp.where(
+        jnp.all(jnp.isnan(acc.first_violation)), jnp.nan, jnp.nanmin(acc.first_violation)
+    )
+    m = {}
+    for i in (0, 1):
+        a = str(i + 1)
+        m["max_ratio_" + a] = acc.max_ratio[i]
+        m["violated_" + a] = acc.max_ratio[i] >= 1.0
+        m["first_violation_time_" + a] = acc.first_violation[i]
+        m["time_outside_" + a] = acc.time_outside[i]
+        m["conv_time_" + a] = conv_time[i]
+        m["converged_" + a] = converged[i]
+        m["iae_" + a] = acc.iae[i]
+        m["ise_" + a] = acc.ise[i]
+    m["max_ratio"] = jnp.max(acc.max_ratio)
+    m["violated"] = jnp.any(acc.max_ratio >= 1.0)
+    m["first_violation_time"] = first_any
+    m["time_outside"] = acc.time_outside_any
+    m["converged"] = jnp.all(converged)
+    m["conv_time"] = jnp.max(conv_time)
+    m["effort"] = acc.effort
+    m["max_abs_tau_u"] = acc.max_tau[0]
+    m["max_abs_tau_r"] = acc.max_tau[1]
+    m["max_abs_r"] = acc.max_r
+    m["max_abs_v"] = acc.max_v
+    for j, tn in enumerate(norm_times):
+        m[f"err_norm_at_{tn:g}"] = acc.norm_at[j]
+    m["diverged"] = acc.diverged
+    m["divergence_time"] = acc.divergence_time
+    m["safety_penalty"] = acc.safety
+    m["band_time"] = acc.band_time
+    return m
