@@ -141,3 +141,48 @@ def test_sweep_verification_adds_columns_and_keeps_the_primary_numbers(tmp_path)
 def test_bad_verify_table_is_refused_before_compute(table, msg):
     with pytest.raises(SpecError, match=msg):
         parse_spec(SPEC + "[verify]\n" + table + "\n")
+
+
+def test_three_levels_trust_a_time_only_in_the_asymptotic_regime():
+    """Observed order from h, h/2, h/4 (RK4, p = 4): Richardson where p_obs ≈ 4, 'time not converged' elsewhere."""
+    cfg = RunConfig(integrator="rk4", dt=1e-3, tf=2000.0, log_interval=2000.0)
+    v = Verification(chaos=0.0, levels=3)
+    # run 0: differences shrink 16× per halving (p_obs = 4); run 1: 560 → 575 → 584 (p_obs ≈ 0.74), whose two-level
+    # estimate 15 · 16/15 = 16 s passes 5 % of 575 s; run 2: all three within 2 steps; run 3: a violation only at h/4.
+    prim = _metrics(diverged=[True, True, True, False], divergence_time=[10.16, 560.0, 50.0, np.nan],
+                    violated=[False, False, False, False])
+    fine = _metrics(diverged=[True, True, True, False], divergence_time=[10.01, 575.0, 50.001, np.nan],
+                    violated=[False, False, False, False])
+    finer = _metrics(diverged=[True, True, True, False], divergence_time=[10.000625, 584.0, 50.0015, np.nan],
+                     violated=[False, False, False, True], first_violation_time=[np.nan, np.nan, np.nan, 7.0])
+    two = compare(prim, fine, None, cfg, Verification(chaos=0.0))
+    assert two["verified"][1]  # two levels believe it
+    c = compare(prim, fine, None, cfg, v, finer=finer)
+    np.testing.assert_allclose(c["divergence_time_order"][:2], [4.0, np.log(15 / 9) / np.log(2)])
+    np.testing.assert_allclose(c["divergence_time_err"][0], 0.15 * 16 / 15)
+    assert c["divergence_time_err"][1] >= 24.0  # at least the distance to the finest level
+    assert list(c["verify_status"]) == ["verified", "time not converged", "verified", "verdict changed"]
+    assert c["finer_violated"][3] and not c["fine_violated"][3]
+    with pytest.raises(ValueError, match="third-level"):
+        compare(prim, fine, None, cfg, v)
+
+
+def test_three_level_settings_are_checked():
+    with pytest.raises(ValueError, match="levels"):
+        Verification(levels=4)
+    with pytest.raises(ValueError, match="integrator"):
+        Verification(levels=3, integrator="rk4")
+    with pytest.raises(ValueError, match="order_tol"):
+        Verification(levels=3, order_tol=0.0)
+    cfg = RunConfig(dt=1e-3)
+    assert Verification(levels=3).finer_config(cfg).dt == pytest.approx(2.5e-4)
+    assert Verification(levels=3, chaos=0.0).cost(cfg) == pytest.approx(1 + 2 + 4)
+
+
+def test_three_levels_on_a_smooth_run_give_the_finest_columns():
+    cfg = RunConfig(controller="lookahead", tf=20.0, log_interval=20.0)
+    p = default_params(cfg)
+    _, c = run_verified(p, cfg, Verification(levels=3))
+    assert {"finer_converged", "finer_conv_time", "conv_time_order"} <= set(c)
+    assert c["finer_converged"][0] == c["fine_converged"][0]
+    assert c["verify_status"][0] in STATUSES

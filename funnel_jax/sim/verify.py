@@ -22,6 +22,19 @@ Error of an event time T (Richardson): with the same scheme of order p at steps 
 primary's error is ≈ |T_h − T_{h/r}| r^p / (r^p − 1); with another (finer) scheme it is taken as
 |T_h − T_fine|. It passes when ≤ max(time_rtol |T_fine|, time_atol_steps · h): event times are
 detected at step times, so a few steps' difference is resolution, not error.
+
+Two levels trust the scheme's order, and near a blow-up or a touch of ε the times are not in the
+asymptotic regime (a divergence time 560 → 575 → 584 → 588 s at 1, 0.5, 0.1, 0.05 ms with RK4: the
+two-level estimate with p = 4 is a quarter of the error). With ``levels = 3`` a third run at
+h / r² gives the *observed* order of each event time,
+
+    p_obs = log(|T_h − T_{h/r}| / |T_{h/r} − T_{h/r²}|) / log r,
+
+and a time passes only where both differences are within the resolution (time_atol_steps · h), or where
+|p_obs − p| ≤ ``order_tol`` (the asymptotic regime, where Richardson's estimate holds) and that
+estimate is within the tolerance. Elsewhere the time is "time not converged", however small its
+two-level estimate: the error is not known. A verdict that differs at either finer level is
+"verdict changed".
 """
 from __future__ import annotations
 
@@ -38,7 +51,7 @@ from funnel_jax.params import Params
 VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
-KEYS = {"refine", "integrator", "time_rtol", "time_atol_steps", "chaos"}
+KEYS = {"refine", "integrator", "time_rtol", "time_atol_steps", "chaos", "levels", "order_tol"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +64,9 @@ class Verification:
       time_rtol: relative tolerance of an event time (0 < rtol ≤ 1); default 5 %.
       time_atol_steps: absolute tolerance of an event time in primary steps (≥ 0); default 2.
       chaos: relative perturbation of the probe's initial state (0 = no probe, ≤ 1e-3); default 1e-10.
+      levels: 2 (the run and one finer run) or 3 (a third run at dt / refine², for the observed
+        order of each event time; module doc). A fine scheme other than the primary's needs 2.
+      order_tol: with 3 levels, how far the observed order may be from the scheme's (> 0); default 1.
     """
 
     refine: int = 2
@@ -58,6 +74,8 @@ class Verification:
     time_rtol: float = 0.05
     time_atol_steps: float = 2.0
     chaos: float = 1e-10
+    levels: int = 2
+    order_tol: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 2 <= self.refine <= 64:
@@ -66,8 +84,13 @@ class Verification:
             if not isinstance(self.integrator, str):
                 raise ValueError(f"verify.integrator={self.integrator!r} must be an integrator name")
             registry.integrators.check(self.integrator)
+        if isinstance(self.levels, bool) or self.levels not in (2, 3):
+            raise ValueError(f"verify.levels={self.levels!r} must be 2 or 3")
+        if self.levels == 3 and self.integrator is not None:
+            raise ValueError(f"verify.levels=3 measures the primary scheme's observed order: leave verify.integrator "
+                             f"unset (got {self.integrator!r})")
         for name, lo, hi, lo_open in (("time_rtol", 0.0, 1.0, True), ("time_atol_steps", 0.0, 1e6, False),
-                                      ("chaos", 0.0, 1e-3, False)):
+                                      ("chaos", 0.0, 1e-3, False), ("order_tol", 0.0, 10.0, True)):
             v = getattr(self, name)
             ok = (not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
                   and (v > lo if lo_open else v >= lo) and v <= hi)
@@ -78,10 +101,15 @@ class Verification:
         """The fine run's settings: dt / refine, the fine scheme, everything else as cfg."""
         return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator)
 
+    def finer_config(self, cfg: RunConfig) -> RunConfig:
+        """The third level's settings (levels = 3): dt / refine², the primary's scheme."""
+        return cfg.replace(dt=cfg.dt / self.refine**2)
+
     def cost(self, cfg: RunConfig) -> float:
-        """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages."""
+        """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels)."""
         stages = lambda name: registry.integrators.get(name).order  # noqa: E731  (= stages for euler … rk4)
-        return 1.0 + (self.chaos > 0) + self.refine * stages(self.integrator or cfg.integrator) / stages(cfg.integrator)
+        fine = self.refine * stages(self.integrator or cfg.integrator) / stages(cfg.integrator)
+        return 1.0 + (self.chaos > 0) + fine + (self.refine**2 if self.levels == 3 else 0)
 
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
@@ -92,7 +120,7 @@ class Verification:
 
 
 def from_table(table) -> Verification:
-    """A [verify] table of a spec (keys: refine, integrator, time_rtol, time_atol_steps, chaos)."""
+    """A [verify] table of a spec (keys: refine, integrator, time_rtol, time_atol_steps, chaos, levels, order_tol)."""
     if not isinstance(table, dict):
         raise ValueError("verify: expected a table [verify] (keys: " + ", ".join(sorted(KEYS)) + ")")
     unknown = sorted(set(table) - KEYS)
@@ -129,8 +157,9 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
     # (not stacked in one batch with the primary) its numbers cannot touch the primary's.
     probe = run(perturbed(params, v.chaos), cfg, **quiet).metrics if v.chaos > 0 else None
     fine = run(params, v.fine_config(cfg), **quiet).metrics
+    finer = run(params, v.finer_config(cfg), **quiet).metrics if v.levels == 3 else None
     rows = lambda m: None if m is None else {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
-    return primary, compare(rows(primary.metrics), rows(fine), rows(probe), cfg, v)
+    return primary, compare(rows(primary.metrics), rows(fine), rows(probe), cfg, v, finer=rows(finer))
 
 
 def _times_differ(a: np.ndarray, b: np.ndarray, tol: np.ndarray) -> np.ndarray:
@@ -139,15 +168,19 @@ def _times_differ(a: np.ndarray, b: np.ndarray, tol: np.ndarray) -> np.ndarray:
     return one | (np.nan_to_num(np.abs(a - b), nan=0.0) > tol)
 
 
-def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Verification) -> dict[str, np.ndarray]:
-    """Verification columns of a batch from the three runs' metrics (name → (n,) arrays).
+def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Verification,
+            finer: dict | None = None) -> dict[str, np.ndarray]:
+    """Verification columns of a batch from the runs' metrics (name → (n,) arrays).
 
     Returns (one (n,) array each): ``fine_<verdict>``, ``fine_<time>`` and ``<time>_err`` (the
     primary's estimated error, s; NaN if the event happened in neither, inf if in one only) for
     the verdicts and event times; ``chaos_<time>_shift`` (|T_probe − T|, s) and ``chaotic`` when
     there is a probe; ``verdict_changed``, ``time_converged``, ``verify_status`` (STATUSES) and
-    ``verified``.
+    ``verified``. With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
+    ``finer_<time>`` and ``<time>_order`` (the observed order, NaN where it is not defined).
     """
+    if (finer is None) != (v.levels == 2):
+        raise ValueError(f"verify.levels={v.levels} needs {'no' if v.levels == 2 else 'a'} third-level run")
     factor = v.error_factor(cfg)
     atol = v.time_atol_steps * cfg.dt
     out: dict[str, np.ndarray] = {}
@@ -155,6 +188,9 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     for name in VERDICTS:
         out["fine_" + name] = np.asarray(fine[name], bool)
         changed |= np.asarray(primary[name], bool) != out["fine_" + name]
+        if finer is not None:
+            out["finer_" + name] = np.asarray(finer[name], bool)
+            changed |= np.asarray(primary[name], bool) != out["finer_" + name]
     converged = np.ones_like(changed)
     chaotic = np.zeros_like(changed)
     for name in EVENT_TIMES:
@@ -163,8 +199,14 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
         tol = np.maximum(v.time_rtol * np.abs(np.where(np.isnan(b), a, b)), atol)
         err = np.where(np.isnan(a) & np.isnan(b), np.nan,
                        np.where(np.isnan(a) != np.isnan(b), np.inf, np.abs(a - b) * factor))
+        if finer is not None:
+            err, ok = _three_level(a, b, np.asarray(finer[name], float), tol, atol, cfg, v)
+            out["finer_" + name] = np.asarray(finer[name], float)
+            out[name + "_order"] = _observed_order(a, b, out["finer_" + name], v.refine)
+        else:
+            ok = ~(np.nan_to_num(err, nan=0.0) > tol)
         out[name + "_err"] = err
-        converged &= ~(np.nan_to_num(err, nan=0.0) > tol)
+        converged &= ok
         if probe is not None:
             c = np.asarray(probe[name], float)
             out[f"chaos_{name}_shift"] = np.where(np.isnan(a) & np.isnan(c), np.nan,
@@ -179,6 +221,34 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     out.update(verdict_changed=changed, time_converged=converged, verify_status=status.astype(object),
                verified=status == STATUSES[0])
     return out
+
+
+def _observed_order(a: np.ndarray, b: np.ndarray, c: np.ndarray, r: int) -> np.ndarray:
+    """p_obs = log(|a − b| / |b − c|) / log r of times at h, h / r, h / r² (NaN where a difference is 0 or NaN)."""
+    d1, d2 = np.abs(a - b), np.abs(b - c)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = np.log(d1 / d2) / np.log(r)
+    return np.where(np.isfinite(p), p, np.nan)
+
+
+def _three_level(a, b, c, tol, atol: float, cfg: RunConfig, v: Verification) -> tuple[np.ndarray, np.ndarray]:
+    """(estimated error of the primary time a, whether it passes) from times at h, h / r, h / r² (module doc).
+
+    tol: the tolerance of each time; atol: the resolution (time_atol_steps primary steps).
+    """
+    p = registry.integrators.get(cfg.integrator).order
+    one_only = (np.isnan(a) != np.isnan(b)) | (np.isnan(b) != np.isnan(c))
+    none = np.isnan(a) & np.isnan(b) & np.isnan(c)
+    d1, d2 = np.abs(a - b), np.abs(b - c)
+    resolved = (d1 <= atol) & (d2 <= atol)  # both differences within a few steps: resolution, nothing to estimate
+    p_obs = _observed_order(a, b, c, v.refine)
+    asymptotic = np.abs(p_obs - p) <= v.order_tol
+    richardson = d1 * v.refine**p / (v.refine**p - 1.0)
+    # Outside the asymptotic regime the primary's error is at least its distance to the finest level.
+    err = np.where(asymptotic, richardson, np.maximum(richardson, np.abs(a - c)))
+    err = np.where(none, np.nan, np.where(one_only, np.inf, err))
+    ok = none | (~one_only & (resolved | (asymptotic & (richardson <= tol))))
+    return err, ok
 
 
 def summary(df) -> dict:
