@@ -176,7 +176,7 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     primary's estimated error, s; NaN if the event happened in neither, inf if in one only) for
     the verdicts and event times; ``chaos_<time>_shift`` (|T_probe − T|, s) and ``chaotic`` when
     there is a probe; ``verdict_changed``, ``time_converged``, ``verify_status`` (STATUSES) and
-    ``verified``. With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
+    ``verified``; ``fine_max_ratio`` when the metrics have max_ratio. With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
     ``finer_<time>`` and ``<time>_order`` (the observed order, NaN where it is not defined).
     """
     if (finer is None) != (v.levels == 2):
@@ -191,6 +191,10 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
         if finer is not None:
             out["finer_" + name] = np.asarray(finer[name], bool)
             changed |= np.asarray(primary[name], bool) != out["finer_" + name]
+    # The finer run's peak ratio max |ξ_i|/ν: its difference to the primary's is the error bar of the
+    # funnel margin, which tells an undecidable verdict from a changed one (funnel_jax.analysis.outcomes).
+    if "max_ratio" in fine:
+        out["fine_max_ratio"] = np.asarray(fine["max_ratio"], float)
     converged = np.ones_like(changed)
     chaotic = np.zeros_like(changed)
     for name in EVENT_TIMES:

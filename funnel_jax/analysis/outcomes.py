@@ -1,0 +1,132 @@
+"""One outcome per run, and the map that leads with it: safe, left the funnel, diverged, undecidable, unverified.
+
+A map of verdicts painted from one column at a time can show a failing run as safe: the "funnel
+violated" panel is green over runs that diverge without ever leaving the funnel first. An outcome
+map has one categorical class per run instead:
+
+  safe          never left the funnel, never diverged (and verified, when the dataset is);
+  left funnel   max_t |ξ_i|/ν ≥ 1 at some time (it may diverge later);
+  diverged      diverged without leaving the funnel first;
+  undecidable   the verdict hinges on a margin smaller than the integration's error: the run's
+                peak ratio max_t |ξ_i|/ν is within its error bar of 1 (the error bar is the
+                difference to the finer integration's peak ratio, ``fine_max_ratio``, when the
+                dataset has it), so no affordable tolerance decides "left" or "stayed";
+  unverified    the verification found the verdicts not reproducible (a verdict changed at the
+                finer step, or the chaos probe changed one).
+
+A run's class is its verdict only when it is decided and verified; a cell of a map takes the
+worst class of its runs (the order above, from safe to unverified, is the order of concern
+for safe / left / diverged; undecidable and unverified override them: the cell is not known).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+CLASSES = ("safe", "left funnel", "diverged", "undecidable", "unverified")
+COLORS = ("#1a9850", "#fdae61", "#d73027", "#9e9ac8", "#bdbdbd")
+
+
+def margin(df: pd.DataFrame) -> pd.DataFrame:
+    """The funnel margin 1 − max_t |ξ_i|/ν of each run and its error bar (columns ``margin``, ``margin_err``).
+
+    The error bar is |max_ratio − fine_max_ratio| where the dataset has the finer integration's
+    peak ratio, else NaN (not known).
+    """
+    m = 1.0 - df["max_ratio"].astype(float)
+    err = (df["max_ratio"].astype(float) - df["fine_max_ratio"].astype(float)).abs() if "fine_max_ratio" in df \
+        else pd.Series(np.nan, index=df.index)
+    return pd.DataFrame({"margin": m, "margin_err": err})
+
+
+def classify(df: pd.DataFrame, min_err: float = 1e-9) -> pd.Series:
+    """The outcome class of each run (a categorical Series over :data:`CLASSES`).
+
+    Args:
+      df: a sweep dataset (columns violated, diverged, max_ratio; with verification columns
+        verdict_changed / chaotic and fine_max_ratio where the sweep had a [verify] table).
+      min_err: the smallest error bar a peak ratio is given (rounding), dimensionless.
+    """
+    violated = df["violated"].astype(bool).to_numpy()
+    diverged = df["diverged"].astype(bool).to_numpy()
+    out = np.where(violated, CLASSES[1], np.where(diverged, CLASSES[2], CLASSES[0])).astype(object)
+    mg = margin(df)
+    known = mg["margin_err"].notna().to_numpy()
+    close = known & (mg["margin"].abs().to_numpy() <= np.maximum(mg["margin_err"].to_numpy(), min_err))
+    # A run that diverged long after a near-touch is decided by the divergence, not by the margin.
+    out = np.where(close & ~(diverged & ~violated), CLASSES[3], out)
+    if "verdict_changed" in df:
+        unstable = df["verdict_changed"].astype(bool).to_numpy()
+        if "chaotic" in df:
+            unstable = unstable | df["chaotic"].astype(bool).to_numpy()
+        out = np.where(unstable & (out != CLASSES[3]), CLASSES[4], out)
+    return pd.Series(pd.Categorical(out, categories=CLASSES, ordered=True), index=df.index, name="outcome")
+
+
+def outcome_counts(df: pd.DataFrame) -> dict[str, int]:
+    """How many runs of ``df`` fall in each class."""
+    c = classify(df).value_counts()
+    return {k: int(c.get(k, 0)) for k in CLASSES}
+
+
+def cell_outcome(classes: pd.Series) -> str:
+    """The class a map cell shows for its runs: unverified, then undecidable, then the worst verdict."""
+    present = set(classes.astype(str))
+    for k in (CLASSES[4], CLASSES[3], CLASSES[2], CLASSES[1]):
+        if k in present:
+            return k
+    return CLASSES[0]
+
+
+def outcome_grid(df: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
+    """The class index (0 … 4, :data:`CLASSES`) of each (y, x) cell: rows y values, columns x values."""
+    d = df.assign(outcome=classify(df))
+    g = d.groupby([y, x], observed=True)["outcome"].agg(cell_outcome).unstack(x)
+    return g.apply(lambda col: col.map(CLASSES.index)).astype(float)
+
+
+def _cell_edges(v: np.ndarray, log: bool) -> np.ndarray:
+    """Cell edges around sorted centres v (midpoints; a lone value gets a cell of width 1, a decade if log)."""
+    w = np.log10(v) if log else np.asarray(v, float)
+    if len(w) == 1:
+        e = np.array([w[0] - 0.5, w[0] + 0.5])
+    else:
+        mid = (w[1:] + w[:-1]) / 2
+        e = np.concatenate([[2 * w[0] - mid[0]], mid, [2 * w[-1] - mid[-1]]])
+    return 10**e if log else e
+
+
+def fig_outcome_map(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tuple | None = None,
+                    log: bool | tuple[bool, bool] = True, ax=None):
+    """One categorical map of the outcome classes over (x, y); returns the figure.
+
+    Args:
+      df: sweep dataset; x, y: swept columns for the axes; mark: a point to mark (e.g. Table 2's gains);
+      log: logarithmic axes (one flag, or one per axis); ax: draw into this axes.
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    from funnel_jax.analysis.plots import plt
+
+    lx, ly = (log, log) if isinstance(log, bool) else log
+    g = outcome_grid(df, x, y)
+    xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 5.2), constrained_layout=True)
+    else:
+        fig = ax.figure
+    cmap, norm = ListedColormap(COLORS), BoundaryNorm(np.arange(len(CLASSES) + 1) - 0.5, len(CLASSES))
+    ax.pcolormesh(_cell_edges(xs, lx), _cell_edges(ys, ly), np.ma.masked_invalid(g.to_numpy(float)), cmap=cmap, norm=norm,
+                  shading="flat")
+    ax.set_xscale("log" if lx else "linear")
+    ax.set_yscale("log" if ly else "linear")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    counts = outcome_counts(df)
+    handles = [Patch(color=c, label=f"{k} ({counts[k]})") for k, c in zip(CLASSES, COLORS)]
+    if mark is not None:
+        ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k")
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="runs")
+    ax.set_title(title or f"outcome of {len(df)} runs")
+    return fig

@@ -1,0 +1,37 @@
+"""Outcome classes of runs and cells (funnel_jax.analysis.outcomes), on constructed datasets."""
+import numpy as np
+import pandas as pd
+
+from funnel_jax.analysis.outcomes import CLASSES, classify, fig_outcome_map, outcome_counts, outcome_grid
+
+
+def _df(**cols):
+    n = len(next(iter(cols.values())))
+    base = dict(violated=[False] * n, diverged=[False] * n, max_ratio=[0.5] * n)
+    base.update(cols)
+    return pd.DataFrame(base)
+
+
+def test_a_run_that_diverges_inside_the_funnel_is_never_safe():
+    df = _df(violated=[False, True, False, True], diverged=[False, False, True, True], max_ratio=[0.5, 1.4, 0.7, 2.0])
+    assert list(classify(df).astype(str)) == ["safe", "left funnel", "diverged", "left funnel"]
+
+
+def test_a_margin_inside_its_error_bar_is_undecidable_and_a_changed_verdict_unverified():
+    df = _df(violated=[False, True, False, False, False], diverged=[False] * 5,
+             max_ratio=[0.999, 1.0005, 0.999, 0.6, 0.6], fine_max_ratio=[0.9995, 0.9990, 0.99999, 0.6, 0.6],
+             verdict_changed=[False, True, False, True, False], chaotic=[False, False, False, False, True])
+    # run 0: margin 1e-3 > error 5e-4 → decided; run 1: margin 5e-4 < error 1.5e-3 → undecidable (not
+    # "verdict changed"); run 2: margin 1e-3 > 9.9e-4 → decided; run 3: verdict changed; run 4: chaotic.
+    assert list(classify(df).astype(str)) == ["safe", "undecidable", "safe", "unverified", "unverified"]
+    assert outcome_counts(df) == {"safe": 2, "left funnel": 0, "diverged": 0, "undecidable": 1, "unverified": 2}
+
+
+def test_a_cell_shows_its_worst_or_unknown_run_and_the_map_draws():
+    df = _df(k1=[1, 1, 2, 2], k2=[1, 1, 1, 1], violated=[False, True, False, False], diverged=[False, False, False, True],
+             max_ratio=[0.5, 1.2, 0.5, 0.5])
+    g = outcome_grid(df, "k1", "k2")
+    assert g.loc[1, 1] == CLASSES.index("left funnel") and g.loc[1, 2] == CLASSES.index("diverged")
+    fig = fig_outcome_map(df, "k1", "k2", log=False)
+    assert "safe (2)" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert np.isfinite(g.to_numpy()).all()
