@@ -35,3 +35,22 @@ def test_a_cell_shows_its_worst_or_unknown_run_and_the_map_draws():
     fig = fig_outcome_map(df, "k1", "k2", log=False)
     assert "safe (2)" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert np.isfinite(g.to_numpy()).all()
+
+
+def test_the_safe_edge_is_bracketed_and_unknown_cells_widen_it():
+    from funnel_jax.analysis.outcomes import safe_edge
+
+    L = [0.1, 0.2, 0.3, 0.4, 0.5]
+    # k1 = 1: unsafe, unsafe, safe, safe, safe → edge in [0.2, 0.3]; k1 = 2: unsafe, unverified, safe … → [0.1, 0.3]
+    # k1 = 3: safe throughout; k1 = 4: unsafe throughout; k1 = 5: safe then unsafe then safe → no edge
+    pattern = {1: "UUSSS", 2: "U?SSS", 3: "SSSSS", 4: "UUUUU", 5: "SUSSS"}
+    rows = []
+    for k1, p in pattern.items():
+        for lv, s in zip(L, p):
+            rows.append(dict(k1=k1, L=lv, violated=s == "U", diverged=False, max_ratio=1.5 if s == "U" else 0.5,
+                             verdict_changed=s == "?"))
+    e = safe_edge(pd.DataFrame(rows), "L", "k1")
+    assert (e.loc[1, "lo"], e.loc[1, "hi"], e.loc[1, "state"]) == (0.2, 0.3, "edge")
+    assert (e.loc[2, "lo"], e.loc[2, "hi"], e.loc[2, "n_unknown"]) == (0.1, 0.3, 1)
+    assert e.loc[3, "state"] == "safe throughout" and e.loc[4, "state"] == "unsafe throughout"
+    assert e.loc[5, "state"] == "no edge"

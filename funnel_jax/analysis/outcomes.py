@@ -130,3 +130,40 @@ def fig_outcome_map(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tup
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="runs")
     ax.set_title(title or f"outcome of {len(df)} runs")
     return fig
+
+
+def safe_edge(df: pd.DataFrame, along: str, across: str) -> pd.DataFrame:
+    """Where the safe region begins along one axis, for each value of the other, with its uncertainty.
+
+    For each value of ``across`` the cells are walked in increasing ``along``; the edge is bracketed
+    by the last decided unsafe cell (left funnel or diverged) below the first safe cell that is
+    followed only by safe or unknown cells. Cells that are undecidable or unverified between the two
+    widen the bracket: the edge is somewhere in [lo, hi], and ``edge`` is its midpoint (geometric
+    for a logarithmic axis is left to the caller: lo and hi are given).
+
+    Returns a DataFrame indexed by ``across`` with columns lo, hi (NaN where the region is safe
+    everywhere, or nowhere), edge, n_unknown (undecidable or unverified cells in the bracket) and
+    state: "edge", "safe throughout", "unsafe throughout" or "no edge" (safe cells with unsafe ones
+    above them: the region is not one interval along this axis).
+    """
+    g = outcome_grid(df, along, across)
+    safe, unknown = CLASSES.index("safe"), (CLASSES.index("undecidable"), CLASSES.index("unverified"))
+    rows = []
+    xs = g.columns.to_numpy(float)
+    for a, cells in g.iterrows():
+        c = cells.to_numpy()
+        is_safe, is_unknown = c == safe, np.isin(c, unknown)
+        is_unsafe = ~is_safe & ~is_unknown & np.isfinite(c)
+        if not is_unsafe.any():
+            rows.append((a, np.nan, np.nan, np.nan, int(is_unknown.sum()), "safe throughout" if is_safe.any() else "no edge"))
+            continue
+        last_unsafe = np.flatnonzero(is_unsafe)[-1]
+        above = np.flatnonzero(is_safe & (np.arange(len(c)) > last_unsafe))
+        if not above.size:
+            rows.append((a, np.nan, np.nan, np.nan, int(is_unknown.sum()), "unsafe throughout"))
+            continue
+        first_safe = above[0]
+        state = "no edge" if is_safe[:last_unsafe].any() else "edge"
+        lo, hi = xs[last_unsafe], xs[first_safe]
+        rows.append((a, lo, hi, (lo + hi) / 2, int(is_unknown[last_unsafe:first_safe].sum()), state))
+    return pd.DataFrame(rows, columns=[across, "lo", "hi", "edge", "n_unknown", "state"]).set_index(across)
