@@ -19,6 +19,7 @@ INTEGRATORS = ("euler", "rk4")
 DTYPES = ("float64", "float32")
 CURRENT_LAYOUTS = ("sectors", "uniform", "none")
 CONTROLS = ("continuous", "sampled")
+STEPSIZES = ("constant", "pi")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +56,16 @@ class RunConfig:
         x^(2l-1) = x and (2l-1)|x|^(2l-2) = 1 are used without pow calls (the same numbers,
         faster). :func:`specialise` sets it when the parameter values show l = 1; you
         need not set it yourself.
+      stepsize: "constant" (the fixed-step rollout at ``dt``, the default) or "pi" (error-controlled
+        steps, funnel_jax.sim.adaptive: each run its own step size, chosen by a PI controller,
+        funnel_jax.sim.stepsize; ``dt`` is then the first trial step). "pi" needs an integrator with
+        an error estimate (``bosh3``, ``tsit5``: funnel_jax.sim.solvers) and control = "continuous".
+      rtol, atol: relative and absolute tolerance of the scaled step error (stepsize = "pi").
+      dtmin: a run whose step would have to shrink below this stops with solver_status 1, s.
+      dtmax: longest step, s (steps also end on the log, norm and switch times).
+      max_steps: a run that has made this many steps (accepted + rejected) stops with solver_status 2.
+      safety, factor_min, factor_max: safety factor and bounds of the step-size ratio h_new / h.
+      pi_beta1, pi_beta2: the PI controller's gains β1, β2 (Hairer & Wanner II §IV.2: 0.7, 0.4).
     """
 
     plant: str = "vessel"
@@ -73,6 +84,17 @@ class RunConfig:
     control: str = "continuous"
     sensor: str = "exact"
     actuator: str = "ideal"
+    stepsize: str = "constant"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    dtmin: float = 1e-9
+    dtmax: float = math.inf
+    max_steps: int = 10_000_000
+    safety: float = 0.9
+    factor_min: float = 0.2
+    factor_max: float = 10.0
+    pi_beta1: float = 0.7
+    pi_beta2: float = 0.4
 
     def __post_init__(self):
         for name, reg in (("plant", registry.plants), ("controller", registry.controllers),
@@ -86,6 +108,7 @@ class RunConfig:
             ("dtype", DTYPES),
             ("current_layout", CURRENT_LAYOUTS),
             ("control", CONTROLS),
+            ("stepsize", STEPSIZES),
         ):
             value = getattr(self, name)
             if value not in allowed:
@@ -108,6 +131,39 @@ class RunConfig:
             raise ValueError(f"log_interval={self.log_interval} must be ≥ dt={self.dt}")
         _whole("log_interval / dt", self.log_interval / self.dt)
         _whole("tf / log_interval", self.tf / self.log_interval)
+        self._check_step_control()
+
+    def _check_step_control(self) -> None:
+        """The error-controlled mode's fields (checked in either mode, so a typo shows at once)."""
+        for name, lo, hi, lo_open, hi_open in (
+            ("rtol", 0.0, 1.0, False, True), ("atol", 0.0, math.inf, False, True),
+            ("dtmin", 0.0, math.inf, True, True), ("safety", 0.0, 1.0, True, False),
+            ("factor_min", 0.0, 1.0, True, True), ("factor_max", 1.0, math.inf, True, True),
+            ("pi_beta1", 0.0, math.inf, True, True), ("pi_beta2", 0.0, math.inf, False, True),
+        ):
+            value = getattr(self, name)
+            ok = (not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
+                  and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi))
+            if not ok:
+                raise ValueError(f"{name}={value!r} must be a finite number in {'(' if lo_open else '['}{lo:g}, "
+                                 f"{hi:g}{')' if hi_open else ']'}")
+        if self.rtol == 0 and self.atol == 0:
+            raise ValueError("rtol and atol are both 0: at least one tolerance must be > 0")
+        if isinstance(self.dtmax, bool) or not isinstance(self.dtmax, numbers.Real) or not self.dtmax > self.dtmin:
+            raise ValueError(f"dtmax={self.dtmax!r} must be a number > dtmin={self.dtmin!r} (inf: no bound), s")
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise ValueError(f"max_steps={self.max_steps!r} must be an integer ≥ 1")
+        if self.stepsize == "constant":
+            return
+        if self.control != "continuous":
+            raise ValueError(f"stepsize={self.stepsize!r} needs control='continuous' (the sampled loop's held "
+                             f"command is not supported with error-controlled steps yet), not {self.control!r}")
+        if getattr(registry.integrators.get(self.integrator), "error_order", None) is None:
+            raise ValueError(f"stepsize={self.stepsize!r} needs an integrator with an error estimate "
+                             f"(bosh3, tsit5), not integrator={self.integrator!r}")
+        if self.checkpoint or self.truncate_blocks:
+            raise ValueError(f"stepsize={self.stepsize!r} runs forward only (a while loop has no reverse-mode "
+                             "derivative): checkpoint and truncate_blocks must be off")
 
     @property
     def steps_per_log(self) -> int:

@@ -37,6 +37,9 @@ class Scenario(NamedTuple):
       current: ``current(t, x, y, sc, layout) -> (2,)`` water current in body axes (u_c, v_c), m/s.
       disturbances: ``disturbances(t, sc) -> Disturbances``.
       zone: ``zone(x, y, layout) -> int`` logged zone label (0 = none).
+      switch_times: ``switch_times(sc) -> (m,)`` the times at which the scenario's functions of t
+        jump (a switch of the reference's pieces), s, or None (the default: none known). The
+        error-controlled rollout (funnel_jax.sim.adaptive) ends a step exactly on each.
     """
 
     params: Any
@@ -44,6 +47,7 @@ class Scenario(NamedTuple):
     current: Callable[..., Array]
     disturbances: Callable[..., Disturbances]
     zone: Callable[..., Array]
+    switch_times: Callable[..., Array] | None = None
 
     def environment(self, t: Array, x: Array, y: Array, sc, layout: str) -> Environment:
         """Current (body axes) and disturbances at time t and earth position (x, y), for the plant."""

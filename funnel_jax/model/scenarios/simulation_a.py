@@ -157,9 +157,14 @@ def zone_label(x: Array, y: Array, layout: str) -> Array:
     return zone_index(x, y) + 1 if layout == "sectors" else (1 if layout == "uniform" else 0)
 
 
+def switch_times(sc: ScenarioParams) -> Array:
+    """(T_c1, T_c2), s: where the reference of eqs (64)-(65) changes piece (ṗ_d jumps there)."""
+    return stack([sc.t_c1, sc.t_c2])
+
+
 def simulation_a() -> Scenario:
     """Simulation A: eqs (64)-(65), the zone currents and the sinusoidal disturbances of Section 5.1."""
-    return Scenario(ScenarioParams(), reference, current_body, disturbances, zone_label)
+    return Scenario(ScenarioParams(), reference, current_body, disturbances, zone_label, switch_times)
 
 
 registry.scenarios.register("simulation-a", simulation_a)
