@@ -78,12 +78,10 @@ def test_order_on_a_linear_ode_with_its_exact_solution(name):
     assert abs(order - registry.integrators.get(name).order) < 0.3, (name, errs, order)
 
 
-def test_the_readme_integrator_from_outside_the_package(tmp_path):
-    """README's `myint.py` (Kutta's 3rd-order method), named `myint:kutta3`: order 3, and it runs the loop."""
-    text = open(os.path.join(REPO, "README.md"), encoding="utf-8").read()
-    m = re.search(r"```python\n(# myint\.py.*?)```", text, re.S)
-    assert m, "README 'Extending funnel_jax' has no myint.py example"
-    (tmp_path / "myint.py").write_text(m.group(1))
+def test_the_documented_integrator_from_outside_the_package(tmp_path):
+    """docs/examples/myint.py (Kutta's 3rd-order method), named `myint:kutta3`: order 3, and it runs the loop."""
+    with open(os.path.join(REPO, "docs", "examples", "myint.py"), encoding="utf-8") as f:
+        (tmp_path / "myint.py").write_text(f.read())
     sys.path.insert(0, str(tmp_path))
     try:
         order, errs = _linear_order("myint:kutta3")

@@ -1,6 +1,6 @@
-"""Components from outside the package: the README's one-file controller and scenario and a one-file plant, run and swept from the CLI."""
+"""Components from outside the package: the documentation's one-file controller, plant and scenario
+(docs/examples/mylaws.py, myboat.py, myscen.py, shown in docs/guide/extending.md), run and swept from the CLI."""
 import os
-import re
 import subprocess
 import sys
 
@@ -11,11 +11,13 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _readme_example() -> str:
-    text = open(os.path.join(REPO, "README.md"), encoding="utf-8").read()
-    m = re.search(r"```python\n(# mylaws\.py.*?)```", text, re.S)
-    assert m, "README 'Extending funnel_jax' has no mylaws.py example"
-    return m.group(1)
+EXAMPLES = os.path.join(REPO, "docs", "examples")
+
+
+def _example(name: str) -> str:
+    """The text of docs/examples/NAME, the file the documentation includes."""
+    with open(os.path.join(EXAMPLES, name), encoding="utf-8") as f:
+        return f.read()
 
 
 def cli(*args, cwd):
@@ -38,7 +40,7 @@ values = [0.5, 1.0, 2.0]
 
 
 def test_readme_controller_is_swept_from_the_cli_and_its_unread_or_unknown_names_are_errors(tmp_path):
-    (tmp_path / "mylaws.py").write_text(_readme_example())
+    (tmp_path / "mylaws.py").write_text(_example("mylaws.py"))
     (tmp_path / "pd.toml").write_text(SPEC)
     r = cli("sweep", "pd.toml", "--out", "out", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -64,7 +66,7 @@ def test_readme_controller_is_swept_from_the_cli_and_its_unread_or_unknown_names
     one = pd.read_parquet(tmp_path / "one.parquet")
     assert {"ratio_1", "ratio_2"} <= set(one.columns)
     np.testing.assert_allclose(one.ratio_1, np.abs(one.xi_1) / one.nu, rtol=1e-12)
-    # τ is the README's law on every logged row: D̂ (-k_p ξ - k_d Rᵀė), Rᵀė = ξ̇ + r S ξ, D̂ = (m̂_u, m̂_r / L).
+    # τ is the example's law on every logged row: D̂ (-k_p ξ - k_d Rᵀė), Rᵀė = ξ̇ + r S ξ, D̂ = (m̂_u, m̂_r / L).
     rde1, rde2 = one.xi_dot_1 - one.r * one.xi_2, one.xi_dot_2 + one.r * one.xi_1
     np.testing.assert_allclose(one.tau_u, 47.5 * (-2.0 * one.xi_1 - 2.0 * rde1), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(one.tau_r, 13.4 * (-2.0 * one.xi_2 - 2.0 * rde2), rtol=1e-9, atol=1e-9)
@@ -82,43 +84,9 @@ def test_readme_controller_is_swept_from_the_cli_and_its_unread_or_unknown_names
     assert not (tmp_path / "x.parquet").exists()
 
 
-MYBOAT = '''
-# myboat.py: the vessel of eqs (1)-(2) with an extra quadratic surge drag c_u u|u|, as a plug-in plant.
-from typing import NamedTuple
-
-import jax.numpy as jnp
-
-from funnel_jax.model.plants.base import Plant, initial_plant_state
-from funnel_jax.model.plants.vessel import VesselParams, vessel_derivative
-
-POS = (0.0, None, False, False)
-
-
-class DragParams(NamedTuple):
-    m_u: float = 47.52
-    m_v: float = 104.05
-    m_r: float = 13.38
-    d_u: float = 13.5
-    d_v: float = 44.96
-    d_r: float = 27.2
-    c_u: float = 5.0  # quadratic surge drag, kg/m
-
-    DOMAINS = dict(m_u=POS, m_v=POS, m_r=POS, d_u=POS, d_v=POS, d_r=POS, c_u=(0.0, None, True, False))
-
-
-def derivative(t, s, tau, p, env, p_dot=None):
-    ds = vessel_derivative(t, s, tau, VesselParams(*p[:6]), env, p_dot)
-    return ds._replace(u=ds.u - p.c_u * s.u * jnp.abs(s.u) / p.m_u)
-
-
-def factory():
-    return Plant(DragParams(), initial_plant_state, derivative)
-'''
-
-
 def test_a_plant_from_outside_the_package_is_simulated_and_swept(tmp_path):
     """One file, no registration: `--plant myboat:factory`; with c_u = 0 it is the vessel, bit for bit."""
-    (tmp_path / "myboat.py").write_text(MYBOAT)
+    (tmp_path / "myboat.py").write_text(_example("myboat.py"))
     sys.path.insert(0, str(tmp_path))
     try:
         import funnel_jax as fj
@@ -145,19 +113,9 @@ def test_a_plant_from_outside_the_package_is_simulated_and_swept(tmp_path):
     assert bad.returncode == 2 and "c_v" in bad.stderr and not (tmp_path / "x.parquet").exists()
 
 
-def _readme_block(name: str) -> str:
-    """The README's ```python block that starts with ``# NAME``."""
-    text = open(os.path.join(REPO, "README.md"), encoding="utf-8").read()
-    m = re.search(r"```python\n(# " + re.escape(name) + r".*?)```", text, re.S)
-    assert m, f"README 'Extending funnel_jax' has no {name} example"
-    return m.group(1)
-
-
-
-
 def test_a_scenario_from_outside_the_package_is_simulated_and_swept(tmp_path):
-    """The README's one file: `--scenario myscen:circle` (or an entry point); the logged reference is the analytic circle."""
-    (tmp_path / "myscen.py").write_text(_readme_block("myscen.py"))  # the README's example
+    """The documentation's one file: `--scenario myscen:circle` (or an entry point); the logged reference is the analytic circle."""
+    (tmp_path / "myscen.py").write_text(_example("myscen.py"))
     # An installed distribution's entry point, as `pip install` of a package declaring
     # [project.entry-points."funnel_jax.scenarios"] round = "myscen:circle" would leave it.
     dist = tmp_path / "myscen-0.1.dist-info"
