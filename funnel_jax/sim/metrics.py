@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.fastmath import log1p_unit
-from funnel_jax.params import MetricParams
+from funnel_jax.params import MetricParams, funnel_width
 from funnel_jax.model.plants.base import PlantState
 
 Array = jax.Array
@@ -183,3 +183,56 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
     m["safety_penalty"] = acc.safety
     m["band_time"] = acc.band_time
     return m
+
+
+# ---- The error-controlled rollout's additions (funnel_jax.sim.adaptive); the fixed-step loop uses none. ----
+
+STATUS_OK, STATUS_DTMIN, STATUS_MAX_STEPS = 0, 1, 2  # solver_status: reached tf (or diverged), hit dtmin, hit max_steps
+
+
+def bisect(g, rising: Array, n_iter: int = 54) -> Array:
+    """θ ∈ [0, 1] where ``g(θ)`` changes sign, by bisection (elementwise).
+
+    rising: g(0) < 0 ≤ g(1) there (returns the θ with g ≥ 0, the crossing from above within
+    2^-n_iter); elsewhere g(0) ≥ 0 > g(1) (returns the θ with g ≥ 0, from below).
+    """
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        up = g(mid) >= 0
+        return jnp.where(up == rising, lo, mid), jnp.where(up == rising, mid, hi)
+
+    zero = jnp.zeros(jnp.shape(rising))
+    lo, hi = jax.lax.fori_loop(0, n_iter, body, (zero, zero + 1.0))
+    return jnp.where(rising, hi, lo)
+
+
+def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp: MetricParams,
+                     mask: Array) -> MetricsAcc:
+    """First-violation and last-exceed times of the accumulators refined inside the step [t0, t0 + h].
+
+    ``acc`` has the sample at t0 folded in (update_metrics); ``xi_at(θ)`` is ξ at t0 + θ h (dense
+    output, θ ∈ [0, 1]), xi1 = ξ(t0 + h). Where ``mask``: an axis not yet outside the funnel that
+    is outside at the step's end gets first_violation = the located t of |ξ_i| = ν(t) (eq 10); an
+    axis outside the ε band at t0 and inside it at the step's end gets last_exceed = the located t
+    of |ξ_i| = ε. Crossings that leave and re-enter within one step are not seen (neither are
+    they on the fixed-step grid).
+    """
+    t1 = t0 + h
+    eps = convergence_band(mp)
+    nu = lambda th: funnel_width(t0 + th * h, mp)  # noqa: E731  ν of eq (10)
+    enter = mask & jnp.isnan(acc.first_violation) & (jnp.abs(xi1) >= nu(1.0))
+    leave = mask & (acc.last_exceed == t0) & (jnp.abs(xi1) < eps)
+
+    def refine(acc):
+        th_v = bisect(lambda th: jnp.abs(xi_at(th)) - nu(th), jnp.ones(jnp.shape(enter), bool))
+        th_c = bisect(lambda th: jnp.abs(xi_at(th)) - eps, jnp.zeros(jnp.shape(leave), bool))
+        return acc._replace(first_violation=jnp.where(enter, jnp.minimum(t0 + th_v * h, t1), acc.first_violation),
+                            last_exceed=jnp.where(leave, jnp.minimum(t0 + th_c * h, t1), acc.last_exceed))
+
+    return jax.lax.cond(jnp.any(enter | leave), refine, lambda a: a, acc)
+
+
+def solver_metrics(status: Array, n_accepted: Array, n_rejected: Array) -> dict[str, Array]:
+    """The error-controlled rollout's own metric columns (one run)."""
+    return {"solver_status": status, "n_accepted": n_accepted, "n_rejected": n_rejected}

@@ -1,0 +1,285 @@
+"""Error-controlled rollout (``RunConfig(stepsize="pi")``): every run of a batch its own step size.
+
+The same closed loop as funnel_jax.sim.rollout (:func:`~funnel_jax.sim.rollout.closed_loop`), the
+same :class:`~funnel_jax.sim.rollout.LogRecord` rows at t = 0, Δ, …, tf and the same metric
+names, plus ``solver_status`` (metrics.STATUS_*), ``n_accepted`` and ``n_rejected``. The scheme is an
+embedded pair (funnel_jax.sim.solvers: bosh3, tsit5); its error estimate drives the PI
+controller of funnel_jax.sim.stepsize.
+
+Structure: an outer scan over the log intervals emits one row per interval start; inside it a
+while loop makes *attempts* until every run has reached the interval's end. A batch runs in
+lock-step attempts in the trailing layout (funnel_jax.model.layout), but each run keeps its own
+t and dt: a run whose attempt is rejected retries with a shorter step while the others go on,
+and runs that reached the interval's end, stopped or diverged idle (masked lanes).
+
+Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's switch times
+(``Scenario.switch_times``: Simulation A's T_c1, T_c2 of eqs (64)-(65)); a step landing on a
+switch evaluates its last stages just before it and the next step starts afresh (no FSAL reuse
+across the jump). A step is stretched by up to 1 % to land on such a time (HNW I, §II.4).
+
+Metrics: an accepted step folds the sample at its start with the weight of its length (the
+fixed-step rectangle rule on the accepted grid); a rejected step touches nothing. The first
+violation |ξ_i| = ν (eq 10) and the last crossing of the convergence band ε are located inside
+the step on the cubic Hermite interpolant of ξ from ξ, ξ̇ at both ends (the pair's FSAL stage
+gives the end's), so these times are not quantised to the step (metrics.locate_crossings).
+
+Divergence, as in the fixed-step loop: a step whose start has a non-finite τ, or whose accepted
+result is non-finite or beyond ``MetricParams.blowup``, or which would have to shrink below dtmin
+with such a result, freezes its run at the last good state; the time is where the Hermite
+interpolant of the state crosses blowup (the step's end when the result is not finite).
+A run whose step would have to shrink below ``cfg.dtmin`` (a healthy but inaccurate step) or that
+has made ``cfg.max_steps`` attempts stops there: its row carries solver_status 1 or 2, its metrics
+cover [0, t_stop] and its later log rows hold the state it stopped at.
+
+Forward mode only: JAX has no reverse-mode derivative of a while loop (jvp works).
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from funnel_jax.config import RunConfig, specialise
+from funnel_jax.model.controllers.base import ControlOutput
+from funnel_jax.model.layout import trailing_params
+from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width
+from funnel_jax.sim import metrics as M
+from funnel_jax.sim.components import Components, components
+from funnel_jax.sim.devices import jit
+from funnel_jax.sim.rollout import LogRecord, RolloutResult, SimState, closed_loop, in_blocks, initial_state
+from funnel_jax.sim.solvers import Solver, hermite, solver
+from funnel_jax.sim.stepsize import PIController, error_norm, factors, pi_controller
+
+Array = jax.Array
+tree_map = jax.tree_util.tree_map
+
+
+class Carry(NamedTuple):
+    """State of the attempt loop; every field is per run (trailing batch axis for a batch)."""
+
+    t: Array  # s
+    x: SimState
+    memory: Any  # the solver's memory at (t, x) (FSAL: f and its output there)
+    dt: Array  # s, the controller's proposal for the next step
+    err_prev: Array  # scaled error of the last accepted step (the PI controller's memory)
+    rejected: Array  # bool: the last attempt was rejected
+    jump: Array  # bool: t is a switch time just landed on; the memory is the left piece's, renew it
+    acc: M.MetricsAcc
+    status: Array  # int32, metrics.STATUS_*
+    n_accepted: Array  # int32
+    n_rejected: Array  # int32
+    trace: Array | None  # (n_trace, …) end times of the first accepted steps (NaN after), or None
+
+
+class _Ctx(NamedTuple):
+    """What every attempt reads: the field, the scheme, the controller, the stops."""
+
+    f: Any
+    solver: Solver
+    ctl: PIController
+    mp: Any  # MetricParams (trailing layout)
+    bnd: int  # batch ndim: 0 (one run) or 1
+    norm_times: Array  # (n_times, 1…) s
+    switch: Array  # (m, …) s, the scenario's switch times (m = 0: none)
+    max_steps: int
+
+
+def _where(mask, a, b):
+    return tree_map(lambda u, v: jnp.where(mask, u, v), a, b)
+
+
+def _max_abs(tree, bnd: int) -> Array:
+    """max_j |x_j| of one run's state (NaN propagates), per run."""
+    leaves = [jnp.max(jnp.abs(a), axis=tuple(range(np.ndim(a) - bnd))) for a in jax.tree_util.tree_leaves(tree)]
+    return jnp.max(jnp.stack(leaves), axis=0)
+
+
+def _next_stop(t: Array, target: Array, cx: _Ctx) -> tuple[Array, Array]:
+    """The first time after t a step must end on (≤ target), and whether it is a switch time."""
+    later = lambda s: jnp.min(jnp.where(s > t, s, jnp.inf), axis=0)  # noqa: E731
+    other = jnp.minimum(target, later(cx.norm_times)) if cx.norm_times.shape[0] else target + 0 * t
+    sw = later(cx.switch) if cx.switch.shape[0] else jnp.full_like(other, jnp.inf)
+    return jnp.minimum(sw, other), sw <= other
+
+
+def _blowup_time(t0, h, t1, x0, st, mp, bnd: int, where: Array) -> Array:
+    """Where the Hermite interpolant of the state first reaches max_j |x_j| = blowup in the step (else t1)."""
+    def locate(_):
+        g = lambda th: _max_abs(tree_map(lambda a, b, da, db: hermite(th, h, a, b, da, db),  # noqa: E731
+                                         x0, st.x, st.dense.f0, st.dense.f1), bnd) - mp.blowup
+        th = M.bisect(g, jnp.ones(jnp.shape(t0), bool))
+        return jnp.where(where & jnp.isfinite(th), t0 + th * h, t1)
+
+    return jax.lax.cond(jnp.any(where), locate, lambda _: t1, None)
+
+
+def _attempt(c: Carry, target: Array, cx: _Ctx) -> Carry:
+    """One attempted step of every run still short of ``target``; the others idle."""
+    active = (c.status == M.STATUS_OK) & ~c.acc.diverged & (c.t < target)
+    over = active & (c.n_accepted + c.n_rejected >= cx.max_steps)
+    active = active & ~over
+    memory = jax.lax.cond(jnp.any(c.jump & active), lambda m: _where(c.jump, cx.solver.init(cx.f, c.t, c.x), m),
+                          lambda m: m, c.memory)
+    stop, at_switch = _next_stop(c.t, target, cx)
+    room = stop - c.t
+    clipped = 1.01 * c.dt >= room
+    h = jnp.where(clipped, room, c.dt)
+    t1 = jnp.where(clipped, stop, c.t + h)
+    t_end = jnp.where(clipped & at_switch, jnp.nextafter(stop, -jnp.inf), t1)
+    st = cx.solver.step(cx.f, c.t, c.x, h, None, memory, t_end=t_end)
+    ctl = cx.ctl
+    eps = error_norm(st.error, c.x, st.x, ctl.rtol, ctl.atol, cx.bnd)
+    fac_acc, fac_rej = factors(ctl, eps, c.err_prev, c.rejected)
+    healthy = _max_abs(st.x, cx.bnd) < cx.mp.blowup
+    tau_ok = jnp.isfinite(st.out.tau[0]) & jnp.isfinite(st.out.tau[1])
+    small, floor = eps <= 1.0, h * fac_rej < ctl.dtmin
+    accept = active & small & healthy & tau_ok
+    diverge = active & (~tau_ok | (small & ~healthy) | (~small & floor & ~healthy))
+    give_up = active & tau_ok & ~small & floor & healthy
+    reject = active & tau_ok & ~small & ~floor
+
+    # Metrics: the sample at the step's start, weighed by the step; events located inside it.
+    out0 = ControlOutput(st.out.tau, st.out.xi, st.out.xi_dot)
+    no_norm = jnp.full(cx.norm_times.shape[:1], -1, jnp.int32)
+    new = M.update_metrics(c.acc, c.t, jnp.zeros((), jnp.int32), out0, funnel_width(c.t, cx.mp), c.x.plant, cx.mp,
+                           h, no_norm)
+    fold = accept | diverge
+    acc = _where(fold, _norm_at(new, c.t, out0.xi, cx.norm_times), c.acc)
+    out1 = st.dense.out1
+    xi_at = lambda th: hermite(th, h, out0.xi, out1.xi, out0.xi_dot, out1.xi_dot)  # noqa: E731
+    acc = M.locate_crossings(acc, c.t, h, xi_at, out1.xi, cx.mp, accept)
+    t_div = _blowup_time(c.t, h, t1, c.x, st, cx.mp, cx.bnd, diverge & small & tau_ok & (_max_abs(st.x, cx.bnd) < jnp.inf))
+    acc = M.mark_divergence(acc, diverge, t_div)
+
+    dt_acc = fac_acc * h
+    dt_acc = jnp.clip(jnp.where(clipped, jnp.maximum(dt_acc, c.dt), dt_acc), ctl.dtmin, ctl.dtmax)
+    trace = c.trace
+    if trace is not None:
+        slot = jnp.arange(trace.shape[0]).reshape((-1,) + (1,) * cx.bnd) == c.n_accepted
+        trace = jnp.where(slot & accept, t1, trace)
+    return Carry(
+        t=jnp.where(accept, t1, c.t),
+        x=_where(accept, st.x, c.x),
+        memory=_where(accept, st.state, memory),
+        dt=jnp.where(accept, dt_acc, jnp.where(reject, h * fac_rej, c.dt)),
+        err_prev=jnp.where(accept, jnp.maximum(eps, 1e-4), c.err_prev),
+        rejected=jnp.where(accept, False, reject | c.rejected),
+        jump=jnp.where(accept, clipped & at_switch, c.jump & ~active),
+        acc=acc,
+        status=jnp.where(over, M.STATUS_MAX_STEPS, jnp.where(give_up, M.STATUS_DTMIN, c.status)),
+        n_accepted=c.n_accepted + accept,
+        n_rejected=c.n_rejected + reject,
+        trace=trace,
+    )
+
+
+def _norm_at(acc: M.MetricsAcc, t: Array, xi: Array, norm_times: Array) -> M.MetricsAcc:
+    """‖ξ‖ recorded where t is one of the norm times (steps land on them exactly) and the run is live."""
+    hit = (t == norm_times) & ~acc.diverged
+    return acc._replace(norm_at=jnp.where(hit, jnp.sqrt(xi[0] ** 2 + xi[1] ** 2), acc.norm_at))
+
+
+def _row(t, x: SimState, p: Params, cfg: RunConfig, comps: Components) -> LogRecord:
+    """The logged row of one run at time t (as the fixed-step rollout's)."""
+    _, out = closed_loop(t, x, p, cfg, comps)
+    zone = comps.scenario.zone(x.plant.x, x.plant.y, cfg.current_layout)
+    return LogRecord(t, x.plant, comps.scenario.reference(t, p.scenario).p, funnel_width(t, p.metrics), out,
+                     jnp.asarray(zone, jnp.int32))
+
+
+def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
+    """The error-controlled rollout of one run (axes None) or a batch; returns (RolloutResult, trace)."""
+    if cfg.stepsize != "pi":
+        raise ValueError(f"funnel_jax.sim.adaptive runs stepsize='pi', not stepsize={cfg.stepsize!r}")
+    dtype = jnp.dtype(cfg.dtype)
+    params = as_dtype(params, dtype)
+    comps = components(cfg)
+    sv = solver(cfg.integrator)
+    bnd = 0 if axes is None else 1
+    hot = params if axes is None else trailing_params(params)
+    to_last = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, 0, -1), tree))
+    to_first = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, -1, 0), tree))
+    per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
+
+    x0 = initial_state(params, comps) if axes is None else jax.vmap(lambda p: initial_state(p, comps),
+                                                                    in_axes=(axes,))(params)
+    x0 = to_last(x0)
+    bshape = np.shape(x0.plant.x)
+    f = lambda tt, xx, tr=None: closed_loop(tt, xx, hot, cfg, comps, tr)  # noqa: E731
+    sc = comps.scenario
+    switch = (jnp.zeros((0,) + bshape, dtype) if sc.switch_times is None
+              else sc.switch_times(hot.scenario) + jnp.zeros(bshape, dtype))
+    norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * bnd)
+    cx = _Ctx(f, sv, pi_controller(cfg, sv.error_order), hot.metrics, bnd, norm_times, switch, cfg.max_steps)
+
+    zeros = jnp.zeros(bshape, dtype)
+    acc0 = tree_map(lambda a: jnp.broadcast_to(a.reshape(a.shape + (1,) * bnd), a.shape + bshape),
+                    M.init_metrics(dtype, len(cfg.norm_times)))
+    izero = jnp.zeros(bshape, jnp.int32)
+    trace = jnp.full((n_trace,) + bshape, jnp.nan, dtype) if n_trace else None
+    carry = Carry(zeros, x0, sv.init(f, zeros, x0), zeros + min(cfg.dt, cfg.dtmax), zeros + 1.0,
+                  jnp.zeros(bshape, bool), jnp.zeros(bshape, bool), acc0, izero, izero, izero, trace)
+
+    dt, spl = jnp.asarray(cfg.dt, dtype), cfg.steps_per_log
+    row = per_run(lambda t, x, p: _row(t, x, p, cfg, comps))
+
+    def block(c: Carry, j):
+        r = row((j * spl).astype(dtype) * dt, c.x, params)
+        target = ((j + 1) * spl).astype(dtype) * dt
+        busy = lambda c: jnp.any((c.status == M.STATUS_OK) & ~c.acc.diverged & (c.t < target))  # noqa: E731
+        return jax.lax.while_loop(busy, lambda c: _attempt(c, target, cx), c), r
+
+    carry, rows = jax.lax.scan(block, carry, jnp.arange(cfg.n_logs, dtype=jnp.int32))
+
+    # The final sample counts for maxima, crossings and convergence (weight 0), at the run's own end.
+    tf = jnp.asarray(cfg.n_logs * spl, dtype) * dt
+    t_fin = jnp.where(carry.status == M.STATUS_OK, tf, carry.t)
+    _, out = closed_loop(t_fin, carry.x, hot, cfg, comps)
+    out = ControlOutput(out.tau, out.xi, out.xi_dot)
+    no_norm = jnp.full((len(cfg.norm_times),), -1, jnp.int32)
+    acc = M.update_metrics(carry.acc, t_fin, jnp.zeros((), jnp.int32), out, funnel_width(t_fin, hot.metrics),
+                           carry.x.plant, hot.metrics, jnp.zeros((), dtype), no_norm)
+    acc = _norm_at(acc, t_fin, out.xi, norm_times)
+
+    def named(acc, t, status, n_acc, n_rej):
+        return {**M.finalize(acc, t, cfg.norm_times), **M.solver_metrics(status, n_acc, n_rej)}
+
+    fin = (acc, t_fin, carry.status, carry.n_accepted, carry.n_rejected)
+    metrics = named(*fin) if axes is None else jax.vmap(named)(*to_first(fin))
+    last = row(tf, carry.x, params)
+    if axes is None:
+        log = tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
+    else:
+        log = tree_map(lambda a, b: jnp.concatenate([jnp.moveaxis(a, 0, 1), b[:, None]], 1), rows, last)
+    trace = None if carry.trace is None else to_first(carry.trace)
+    return RolloutResult(log, metrics, to_first(carry.x)), trace
+
+
+def _batched(params: Params, cfg: RunConfig, n_trace: int = 0):
+    if batch_size(params) is None:
+        return _run(params, cfg, None, n_trace)
+    return in_blocks(lambda p: _run(p, cfg, batch_axes(p), n_trace), params)
+
+
+_run_jit = jit(lambda params, cfg: _batched(params, cfg)[0], static_argnums=1)
+_trace_jit = jit(lambda params, cfg, n: _batched(params, cfg, n)[1], static_argnums=(1, 2))
+
+
+def run(params: Params, cfg: RunConfig) -> RolloutResult:
+    """Simulate one run or a batch (any leaf with a leading batch axis) with error-controlled steps (jitted).
+
+    Args:
+      params: parameters; batched leaves make a batch run (every result leaf then has a leading batch axis).
+      cfg: static settings with ``stepsize="pi"`` and an embedded pair as ``integrator``.
+    Returns:
+      RolloutResult: log rows at t = 0, Δ, …, tf, the fixed-step rollout's metrics plus
+      ``solver_status``, ``n_accepted``, ``n_rejected``, the final state.
+    """
+    return _run_jit(params, specialise(cfg, params))
+
+
+def step_times(params: Params, cfg: RunConfig, n: int) -> Array:
+    """End times of the first ``n`` accepted steps of every run (NaN beyond the last), s: a diagnostic."""
+    return _trace_jit(params, specialise(cfg, params), n)

@@ -1,0 +1,124 @@
+"""Solvers with an error estimate (funnel_jax/sim/solvers.py), the PI controller (sim/stepsize.py) and RunConfig's fields.
+
+On a forced harmonic oscillator with a known solution: each embedded pair has the order it
+declares, and so has its error estimate (err ~ h^error_order); FSAL hands the last stage on; the
+fixed-step schemes go through the same contract unchanged.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import funnel_jax as fj
+from funnel_jax import registry
+from funnel_jax.sim import solvers as S
+from funnel_jax.sim import stepsize
+
+W = np.array([[0.0, 1.0], [-1.0, 0.0]])
+
+
+def _field(t, y, trig=None):
+    """y'' = -y + cos 2t as a first-order system (non-autonomous: the stage times matter)."""
+    return jnp.asarray(W) @ y + jnp.stack([0.0 * t, jnp.cos(2.0 * t)]), {"y": y}
+
+
+def _exact(t):
+    """y(0) = 1, y'(0) = 0: y = (4/3) cos t - (1/3) cos 2t."""
+    return np.array([4 / 3 * np.cos(t) - np.cos(2 * t) / 3, -4 / 3 * np.sin(t) + 2 * np.sin(2 * t) / 3])
+
+
+def _slope(hs, errs):
+    return float(np.polyfit(np.log(hs), np.log(errs), 1)[0])
+
+
+@pytest.mark.parametrize("name", S.PAIRS)
+def test_each_pair_has_its_order_and_so_has_its_error_estimate(name):
+    sv = S.solver(name)
+    step = jax.jit(lambda t, y, h, m: sv.step(_field, t, y, h, None, m))
+    T, ns = 2.0, np.array([16, 32, 64, 128])
+    glob, est, loc = [], [], []
+    for n in ns:
+        h, y = T / n, jnp.array([1.0, 0.0])
+        m = sv.init(_field, 0.0, y)
+        for i in range(n):
+            r = step(i * h, y, h, m)
+            y, m = r.x, r.state
+        glob.append(np.max(np.abs(np.asarray(y) - _exact(T))))
+        r = step(0.0, jnp.array([1.0, 0.0]), h, sv.init(_field, 0.0, jnp.array([1.0, 0.0])))
+        est.append(float(jnp.max(jnp.abs(r.error))))
+        loc.append(np.max(np.abs(np.asarray(r.x) - _exact(h))))
+    assert abs(_slope(T / ns, glob) - sv.order) < 0.35, glob
+    assert abs(_slope(T / ns, est) - sv.error_order) < 0.35, est
+    # The estimate is the local error of the lower-order solution, larger than the propagated one's.
+    assert np.all(np.array(est) > np.array(loc)), (est, loc)
+
+
+@pytest.mark.parametrize("name", S.PAIRS)
+def test_fsal_hands_the_last_stage_to_the_next_step(name):
+    sv = S.solver(name)
+    calls = []
+    f = lambda t, y, trig=None: (calls.append(t), _field(t, y))[1]  # noqa: E731
+    y0 = jnp.array([1.0, 0.0])
+    m = sv.init(f, 0.0, y0)
+    calls.clear()
+    r = sv.step(f, 0.0, y0, 0.1, None, m)
+    assert len(calls) == sv.stages - 1  # the first stage came from the memory
+    k1, out1 = _field(0.1, r.x)
+    np.testing.assert_array_equal(np.asarray(r.state.k), np.asarray(k1))
+    np.testing.assert_array_equal(np.asarray(r.state.out["y"]), np.asarray(out1["y"]))
+    np.testing.assert_array_equal(np.asarray(r.dense.f1), np.asarray(k1))
+    # t_end moves the c = 1 stages only (a step ending on a switch sees the piece before it).
+    calls.clear()
+    sv.step(f, 0.0, y0, 0.1, None, m, t_end=0.0999)
+    assert 0.0999 in [float(t) for t in calls] and 0.1 not in [float(t) for t in calls]
+
+
+@pytest.mark.parametrize("name", ["euler", "heun", "midpoint", "rk4"])
+def test_fixed_step_schemes_through_the_solver_contract_are_unchanged(name):
+    integ = registry.integrators.get(name)
+    sv = S.solver(name)
+    y0 = jnp.array([0.7, -0.2])
+    incr, out = integ.increment(_field, 0.3, y0, 0.05)
+    r = sv.step(_field, 0.3, y0, 0.05, None, sv.init(_field, 0.3, y0))
+    assert r.error is None and r.dense is None and sv.error_order is None
+    np.testing.assert_array_equal(np.asarray(r.x), np.asarray(y0 + 0.05 * incr))
+    np.testing.assert_array_equal(np.asarray(r.out["y"]), np.asarray(out["y"]))
+
+
+@pytest.mark.parametrize("name", S.PAIRS)
+def test_a_pair_as_a_fixed_step_integrator_is_its_propagated_solution(name):
+    sv = registry.integrators.get(name)
+    y0 = jnp.array([0.7, -0.2])
+    incr, _ = sv.increment(_field, 0.3, y0, 0.05)
+    r = sv.step(_field, 0.3, y0, 0.05)
+    np.testing.assert_allclose(np.asarray(y0 + 0.05 * incr), np.asarray(r.x), rtol=0, atol=1e-15)
+
+
+def test_hermite_is_exact_for_cubics():
+    p = np.poly1d([0.7, -1.3, 0.4, 2.0])
+    t0, h = 0.4, 0.9
+    th = np.linspace(0, 1, 7)
+    got = S.hermite(th, h, p(t0), p(t0 + h), p.deriv()(t0), p.deriv()(t0 + h))
+    np.testing.assert_allclose(got, p(t0 + th * h), rtol=1e-13)
+
+
+def test_pi_factors_shrink_on_rejection_and_never_grow_right_after_one():
+    ctl = stepsize.pi_controller(fj.RunConfig(integrator="tsit5", stepsize="pi"), 5)
+    acc, rej = stepsize.factors(ctl, jnp.array([0.01, 4.0, jnp.nan]), jnp.ones(3), jnp.array([False, False, False]))
+    assert 1.0 < float(acc[0]) <= ctl.factor_max and float(rej[1]) < 1.0 and float(rej[2]) == ctl.factor_min
+    acc, _ = stepsize.factors(ctl, jnp.array(0.01), jnp.array(1.0), jnp.array(True))
+    assert float(acc) <= 1.0
+
+
+def test_the_pairs_are_selectable_by_name_and_the_mode_is_validated():
+    for name in S.PAIRS:
+        assert fj.RunConfig(integrator=name, stepsize="pi").integrator == name
+    hash(fj.RunConfig(integrator="tsit5", stepsize="pi", rtol=1e-8))
+    for bad, field in ((dict(stepsize="pi", integrator="rk4"), "stepsize"), (dict(stepsize="adaptive"), "stepsize"),
+                       (dict(rtol=1.5), "rtol"), (dict(atol=-1.0), "atol"), (dict(dtmin=0.0), "dtmin"),
+                       (dict(dtmax=1e-12), "dtmax"), (dict(max_steps=0), "max_steps"), (dict(safety=1.2), "safety"),
+                       (dict(factor_min=1.0), "factor_min"), (dict(factor_max=0.5), "factor_max"),
+                       (dict(stepsize="pi", integrator="tsit5", control="sampled"), "control='continuous'"),
+                       (dict(stepsize="pi", integrator="tsit5", checkpoint=True), "checkpoint")):
+        with pytest.raises(ValueError, match=field):
+            fj.RunConfig(**bad)
