@@ -7,14 +7,13 @@ A chaos probe of the reference (initial state moved by 1e-10, funnel_jax.sim.ver
 the reproducibility floor: where the loop is chaotic, no step brings event times closer to the
 reference than the probe does, and only verdicts and statistics of times are meaningful.
 
-``python -m funnel_jax.analysis.convergence [OUT] [SPEC ...]`` writes ``convergence.parquet`` (one row per
+``funnel-jax study convergence [OUT] [SPEC ...]`` writes ``convergence.parquet`` (one row per
 run × scheme × step), ``convergence.md`` and ``convergence.png`` into OUT (default
 results/convergence). This study chose the example sweeps' integration (README, "Verified maps").
 """
 from __future__ import annotations
 
 import pathlib
-import sys
 import time
 
 import numpy as np
@@ -177,45 +176,36 @@ def figure(res: pd.DataFrame, path: pathlib.Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def main(argv=None) -> int:
-    from funnel_jax.sim.io import write_parquet_atomic, write_text_atomic
+def run(out: str | pathlib.Path = "results/convergence", specs: list[str] | tuple[str, ...] = (), *,
+        ladder: dict | None = None, reference: tuple[str, float] = REFERENCE, sources: list[str] | None = None,
+        command: str = "funnel-jax study convergence", log=lambda s: print(s, flush=True)) -> int:
+    """Run the study of ``specs`` (sweep names or spec paths; default :data:`SPECS`) into OUT, or, with
+    ``sources``, report the rows of those convergence.parquet files. ``command`` is named in convergence.md."""
+    from funnel_jax.sim.io import write_parquet_atomic
 
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="python -m funnel_jax.analysis.convergence", description=__doc__.split("\n")[0])
-    ap.add_argument("out", nargs="?", default="results/convergence")
-    ap.add_argument("specs", nargs="*", help=f"sweep names or spec paths (default: {', '.join(SPECS)})")
-    ap.add_argument("--euler", default=",".join(f"{d * 1e3:g}" for d in LADDER["euler"]), help="Euler steps, ms")
-    ap.add_argument("--rk4", default=",".join(f"{d * 1e3:g}" for d in LADDER["rk4"]), help="RK4 steps, ms")
-    ap.add_argument("--reference", type=float, default=REFERENCE[1] * 1e3, help="the reference RK4 step, ms")
-    ap.add_argument("--from", dest="sources", nargs="+", metavar="PARQUET",
-                    help="skip the simulations: report the rows of these convergence.parquet files (e.g. the "
-                         "sweeps' groups run as separate processes) into OUT")
-    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
-    ladder = {k: tuple(float(x) / 1e3 for x in getattr(args, k).split(",")) for k in ("euler", "rk4")}
-    reference = ("rk4", args.reference / 1e3)
+    ladder = dict(ladder or LADDER)
     if reference[1] not in ladder["rk4"]:
-        ladder["rk4"] += (reference[1],)
-    out, names = pathlib.Path(args.out), args.specs or SPECS
+        ladder["rk4"] = tuple(ladder["rk4"]) + (reference[1],)
+    out, names = pathlib.Path(out), list(specs) or SPECS
     out.mkdir(parents=True, exist_ok=True)
-    if args.sources:
-        df = pd.concat([pd.read_parquet(f) for f in args.sources], ignore_index=True)
+    if sources:
+        df = pd.concat([pd.read_parquet(f) for f in sources], ignore_index=True)
         write_parquet_atomic(df, out / "convergence.parquet")
-        return _report(df, out, "python -m funnel_jax.analysis.convergence (rows of " + ", ".join(args.sources) + ")")
-    specs = []
+        return _report(df, out, command)
+    parsed = []
     for name in names:
         path = pathlib.Path(name if name.endswith(".toml") else f"sweeps/{name}.toml")
-        specs.append(parse_spec(path.read_text(), default_name=path.stem))
+        parsed.append(parse_spec(path.read_text(), default_name=path.stem))
     groups: dict = {}
-    for spec in specs:
+    for spec in parsed:
         groups.setdefault(_key(spec), []).append(spec)
     frames = []
     for group in groups.values():
-        print(f"{' + '.join(s.name for s in group)}: {group[0].cfg.tf:g} s", flush=True)
-        frames.append(study_group(group, log=lambda s: print(s, flush=True), ladder=ladder, reference=reference))
+        log(f"{' + '.join(s.name for s in group)}: {group[0].cfg.tf:g} s")
+        frames.append(study_group(group, log=log, ladder=ladder, reference=reference))
         df = pd.concat(frames, ignore_index=True)
         write_parquet_atomic(df, out / "convergence.parquet")  # finished groups survive an interrupt
-    return _report(df, out, "python -m funnel_jax.analysis.convergence " + " ".join(sys.argv[1:] if argv is None else argv))
+    return _report(df, out, command)
 
 
 def _report(df: pd.DataFrame, out: pathlib.Path, command: str) -> int:
@@ -226,7 +216,3 @@ def _report(df: pd.DataFrame, out: pathlib.Path, command: str) -> int:
     figure(res, out / "convergence.png")
     print(out / "convergence.md")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -13,14 +13,13 @@ into growth, and a run "diverges" because of the integrator, not the controller.
 the current's jumps at zone borders (they are not in ∂f/∂x) and says nothing about the region far from
 the trajectory; it is a local time scale, not a proof.
 
-``python -m funnel_jax.analysis.stiffness [OUT]`` writes ``stiffness.json`` and ``stiffness.md`` for the
+``funnel-jax study stiffness [OUT]`` writes ``stiffness.json`` and ``stiffness.md`` for the
 representative runs of :data:`CASES` (default OUT: results/convergence).
 """
 from __future__ import annotations
 
 import json
 import pathlib
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -138,7 +137,7 @@ def ravel_rows(states: SimState) -> jax.Array:
 
 def table(result: dict) -> str:
     lines = ["# Stiffness of the closed loop along representative runs", "",
-             "Made by `python -m funnel_jax.analysis.stiffness` (funnel_jax/analysis/stiffness.py: eigenvalues of ∂f/∂x of the "
+             "Made by `funnel-jax study stiffness` (funnel_jax/analysis/stiffness.py: eigenvalues of ∂f/∂x of the "
              "28-state closed loop at every logged state; the largest step that keeps every dt λ with Re λ < 0 inside "
              "the Euler / RK4 stability region).", "",
              "| run | stiffest \\|λ\\| (median / worst, 1/s) | worst λ (1/s) at t | Euler: max stable dt (median / worst) | "
@@ -152,18 +151,13 @@ def table(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    out = pathlib.Path(argv[0] if argv else "results/convergence")
-    out.mkdir(parents=True, exist_ok=True)
-    result = study()
+def run(out: str | pathlib.Path = "results/convergence", log=print) -> pathlib.Path:
+    """The study of :data:`CASES` → OUT/stiffness.json and OUT/stiffness.md; the .md path."""
     from funnel_jax.sim.io import write_text_atomic
 
+    out = pathlib.Path(out)
+    result = study()
     write_text_atomic(json.dumps(result) + "\n", out / "stiffness.json")
-    write_text_atomic(table(result), out / "stiffness.md")
-    print(table(result))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    path = write_text_atomic(table(result), out / "stiffness.md")
+    log(table(result))
+    return path

@@ -1,6 +1,6 @@
 """What each change to the batched rollout bought (results/bench/NOTES.md).
 
-    python -m funnel_jax.bench.ablation [BATCH] [STEPS]
+    funnel-jax bench --ablation [--batch BATCH] [--steps STEPS]
 
 Times, on the same batch (paper controller, float64, Euler, dt = 1 ms):
   vmap            jax.vmap of the one-run rollout: every run carries its own clock
@@ -15,13 +15,8 @@ fastmath functions are not switchable: they are in every row (NOTES.md has their
 """
 from __future__ import annotations
 
-import sys
 import time
-
-from funnel_jax.sim.devices import use_cpu_devices
-
-if __name__ == "__main__":
-    use_cpu_devices()
+from collections.abc import Callable
 
 import jax
 
@@ -74,11 +69,15 @@ def ablation(batch: int = 1024, n_steps: int = 2000, controller: str = "paper") 
     return rows
 
 
-if __name__ == "__main__":
-    b = int(sys.argv[1]) if len(sys.argv) > 1 else 1024
-    n = int(sys.argv[2]) if len(sys.argv) > 2 else 2000
-    print(f"| change (batch {b}, {n} steps, paper, float64) | run-steps/s | × previous | compile s |\n|---|---:|---:|---:|")
+def run(batch: int = 1024, n_steps: int = 2000, log: Callable[[str], None] = print) -> str:
+    """The ablation table (markdown), each row logged as it is measured; returns the table."""
+    lines = [f"| change (batch {batch}, {n_steps} steps, paper, float64) | run-steps/s | × previous | compile s |",
+             "|---|---:|---:|---:|"]
+    for line in lines:
+        log(line)
     prev = None
-    for name, rate, comp in ablation(b, n):
-        print(f"| {name} | {rate:.3g} | {rate / prev if prev else float('nan'):.2f} | {comp:.1f} |")
+    for name, rate, comp in ablation(batch, n_steps):
+        lines.append(f"| {name} | {rate:.3g} | {rate / prev if prev else float('nan'):.2f} | {comp:.1f} |")
+        log(lines[-1])
         prev = rate
+    return "\n".join(lines) + "\n"

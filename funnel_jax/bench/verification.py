@@ -1,6 +1,6 @@
 """What verification costs: a verified batch against the plain batch, and RK4 against Euler per step.
 
-    python -m funnel_jax.bench.verification [OUT]     # → OUT/verification.{md,json} (default results/bench)
+    funnel-jax bench --verification [OUT]     # → OUT/verification.{md,json} (default results/bench)
 
 Each case is one batch of ``BATCH`` runs (k1 spread as in the bench, lookahead law on the vessel,
 float64), simulated through :func:`funnel_jax.sim.driver.run` as a sweep chunk is: plain, then with the
@@ -13,13 +13,8 @@ from __future__ import annotations
 
 import json
 import pathlib
-import sys
 import time
-
-from funnel_jax.sim.devices import use_cpu_devices
-
-if __name__ == "__main__":
-    use_cpu_devices()
+from collections.abc import Callable
 
 import jax
 
@@ -70,7 +65,7 @@ def time_case(run_fields: dict, overrides: dict, batch: int = BATCH, tf: float =
 def table(result: dict) -> str:
     m = result["machine"]
     lines = ["# Cost of verification", "",
-             f"Made by `python -m funnel_jax.bench.verification` (funnel_jax/bench/verification.py) on {m.get('cpu', '?')}, "
+             f"Made by `funnel-jax bench --verification` (funnel_jax/bench/verification.py) on {m.get('cpu', '?')}, "
              f"{m.get('cores', '?')} cores, JAX {m.get('jax', '?')}, {jax.default_backend()}. Each case: {BATCH} runs × "
              f"{TF:g} s of Simulation A, float64, through `driver.run` as a sweep chunk; best of {REPEATS} warm calls. "
              "*verified*: the run again at dt / 2 (same scheme) and a chaos probe, the default `[verify]`.", "",
@@ -89,21 +84,16 @@ def table(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    out = pathlib.Path(argv[0] if argv else "results/bench")
-    out.mkdir(parents=True, exist_ok=True)
+def run(out: str | pathlib.Path = "results/bench", log: Callable[[str], None] = print) -> pathlib.Path:
+    """Time every case of :data:`CASES`; write OUT/verification.json and OUT/verification.md; the .md path."""
+    out = pathlib.Path(out)
     cases = {}
     for name, (fields, overrides) in CASES.items():
+        log(f"{name}: compiling and timing …")
         cases[name] = time_case(fields, overrides)
         c = cases[name]
-        print(f"{name}: plain {c['plain_s']:.3f} s, verified {c['verified_s']:.3f} s ({c['factor']:.2f}×, "
-              f"predicted {c['predicted_factor']:.2f}×)", flush=True)
+        log(f"{name}: plain {c['plain_s']:.3f} s, verified {c['verified_s']:.3f} s ({c['factor']:.2f}×, "
+            f"predicted {c['predicted_factor']:.2f}×)")
     result = {"machine": machine(), "batch": BATCH, "tf": TF, "cases": cases}
     write_text_atomic(json.dumps(result, indent=1) + "\n", out / "verification.json")
-    write_text_atomic(table(result), out / "verification.md")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return write_text_atomic(table(result), out / "verification.md")

@@ -10,6 +10,9 @@ example:
   funnel-jax bench --quick                # seconds: a smoke test of the whole pipeline → results/bench-quick/
   funnel-jax bench --device gpu           # accelerator: batches 2^10 … 2^20, float32 and float64
   funnel-jax bench --device gpu --dry-run # the same script on the CPU with tiny batches
+  funnel-jax bench --verification         # what verification costs → results/bench/verification.{md,json}
+  funnel-jax bench --ablation --batch 1024 --steps 2000   # what each rollout change bought (a table)
+  funnel-jax bench --work-precision       # error against cost per integrator → results/bench/
 """
 from __future__ import annotations
 
@@ -32,6 +35,68 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu", help="cpu: the peer bench; gpu: batch sweep")
     p.add_argument("--dry-run", action="store_true", help="with --device gpu: run the GPU script on the CPU, tiny")
     p.add_argument("--budget", type=float, default=240.0, help="--device gpu: stop after this many seconds (default 240)")
+    g = p.add_argument_group("other benches (one at a time, instead of the peer bench)")
+    g.add_argument("--verification", nargs="?", const="results/bench", metavar="OUT",
+                   help="the cost of verified runs against plain ones, RK4 against Euler per step "
+                        "(funnel_jax.bench.verification) → OUT/verification.{md,json} (default OUT results/bench; "
+                        "`sweep --dry-run` reads its step costs and compile times)")
+    g.add_argument("--ablation", action="store_true",
+                   help="what each change to the batched rollout bought (funnel_jax.bench.ablation): a table on stdout")
+    g.add_argument("--batch", type=int, default=1024, metavar="B", help="--ablation: runs per batch (default 1024)")
+    g.add_argument("--steps", type=int, default=2000, metavar="N", help="--ablation: steps per run (default 2000)")
+    g.add_argument("--work-precision", nargs="?", const="results/bench", metavar="OUT",
+                   help="error against cost of each integrator (funnel_jax.bench.work_precision) → OUT "
+                        "(default results/bench)")
+
+
+def _other(args) -> int | None:
+    """--verification, --ablation or --work-precision: run that bench; None when none is asked for."""
+    chosen = [f for f, on in (("--verification", args.verification is not None), ("--ablation", args.ablation),
+                              ("--work-precision", args.work_precision is not None)) if on]
+    if not chosen:
+        for flag, v, default in (("--batch", args.batch, 1024), ("--steps", args.steps, 2000)):
+            if v != default:
+                raise UsageError(f"{flag} goes with --ablation")
+        return None
+    if len(chosen) > 1:
+        raise UsageError(f"{' and '.join(chosen)}: give one bench at a time")
+    others = [f for f, on in (("--quick", args.quick), ("--device gpu", args.device == "gpu"), ("--dry-run", args.dry_run),
+                              ("--out", args.out is not None), ("--force", args.force)) if on]
+    if others:
+        raise UsageError(f"{chosen[0]} runs on its own; drop {', '.join(others)}"
+                         + (f" (give the output directory as {chosen[0]} OUT)" if "--out" in others else ""))
+    from funnel_jax.sim.preflight import check_output_dir
+
+    log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr, flush=True)  # noqa: E731
+    if args.ablation:
+        for flag, v in (("--batch", args.batch), ("--steps", args.steps)):
+            if v < 1:
+                raise UsageError(f"{flag} {v}: must be ≥ 1")
+        from funnel_jax.bench import ablation
+
+        log(f"ablation: batch {args.batch}, {args.steps} steps; each row compiles first")
+        ablation.run(args.batch, args.steps, log=print)
+        return 0
+    if args.verification is not None:
+        check_output_dir(args.verification, "--verification")
+        from funnel_jax.bench import verification
+
+        path = verification.run(args.verification, log=log)
+        print(path.read_text())
+        return 0
+    check_output_dir(args.work_precision, "--work-precision")
+    try:
+        from funnel_jax.bench import work_precision
+    except ModuleNotFoundError as e:
+        if e.name != "funnel_jax.bench.work_precision":
+            raise UsageError(f"--work-precision needs {e.name}, which is not installed "
+                             "(pip install 'funnel-jax[peers]')") from None
+        raise UsageError("--work-precision: this installation has no funnel_jax.bench.work_precision "
+                         "(the work-precision bench); update funnel-jax") from None
+    result = work_precision.run(args.work_precision, log=log)
+    if isinstance(result, (str, pathlib.Path)) and pathlib.Path(result).is_file():
+        print(pathlib.Path(result).read_text())
+    return 0
 
 
 def _gpu(args) -> int:
@@ -75,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
 
     from funnel_jax.sim.preflight import check_output_dir
 
+    other = _other(args)
+    if other is not None:
+        return other
     if args.dry_run and args.device != "gpu":
         raise UsageError("--dry-run goes with --device gpu")
     if args.quick and args.device == "gpu":

@@ -1,25 +1,58 @@
-"""Options and helpers shared by the commands."""
+"""Options and helpers shared by the commands.
+
+Only light modules are imported here (argparse, the registry, the run settings' names): a
+command's ``--help`` and its argument errors come before JAX is imported. Each command imports
+what it computes with inside its ``run``.
+"""
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
-from typing import Any
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from funnel_jax import registry
-from funnel_jax.sim.components import default_params
 from funnel_jax.config import CONTROLS, CURRENT_LAYOUTS, DTYPES, RunConfig
-from funnel_jax.model.profiles import PROFILES, ProfileError
-from funnel_jax.model.profiles import apply as apply_profile
-from funnel_jax.params import Params
-from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, parse_value, read_fragment, validate_params
+from funnel_jax.model.profiles import PROFILES
+
+if TYPE_CHECKING:
+    from funnel_jax.params import Params
 
 RUN_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "log_interval", "current_layout",
             "norm_times", "control", "sensor", "actuator"}
 
+# The built-in component names, for --help without importing the components (which import JAX);
+# tests/test_cli_study.py checks them against the registries. Plug-ins show up through their entry points.
+BUILTIN_NAMES = {
+    "plant": ("design-model", "otter", "vessel"),
+    "controller": ("lookahead", "los", "no-funnel", "paper", "pid"),
+    "integrator": ("euler", "heun", "midpoint", "rk4"),
+    "scenario": ("simulation-a",),
+    "sensor": ("exact", "noisy"),
+    "actuator": ("ideal", "lag"),
+}
+
+PLUGIN_NOTE = ("module-qualified names are imported from the current folder too (as `python -m` does), "
+               "e.g. --controller mylaws:pd next to mylaws.py")
+
+
+def known_names(reg: registry.Registry) -> tuple[str, ...]:
+    """The built-in names of ``reg``'s kind and its installed entry points, without importing any component."""
+    from importlib import metadata
+
+    try:
+        eps = {ep.name for ep in metadata.entry_points(group=reg.group)}
+    except Exception:  # noqa: BLE001 (a broken distribution's metadata must not break --help)
+        eps = set()
+    return tuple(sorted(set(BUILTIN_NAMES.get(reg.kind, ())) | eps))
+
 
 def component_help(reg: registry.Registry, default: str) -> str:
-    """'one of a, b, c or package.module:factory (default x)' from the registry."""
-    return f"one of {', '.join(reg.names())} or package.module:factory (default {default})"
+    """'one of a, b, c or package.module:factory (default x)' (built-in names and entry points)."""
+    return f"one of {', '.join(known_names(reg))} or package.module:factory (default {default})"
 
 
 class UsageError(Exception):
@@ -47,13 +80,16 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
     g = p.add_argument_group("parameters")
     g.add_argument("--params", metavar="FILE.toml", action="append", default=[],
                    help="TOML fragment with [vessel], [controller], [scenario], [metrics] (and [run]) tables; "
-                        "the output of `funnel-jax tune` works as is")
+                        "the output of `funnel-jax tune` works as is (its [run] table holds the tuning's settings; "
+                        "an option that contradicts a [run] setting is an error)")
     g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="override one parameter, e.g. --set k1=8 --set controller.k2=39.5,30 --set psi0=pi/6")
 
 
 def load_toml_params(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
     """(parameter overrides, run settings) of a TOML parameter fragment (validate.read_fragment)."""
+    from funnel_jax.sim.validate import ParamError, read_fragment
+
     try:
         return read_fragment(path)
     except ParamError as e:
@@ -61,14 +97,29 @@ def load_toml_params(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[Params, RunConfig]:
-    """Params and RunConfig from the options, validated; raises UsageError."""
+    """Params and RunConfig from the options, validated; raises UsageError.
+
+    The [run] settings of the --params files apply first; an option given on the command line that
+    contradicts one of them is refused, naming both values (a tuning's best.toml replays the
+    tuning's run, so a different controller or horizon is a decision to make explicitly).
+    """
+    from funnel_jax.model.profiles import ProfileError
+    from funnel_jax.model.profiles import apply as apply_profile
+    from funnel_jax.sim.components import default_params
+    from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, parse_value, validate_params
+
     overrides: dict[str, Any] = {}
     run: dict[str, Any] = {}
+    source: dict[str, str] = {}  # run key → the --params file that set it
     try:
         for path in args.params:
             o, r = load_toml_params(path)
             overrides.update(o)
-            run.update(r)
+            for k, v in r.items():
+                if k in run and not _same(run[k], v):
+                    raise UsageError(f"--params {source[k]} sets [run] {k} = {_show(run[k])}, --params {path} sets "
+                                     f"{_show(v)}; give one of them")
+                run[k], source[k] = v, path
         for item in args.set:
             if "=" not in item:
                 raise UsageError(f"--set {item!r}: expected NAME=VALUE")
@@ -76,16 +127,26 @@ def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[
             overrides[name.strip()] = parse_value(value)
     except ParamError as e:
         raise UsageError(str(e)) from None
-    unknown = set(run) - RUN_KEYS
+    unknown = set(run) - RUN_KEYS - {"profile"}
     if unknown:
-        raise UsageError(f"[run] has unknown keys {sorted(unknown)}; allowed: {sorted(RUN_KEYS)}")
-    for key in RUN_KEYS:
+        raise UsageError(f"[run] has unknown keys {sorted(unknown)}; allowed: {sorted(RUN_KEYS | {'profile'})}")
+    profile = run.pop("profile", None)
+    if getattr(args, "profile", None) is not None:
+        if profile is not None and profile != args.profile:
+            raise UsageError(f"--profile {args.profile!r} contradicts [run] profile = {profile!r} of --params "
+                             f"{source['profile']}; drop --profile to replay the file's run, or edit its [run] table")
+        profile = args.profile
+    for key in sorted(RUN_KEYS):
         v = getattr(args, key, None)
         if v is not None:
+            if key in run and not _same(run[key], v):
+                flag = "--" + key.replace("_", "-")
+                raise UsageError(f"{flag} {_show(v)} contradicts [run] {key} = {_show(run[key])} of --params "
+                                 f"{source[key]}; drop {flag} to replay the file's run, or edit its [run] table")
             run[key] = v
     user_names = list(overrides)
     try:
-        run, overrides = apply_profile(getattr(args, "profile", None), run, overrides)
+        run, overrides = apply_profile(profile, run, overrides)
     except ProfileError as e:
         raise UsageError(str(e)) from None
     try:
@@ -118,6 +179,69 @@ def read_spec(path: str) -> str:
         raise UsageError(f"cannot read spec {path}: not UTF-8 text (byte {e.start}); save it as UTF-8") from None
 
 
-def fail(msg: str) -> int:
+def _same(a: Any, b: Any) -> bool:
+    """Whether two run-setting values are the same setting (1 and 1.0 are; lists compare element-wise)."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
+        return float(a) == float(b) or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+def _show(v: Any) -> str:
+    return repr(v) if isinstance(v, str) else (f"{v:g}" if isinstance(v, float) else str(v))
+
+
+def fail(msg: str, code: int = 2) -> int:
     print(f"funnel-jax: error: {msg}", file=sys.stderr)
-    return 2
+    return code
+
+
+class PlainProgress:
+    """Progress as plain lines on stderr, for a log file (Slurm, CI) where a bar would not show.
+
+    ``update(done)`` prints ``funnel-jax: WHAT: 40 % (720 of 1800 UNIT), 12 s, ≈ 18 s left`` when
+    ``interval`` seconds have passed since the last line or a further tenth of the work is done
+    (and at the end). ``interval`` defaults to $FUNNEL_JAX_PROGRESS_INTERVAL, else 10 s.
+    """
+
+    def __init__(self, total: float, what: str, unit: str, interval: float | None = None,
+                 log: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic,
+                 t0: float | None = None):
+        env = os.environ.get("FUNNEL_JAX_PROGRESS_INTERVAL")
+        try:
+            self.interval = float(interval if interval is not None else (env or 10.0))
+        except ValueError:
+            self.interval = 10.0
+        self.total, self.what, self.unit = float(total), what, unit
+        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.clock = clock
+        self.t0 = self.last = clock() if t0 is None else t0
+        self.tenth = 0
+        self.finished = False
+
+    def update(self, done: float) -> None:
+        if self.finished or self.total <= 0:
+            return
+        now = self.clock()
+        frac = min(1.0, done / self.total)
+        tenth = int(frac * 10 + 1e-9)
+        first = not hasattr(self, "_first")
+        if not first and frac < 1.0 and now - self.last < self.interval and tenth <= self.tenth:
+            return
+        self.last, self.tenth = now, max(tenth, self.tenth)
+        spent = now - self.t0
+        if first:  # the first report comes after the compilation: the rate is measured from here on
+            self._first = (now, done)
+            left = " (compiled)"
+        else:
+            t1, d1 = self._first
+            rate = (done - d1) / (now - t1) if now > t1 and done > d1 else 0.0
+            left = f", ≈ {_duration((self.total - done) / rate)} left" if 0 < frac < 1 and rate > 0 else ""
+        self.log(f"funnel-jax: {self.what}: {frac:.0%} ({done:g} of {self.total:g} {self.unit}), "
+                 f"{_duration(spent)}{left}")
+        self.finished = frac >= 1.0
+
+
+def _duration(s: float) -> str:
+    return f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"

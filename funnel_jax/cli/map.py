@@ -10,11 +10,7 @@ import argparse
 import math
 import pathlib
 
-import numpy as np
-
 from funnel_jax.cli.common import UsageError
-from funnel_jax.sim.preflight import check_input_dir, check_output_file
-from funnel_jax.sweep.integrity import read_manifest
 
 HELP = "violation / first-violation-time / divergence-time maps of a sweep dataset (PNG)"
 
@@ -50,7 +46,11 @@ def _formats() -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from funnel_jax.analysis import fig_gain_maps, load_dataset
+    from funnel_jax.sim.preflight import check_input_dir, check_output_file
+    from funnel_jax.sweep.integrity import read_manifest
     from funnel_jax.analysis.plots import plt
 
     if args.x == args.y:

@@ -25,14 +25,9 @@ import platform
 import sys
 import time
 
-import jax
-
-from funnel_jax import __version__
 from funnel_jax import registry
-from funnel_jax.sim.components import default_params
+from funnel_jax.cli.common import known_names
 from funnel_jax.config import CONTROLLERS, PLANTS, RunConfig
-from funnel_jax.sim.driver import run as run_rollout
-from funnel_jax.sim.io import metrics_dict, trajectory_frame, write_parquet_atomic, write_text_atomic
 
 # The converged answer reported beside the paper's Euler 1 ms: RK4 at 0.25 ms (results/convergence).
 VERIFY_INTEGRATOR, VERIFY_REFINE = "rk4", 4
@@ -58,10 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tf", type=float, default=1800.0, help="final time, s (default 1800, the paper's)")
     p.add_argument("--log-interval", type=float, default=0.1, help="trajectory log interval, s")
     p.add_argument("--plants", nargs="+", default=list(PLANTS), metavar="NAME",
-                   help=f"plants (default {' '.join(PLANTS)}; registered: {', '.join(registry.plants.names())})")
+                   help=f"plants (default {' '.join(PLANTS)}; registered: {', '.join(known_names(registry.plants))})")
     p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), metavar="NAME",
                    help=f"controllers (default the paper's {' '.join(CONTROLLERS)}; registered: "
-                        f"{', '.join(registry.controllers.names())})")
+                        f"{', '.join(known_names(registry.controllers))})")
     p.add_argument("--no-trajectories", action="store_true", help="do not write the trajectory parquet files")
     p.add_argument("--no-verify", action="store_true",
                    help="skip the check of each variant at a finer integration (funnel_jax.sim.verify; written to "
@@ -97,6 +92,9 @@ def _verified(metrics: dict, cfg: RunConfig, args) -> dict:
     """The verification entries of one variant: its fine run and chaos probe (funnel_jax.sim.verify)."""
     import numpy as np
 
+    from funnel_jax.sim.components import default_params
+    from funnel_jax.sim.driver import run as run_rollout
+    from funnel_jax.sim.io import metrics_dict
     from funnel_jax.sim.verify import Verification, compare, perturbed
 
     v = Verification(refine=args.verify_refine, integrator=args.verify_integrator)
@@ -179,7 +177,13 @@ def preflight(args: argparse.Namespace) -> tuple[pathlib.Path, RunConfig]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import jax
+
+    from funnel_jax import __version__
     from funnel_jax.analysis.plots import fig_error_norms, paper_figures
+    from funnel_jax.sim.components import default_params
+    from funnel_jax.sim.driver import run as run_rollout
+    from funnel_jax.sim.io import metrics_dict, trajectory_frame, write_parquet_atomic, write_text_atomic
 
     out, base = preflight(args)
     rows, frames, checked = [], {}, []

@@ -7,7 +7,9 @@ example:
   funnel-jax simulate --controller lookahead --tf 20 --verify --verify-integrator rk4   # verdicts checked at dt/2
   funnel-jax simulate --controller lookahead --profile asv-small --tf 300   # sampled at 50 Hz, noisy sensors, thruster limits
 
-Writes results/simulate/trajectory.parquet unless --out is given.
+Writes results/simulate/trajectory.parquet unless --out is given. A --params file's [run] table (the
+best.toml of `funnel-jax tune` has one) sets the run: the tuning's controller, plant, horizon, …; an option
+that contradicts it is refused. Progress: a bar on a terminal, plain lines every 10 s otherwise.
 """
 from __future__ import annotations
 
@@ -18,14 +20,7 @@ import math
 import pathlib
 import sys
 
-import numpy as np
-
-from funnel_jax import __version__
-from funnel_jax.cli.common import UsageError, add_run_options, build
-from funnel_jax.sim.driver import run as run_rollout
-from funnel_jax.sim.io import metrics_json, trajectory_frame, write_parquet_atomic
-from funnel_jax.sim.preflight import check_memory, check_output_dir, check_output_file, simulate_bytes
-from funnel_jax.sim.validate import initially_inside
+from funnel_jax.cli.common import PlainProgress, UsageError, add_run_options, build
 
 HELP = "simulate one run; trajectory → parquet, metrics → JSON on stdout"
 
@@ -45,6 +40,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from funnel_jax import __version__
+    from funnel_jax.sim.driver import run as run_rollout
+    from funnel_jax.sim.io import metrics_json, trajectory_frame, write_parquet_atomic
+    from funnel_jax.sim.preflight import check_memory, check_output_dir, check_output_file, simulate_bytes
+    from funnel_jax.sim.validate import initially_inside
+
     params, cfg = build(args)
     check = None
     if args.verify or args.verify_integrator or args.verify_refine != 2:
@@ -63,13 +64,21 @@ def run(args: argparse.Namespace) -> int:
     if not bool(initially_inside(params, cfg.controller, cfg.scenario)):
         print("funnel-jax: warning: the initial tracking error is outside the funnel (|ξ_i(0)| ≥ ϱ0); "
               "the paper's guarantees assume it starts inside", file=sys.stderr)
-    show = not args.no_progress and cfg.n_steps >= 200_000 and sys.stderr.isatty()
+    tty = sys.stderr.isatty()
+    show = not args.no_progress and cfg.n_steps >= 200_000 and tty
+    kw = {"progress": show}
+    if not args.no_progress:
+        print(f"funnel-jax: compiling the rollout ({cfg.plant} / {cfg.controller}, {cfg.integrator}); the first "
+              "call compiles, tens of seconds", file=sys.stderr, flush=True)
+        if not tty:  # a log file: plain lines instead of a bar
+            lines = PlainProgress(cfg.tf, "simulate", "sim-s")
+            kw["on_segment"] = lambda f: lines.update(f * cfg.tf)
     if check is None:
-        res, checks = run_rollout(params, cfg, progress=show), None
+        res, checks = run_rollout(params, cfg, **kw), None
     else:
         from funnel_jax.sim.verify import run_verified
 
-        res, checks = run_verified(params, cfg, check, progress=show)
+        res, checks = run_verified(params, cfg, check, **kw)
     df = trajectory_frame(res.log)
     meta = {"funnel_jax_version": __version__, "run_config": dataclasses.asdict(cfg),
             "metrics": metrics_json(res.metrics)}
@@ -90,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _scalar(v):
     """A JSON value of one verification entry (NaN → null, inf → "inf")."""
+    import numpy as np
+
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, str):

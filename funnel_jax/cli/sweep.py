@@ -9,6 +9,10 @@ example:
   funnel-jax sweep sweeps/paper_gains.toml --resume  # continue an interrupted sweep
   funnel-jax sweep sweeps/paper_gains.toml --shard 3/16 --out /shared/paper_gains   # one slice of a job array
   funnel-jax sweep sweeps/paper_gains.toml --executor ray --address auto             # a Ray task per chunk
+
+Progress: a bar on a terminal, plain lines every 10 s (or tenth of the runs) otherwise, e.g. in a
+Slurm or CI log. A full disk (or quota, or an I/O error) stops the sweep with the file it could not
+write and the number of chunks complete; --resume continues from there.
 """
 from __future__ import annotations
 
@@ -17,25 +21,19 @@ import json
 import pathlib
 import re
 import sys
+import time
 
-import numpy as np
+from funnel_jax.cli.common import PlainProgress, UsageError, read_spec
 
-from funnel_jax.cli.common import UsageError, read_spec
-from funnel_jax.sweep.execute import (
-    DEFAULT_THROUGHPUT,
-    EXECUTORS,
-    ChunksFailed,
-    ExecutorError,
-    chunk_file,
-    get_executor,
-    n_chunks,
-    run_sweep,
-    shard_chunks,
-)
-from funnel_jax.sim.preflight import PreflightError, check_memory, check_output_dir, sweep_chunk_bytes
-from funnel_jax.sweep.integrity import ChunksClaimed
-from funnel_jax.sweep.plan import check_plan, plan_table
-from funnel_jax.sweep.spec import SpecError, parse_spec
+EXECUTORS = ("local", "ray")  # funnel_jax.sweep.execute.EXECUTORS (checked by the tests)
+
+# Compiling a sweep chunk's programs (init, the segment scan, finish) once per process: the first
+# chunk of sweeps/quick.toml (32 runs, Euler, continuous control) took 25.3 s on the 2-core CI machine,
+# the second 0.5 s. Other schemes scale by the first-call overhead that `funnel-jax bench
+# --verification` measured against Euler's (results/bench/verification.json), else by COMPILE_RATIO.
+COMPILE_S_EULER = 25.0
+COMPILE_RATIO = {("euler", "continuous"): 1.0, ("rk4", "continuous"): 1.5, ("euler", "sampled"): 2.1}
+COMPILE_RATIO_DEFAULT = 1.5
 
 HELP = "run a sweep spec (TOML) → chunked, resumable parquet dataset"
 
@@ -67,6 +65,10 @@ def _shard(text: str | None):
 
 def _throughput(chunk_size: int = 1024) -> float:
     """Run-steps/s for the estimate: the bench's float64 figure at the batch nearest the chunk size."""
+    import numpy as np
+
+    from funnel_jax.sweep.execute import DEFAULT_THROUGHPUT
+
     path = pathlib.Path("results/bench/throughput.json")
     try:
         data = json.loads(path.read_text())
@@ -80,7 +82,7 @@ def _throughput(chunk_size: int = 1024) -> float:
 
 def _step_cost(integrator: str, control: str, path="results/bench/verification.json") -> float | None:
     """Measured cost of one step of (integrator, control) in Euler continuous-control steps, from the
-    committed figures of ``python -m funnel_jax.bench.verification`` (the fastest case of each kind);
+    committed figures of ``funnel-jax bench --verification`` (the fastest case of each kind);
     None where that pair was not measured."""
     try:
         cases = json.loads(pathlib.Path(path).read_text())["cases"].values()
@@ -90,7 +92,50 @@ def _step_cost(integrator: str, control: str, path="results/bench/verification.j
         return None
 
 
+def compile_estimate(integrator: str, control: str, verified: bool,
+                     path="results/bench/verification.json") -> tuple[float, str]:
+    """(seconds, how it was estimated) to compile one sweep chunk's programs, once per process.
+
+    :data:`COMPILE_S_EULER` (measured on the first chunk of sweeps/quick.toml) times the ratio of this
+    scheme's first-call overhead (``plain_cold_s - plain_s``) to Euler's in the committed
+    ``funnel-jax bench --verification`` figures, else :data:`COMPILE_RATIO`; twice that with
+    verification, whose finer run compiles programs of its own. Compilation does not grow with the
+    number of runs; every process compiles (each Ray worker too).
+    """
+    ratio, source = None, "rule of thumb"
+    try:
+        cases = list(json.loads(pathlib.Path(path).read_text())["cases"].values())
+        over = lambda i, c: max(x["plain_cold_s"] - x["plain_s"] for x in cases  # noqa: E731
+                                if x["integrator"] == i and x["control"] == c)
+        ratio, source = over(integrator, control) / over("euler", "continuous"), f"scaled by {path}"
+    except (OSError, KeyError, ValueError, TypeError, ZeroDivisionError):
+        pass
+    if ratio is None or not ratio > 0:
+        ratio, source = COMPILE_RATIO.get((integrator, control), COMPILE_RATIO_DEFAULT), "rule of thumb"
+    secs = COMPILE_S_EULER * ratio * (2.0 if verified else 1.0)
+    return secs, (f"{source}; the first chunk of sweeps/quick.toml compiled in {COMPILE_S_EULER:g} s on a 2-core "
+                  "machine; once per process")
+
+
+def _duration(secs: float) -> str:
+    return f"{secs / 60:.1f} min" if secs >= 60 else f"{secs:.1f} s"
+
+
 def run(args: argparse.Namespace) -> int:
+    from funnel_jax.sim.preflight import PreflightError, check_memory, check_output_dir, sweep_chunk_bytes
+    from funnel_jax.sweep.execute import (
+        ChunksFailed,
+        ExecutorError,
+        chunk_file,
+        get_executor,
+        n_chunks,
+        run_sweep,
+        shard_chunks,
+    )
+    from funnel_jax.sweep.integrity import ChunksClaimed
+    from funnel_jax.sweep.plan import check_plan, plan_table
+    from funnel_jax.sweep.spec import SpecError, parse_spec
+
     path = pathlib.Path(args.spec)
     text = read_spec(args.spec)
     shard = _shard(args.shard)
@@ -129,10 +174,12 @@ def run(args: argparse.Namespace) -> int:
                 v = spec.verify
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
                       f"{f' and a chaos probe ({v.chaos:g})' if v.chaos else ''}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
-            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ "
-                  f"{f'{secs / 60:.1f} min' if secs >= 60 else f'{secs:.1f} s'} "
-                  f"at {rate:.3g} Euler run-steps/s, {step:.2g}× per {cfg.integrator}{' sampled' if cfg.control == 'sampled' else ''} "
-                  "step (chunks whose runs all diverge stop early)")
+            comp, source = compile_estimate(cfg.integrator, cfg.control, spec.verify is not None)
+            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {_duration(comp + secs)} = compiling "
+                  f"≈ {_duration(comp)} + computing ≈ {_duration(secs)}")
+            print(f"  compiling: {source}")
+            print(f"  computing: at {rate:.3g} Euler run-steps/s, {step:.2g}× per {cfg.integrator}"
+                  f"{' sampled' if cfg.control == 'sampled' else ''} step (chunks whose runs all diverge stop early)")
             try:
                 check_memory(sweep_chunk_bytes(padded), f"one chunk of {padded} runs (chunk_size = {spec.chunk_size})",
                              "lower chunk_size in the spec")
@@ -141,11 +188,18 @@ def run(args: argparse.Namespace) -> int:
             print(f"runs starting outside the funnel: {int((~inside).sum())}")
             print(plan.head(10).to_string(index=False))
             return 0
-        log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr)  # noqa: E731
+        log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr, flush=True)  # noqa: E731
+        tty = sys.stderr.isatty()
+        lines = None
+        if not args.no_progress and not tty:  # a log file: plain lines instead of a bar
+            lines, t0 = {}, time.monotonic()
+            on_runs = lambda done, total: (lines.setdefault("p", PlainProgress(total, spec.name, "runs", t0=t0))  # noqa: E731
+                                           .update(done))
         try:
             executor = get_executor(args.executor, **({"address": args.address} if args.executor == "ray" else {}))
-            res = run_sweep(spec, out, resume=args.resume, shard=shard,
-                            progress=not args.no_progress and sys.stderr.isatty(), log=log, executor=executor)
+            res = run_sweep(spec, out, resume=args.resume, shard=shard, progress=not args.no_progress and tty,
+                            log=log if not args.no_progress else _errors_only(log), executor=executor,
+                            on_runs=on_runs if lines is not None else None)
         except (ExecutorError, ChunksClaimed) as e:
             raise UsageError(str(e)) from None
         except ChunksFailed as e:
@@ -162,3 +216,8 @@ def run(args: argparse.Namespace) -> int:
                       "chunks_run": len(res.chunks_run), "chunks_skipped": len(res.chunks_skipped),
                       "wall_s": round(res.wall_s, 2)}, indent=1))
     return 0
+
+
+def _errors_only(log):
+    """The sweep's log without its progress notes (--no-progress): warnings and damage reports stay."""
+    return lambda s: None if s.startswith("compiling") else log(s)

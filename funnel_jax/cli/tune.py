@@ -2,7 +2,8 @@
 
 Writes into OUT (default results/<name>/, <name> from the spec): history.parquet (step, loss and
 its terms, parameters, gradient norm, finite flag), best.toml (accepted by `funnel-jax simulate
---params` and by a sweep spec's `[base] params_file`), loss.png and before_after.png (error vs
+--params`, which replays the tuning's run from its [run] table, and by a sweep spec's `[base]
+params_file`), loss.png and before_after.png (error vs
 funnel, base and tuned), summary.json. The optimiser state is saved to OUT/_tune_state.npz after
 every step: an interrupted run continues with --resume. An OUT that already holds a tuning is
 refused unless --resume (continue it) or --force (start afresh and replace it).
@@ -22,11 +23,7 @@ import pathlib
 import sys
 import time
 
-import numpy as np
-
 from funnel_jax.cli.common import UsageError, read_spec
-from funnel_jax.sim.io import metrics_dict, write_parquet_atomic, write_text_atomic
-from funnel_jax.sweep.spec import SpecError
 
 # Bytes per carry stored for the backward pass, per run: the plant, controller and metric state with
 # the scan's residuals (an upper estimate; ~100 float64 values and their cotangent bookkeeping).
@@ -80,7 +77,11 @@ def _figures(spec, res, out: pathlib.Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from funnel_jax.sim.io import metrics_dict, write_parquet_atomic, write_text_atomic
     from funnel_jax.sim.preflight import check_memory, check_output_dir, sweep_chunk_bytes
+    from funnel_jax.sweep.spec import SpecError
     from funnel_jax.sweep.tune import STATE_FILE, apply_values, best_toml, parse_tune_spec, run_tune
 
     path = pathlib.Path(args.spec)

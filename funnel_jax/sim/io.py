@@ -1,6 +1,7 @@
 """Tables out of rollouts: trajectory DataFrames, metric rows, atomic parquet files."""
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -76,6 +77,28 @@ def metrics_frame(metrics: dict) -> pd.DataFrame:
     return pd.DataFrame({k: np.asarray(v) for k, v in metrics.items()})
 
 
+# An OSError of these kinds while writing a result is the environment's (disk full, quota, I/O error,
+# read-only or size limit): :class:`WriteError` names the file instead of a traceback.
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG})
+
+
+class WriteError(OSError):
+    """A result file could not be written (disk full, quota exceeded, I/O error); nothing half-written is left.
+
+    ``path`` is the file that was being written; the message names it and the reason.
+    """
+
+    def __init__(self, err: int, reason: str, path: pathlib.Path, hint: str = ""):
+        super().__init__(err, reason)
+        self.path, self.reason, self.hint = pathlib.Path(path), reason, hint
+
+    def __str__(self) -> str:
+        return f"cannot write {self.path}: {self.reason}" + (f"; {self.hint}" if self.hint else "")
+
+    def with_hint(self, hint: str) -> "WriteError":
+        return WriteError(self.errno, self.reason, self.path, hint)
+
+
 def _umask_mode() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -85,15 +108,19 @@ def _umask_mode() -> int:
 def _write_atomic(path: str | os.PathLike, write) -> pathlib.Path:
     """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it into place."""
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
         write(tmp)
         os.chmod(tmp, _umask_mode())  # mkstemp makes 0600; results are meant to be shared
         os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
+    except BaseException as e:
+        if tmp is not None:
+            pathlib.Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError) and e.errno in WRITE_ERRNOS and not isinstance(e, WriteError):
+            raise WriteError(e.errno, e.strerror or os.strerror(e.errno), path) from e
         raise
     return path
 

@@ -78,6 +78,25 @@ def check_memory(need: float, what: str, hint: str) -> None:
                              f"{MEMORY_FRACTION:.0%} of the {_size(have)} available; {hint}")
 
 
+# Per host device (--cpu-devices): XLA's CPU client, its thread pool and buffers for each device.
+# Measured on the 2-core CI machine: a tiny sweep peaks at 596 MB with 1 device, 663 MB with 64
+# (~1 MB each); doubled for margin.
+CPU_DEVICE_BYTES = 2e6
+
+
+def check_cpu_devices(n: int, flag: str = "--cpu-devices") -> int:
+    """Refuse a host-device count below 1, above the CPU cores, or beyond the available memory."""
+    if n < 1:
+        raise PreflightError(f"{flag} {n}: must be ≥ 1")
+    cores = os.cpu_count() or 1
+    if n > cores:
+        raise PreflightError(f"{flag} {n}: this machine has {cores} CPU core{'s' if cores > 1 else ''}; more host "
+                             f"devices than cores only slow a batch down (and far more abort XLA); give at most "
+                             f"{cores}, or leave the option out for one per core")
+    check_memory(BASELINE_BYTES + n * CPU_DEVICE_BYTES, f"{flag} {n}", "give fewer host devices")
+    return n
+
+
 def _size(b: float) -> str:
     for unit, f in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
         if b >= f:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
+import hashlib
 import json
 import pathlib
 import subprocess
@@ -34,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from funnel_jax import __version__
-from funnel_jax.sim.io import write_parquet_atomic, write_text_atomic
+from funnel_jax.sim.io import WriteError, write_parquet_atomic, write_text_atomic
 from funnel_jax.sweep import integrity
 from funnel_jax.sweep.chunk import (  # noqa: F401  (re-exported: the chunk / executor interface)
     ChunksFailed,
@@ -46,7 +47,7 @@ from funnel_jax.sweep.chunk import (  # noqa: F401  (re-exported: the chunk / ex
     run_chunk,
 )
 from funnel_jax.sweep.plan import check_plan, plan_table, pset_hashes
-from funnel_jax.sweep.spec import SpecError, SweepSpec
+from funnel_jax.sweep.spec import SpecError, SweepSpec, parsed_digest
 
 MANIFEST = "_manifest.json"
 SPEC_COPY = "_spec.toml"
@@ -87,24 +88,60 @@ def _manifest(spec: SweepSpec) -> dict:
             "funnel_jax_version": __version__}
 
 
-def prepare_output(spec: SweepSpec, out: pathlib.Path, resume: bool, shard) -> None:
-    """Refuse an output directory that holds something else (before any compute)."""
+def stray_chunks(out: pathlib.Path, n: int) -> list[str]:
+    """Names of the chunk-*.parquet files in ``out`` that are not chunk 0 … n-1 of a sweep of ``n`` chunks."""
+    expected = {chunk_file(out, j).name for j in range(n)}
+    return sorted(f.name for f in out.glob("chunk-*.parquet") if f.name not in expected)
+
+
+def prepare_output(spec: SweepSpec, out: pathlib.Path, resume: bool, shard) -> SweepSpec:
+    """Refuse an output directory that holds something else (before any compute).
+
+    Returns the spec to run: ``spec`` itself, or, when the directory holds the same sweep written
+    from a text that differs only in comments or layout (:func:`~funnel_jax.sweep.spec.parsed_digest`),
+    ``spec`` carrying the dataset's own text, so that its manifest and chunk records stay valid.
+
+    Raises:
+      SpecError: the directory holds no sweep or another one, or this one without --resume.
+      integrity.DatasetError: an unreadable or malformed manifest, or a chunk file that belongs to no
+        chunk of this sweep (a stray copy): named, nothing is computed.
+    """
     if not out.exists() or not any(out.iterdir()):
-        return
+        return spec
     man = out / MANIFEST
     if not man.exists():
         raise SpecError(f"output directory {out} is not empty and holds no funnel-jax sweep; choose another --out")
     try:
-        old = json.loads(man.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise SpecError(f"{man}: unreadable ({e}); choose another --out") from None
+        old = integrity.read_manifest(out)
+    except integrity.DatasetError as e:
+        raise integrity.DatasetError(f"{e}; choose another --out (or remove the directory to start afresh)") from None
     if old.get("spec_sha256") != spec.digest:
-        raise SpecError(f"output directory {out} holds another sweep ({old.get('name')!r}, spec sha256 "
-                        f"{str(old.get('spec_sha256'))[:12]}…); --resume needs the same spec; choose another --out")
+        try:
+            held = (out / SPEC_COPY).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            held = None
+        if held is not None and hashlib.sha256(held.encode()).hexdigest() == old.get("spec_sha256") \
+                and parsed_digest(held) == spec.parsed_digest:
+            spec = dataclasses.replace(spec, text=held)  # same sweep, other comments: keep the dataset's text
+        else:
+            raise SpecError(f"output directory {out} holds another sweep ({old.get('name')!r}, spec sha256 "
+                            f"{str(old.get('spec_sha256'))[:12]}…, its spec in {out / SPEC_COPY}); --resume needs the "
+                            "same spec (comments and layout may differ); choose another --out")
+    stray = stray_chunks(out, n_chunks(spec))
+    if stray:
+        raise integrity.DatasetError(
+            f"{out / stray[0]} is not a chunk of this sweep (it has {n_chunks(spec)} chunks, chunk-000000 … "
+            f"{chunk_file(out, n_chunks(spec) - 1).stem}){f' (and {len(stray) - 1} more)' if len(stray) > 1 else ''}; "
+            "move it out of the dataset directory, then rerun")
     done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
     if not resume and shard is None and done < n_chunks(spec):  # a complete sweep is simply left as it is
         raise SpecError(f"output directory {out} already holds this sweep ({done} of {n_chunks(spec)} chunks); "
                         "pass --resume to continue it")
+    return spec
+
+
+class SweepWriteError(WriteError):
+    """A sweep stopped because a file could not be written (disk full, quota, I/O error); finished chunks are kept."""
 
 
 def _git_commit() -> str:
@@ -168,6 +205,7 @@ def run_sweep(
     progress: bool = False,
     log: Callable[[str], None] = lambda s: None,
     executor: str | Executor = "local",
+    on_runs: Callable[[float, int], None] | None = None,
 ) -> SweepResult:
     """Run (the shard of) a sweep into ``out``; finished chunks survive an interrupt.
 
@@ -176,17 +214,32 @@ def run_sweep(
     executor object such as ``RayExecutor(address="auto")``. Each finished chunk is written here,
     by this process, once; the dataset does not depend on the executor.
 
+    ``progress`` shows a tqdm bar; ``on_runs(done, total)``, if given, is called with the runs
+    simulated so far whenever that changes (plain progress lines, :class:`funnel_jax.cli.common.PlainProgress`).
+
     Raises:
       SpecError: the output directory holds another sweep, or a swept value is invalid
         (both before anything is written or computed).
       ExecutorError: the executor cannot run (before anything is written or computed).
       ChunksFailed: chunks that failed after the executor's retries (the others are written).
+      SweepWriteError: a file could not be written (disk full, quota, I/O error): its path, the
+        chunks complete, and that ``resume`` continues (every chunk written before is intact).
     """
     runner = get_executor(executor) if isinstance(executor, str) else executor
     out = pathlib.Path(out)
     plan = plan_table(spec)
     inside = check_plan(spec, plan)
-    prepare_output(spec, out, resume, shard)
+    spec = prepare_output(spec, out, resume, shard)
+    try:
+        return _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs)
+    except WriteError as e:
+        done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec))) if out.is_dir() else 0
+        raise SweepWriteError(e.errno, e.reason, e.path,
+                              f"{done} of {n_chunks(spec)} chunks are complete in {out}; free space (or fix the "
+                              "file system), then rerun with --resume to continue") from e
+
+
+def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -> SweepResult:
     if not inside.all():
         log(f"warning: {int((~inside).sum())} of {len(plan)} runs start outside the funnel "
             "(|ξ_i(0)| ≥ ϱ0); see the _initially_inside column")
@@ -213,6 +266,9 @@ def run_sweep(
                 if str(j) not in recorded:
                     integrity.record_chunk(out, j)
             write_text_atomic(spec.text, out / SPEC_COPY)
+            log(f"compiling the chunk program ({min(spec.chunk_size, spec.n_runs)} runs, {spec.cfg.integrator}"
+                f"{', sampled control' if spec.cfg.control == 'sampled' else ''}); the first chunk compiles, "
+                "tens of seconds")
         meta = _metadata(spec)
         from tqdm import tqdm
 
@@ -224,11 +280,16 @@ def run_sweep(
         partial: dict[int, float] = {}  # runs simulated so far of unfinished chunks
         with tqdm(total=sum(map(len, jobs.values())), unit="run", desc=spec.name, disable=not progress,
                   smoothing=0.1) as bar:
+            total = sum(map(len, jobs.values()))
+
             def on_progress(j: int, runs: float) -> None:
                 partial[j] = runs
                 bar.update(int(finished + sum(partial.values())) - bar.n)  # whole runs: the count stays "n/N"
+                if on_runs is not None:
+                    on_runs(int(finished + sum(partial.values())), total)
 
-            with contextlib.closing(runner.run(spec, list(jobs.items()), on_progress if progress else None)) as chunks:
+            watch = progress or on_runs is not None
+            with contextlib.closing(runner.run(spec, list(jobs.items()), on_progress if watch else None)) as chunks:
                 for j, metrics, where in chunks:
                     if j in written:
                         raise RuntimeError(f"executor returned chunk {j} twice")
@@ -240,6 +301,8 @@ def run_sweep(
                     partial.pop(j, None)
                     finished += len(rows)
                     bar.update(int(finished + sum(partial.values())) - bar.n)  # whole runs: the count stays "n/N"
+                    if on_runs is not None:
+                        on_runs(int(finished + sum(partial.values())), total)
                     written.add(j)
                     done.append(j)
     return SweepResult(out, spec.n_runs, n_chunks(spec), sorted(done), skipped, time.perf_counter() - t0)

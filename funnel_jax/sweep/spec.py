@@ -95,12 +95,32 @@ class SweepSpec:
         return hashlib.sha256(self.text.encode()).hexdigest()
 
     @property
+    def parsed_digest(self) -> str:
+        """sha256 of the parsed spec (:func:`parsed_digest`): the same for texts that differ only in comments or layout."""
+        return parsed_digest(self.text)
+
+    @property
     def n_runs(self) -> int:
         return int(np.prod([len(a.values) for a in self.axes])) if self.axes else 1
 
     @property
     def columns(self) -> tuple[str, ...]:
         return tuple(n for a in self.axes for n in a.names)
+
+
+def parsed_digest(text: str) -> str | None:
+    """sha256 of the TOML ``text`` parsed and written canonically (keys sorted); None if it does not parse.
+
+    Two spec texts with the same digest describe the same sweep: they differ only in comments,
+    whitespace, key order or number spelling.
+    """
+    import json
+
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        return None
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
 
 
 def _unknown(keys, allowed, where: str) -> None:
@@ -210,6 +230,11 @@ def parse_axis(i: int, table: Any, params: Params | None = None) -> Axis:
     return Axis(tuple(names), values)
 
 
+# A params_file's [run] table (a tuning's best.toml has one) is not the sweep's run: [base] says that.
+# Only these must agree, since the file's parameters are those of its plant and controller.
+FILE_RUN_MUST_MATCH = ("plant", "controller")
+
+
 def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     """RunConfig and Params of a [base] table (run settings, params_file, [base.params])."""
     if not isinstance(table, dict):
@@ -231,7 +256,13 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
         raise SpecError(f"{where}: {e}") from None
     overrides = dict(prof.params) if prof is not None else {}
     if "params_file" in table:  # e.g. the best.toml written by `funnel-jax tune`
-        overrides.update(_params_file(table["params_file"], where))
+        file_overrides, file_run = _params_file(table["params_file"], where)
+        for key in FILE_RUN_MUST_MATCH:  # its parameters belong to its plant and controller
+            if key in file_run and file_run[key] != getattr(cfg, key):
+                raise SpecError(f"{where}.params_file {table['params_file']}: its [run] {key} = {file_run[key]!r}, "
+                                f"but [{where}] {key} = {getattr(cfg, key)!r}; the parameters belong to the file's "
+                                f"{key}: set {key} = {file_run[key]!r} in [{where}] or use another file")
+        overrides.update(file_overrides)
     if not isinstance(table.get("params", {}), dict):
         raise SpecError(f"{where}.params: expected a table [{where}.params] of parameter = value")
     if "norm_times" in table:
@@ -256,17 +287,15 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     return cfg, params
 
 
-def _params_file(path: Any, where: str) -> dict[str, Any]:
-    """Parameter overrides of a TOML fragment with [vessel]/[controller]/[scenario]/[metrics] tables (validate.read_fragment)."""
+def _params_file(path: Any, where: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(parameter overrides, [run] settings) of a TOML fragment with [vessel]/[controller]/… tables (validate.read_fragment)."""
     if not isinstance(path, str):
         raise SpecError(f"{where}.params_file: expected a path string")
     try:
         overrides, run = read_fragment(path)
     except ParamError as e:
         raise SpecError(f"{where}.params_file: {e}") from None
-    if run:
-        raise SpecError(f"{where}.params_file {path}: a [run] table is not read here; set run settings in [{where}]")
-    return overrides
+    return overrides, run
 
 
 def load_toml(text: str, allowed: set[str]) -> dict:

@@ -524,9 +524,61 @@ def run_tune(spec: TuneSpec, log: Callable[[str], None] = print, progress: bool 
     return TuneResult(pd.DataFrame(rows), best, best_loss, first)
 
 
+# The run settings a best.toml replays (its [run] table): always these, and the others where they differ
+# from RunConfig's defaults. log_interval is left out (a logging choice: the tuning logs at tf).
+RUN_ALWAYS = ("plant", "controller", "scenario", "integrator", "dt", "tf", "control")
+RUN_IF_SET = ("dtype", "current_layout", "sensor", "actuator", "norm_times")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else repr(v)
+
+
+def run_table(spec: TuneSpec) -> dict[str, Any]:
+    """The [run] settings of a tuning: what ``funnel-jax simulate --params best.toml`` replays."""
+    cfg, default = spec.cfg, RunConfig()
+    run = {k: getattr(cfg, k) for k in RUN_ALWAYS}
+    run.update({k: getattr(cfg, k) for k in RUN_IF_SET if getattr(cfg, k) != getattr(default, k)})
+    if "norm_times" in run:
+        run["norm_times"] = list(run["norm_times"])
+    try:
+        import tomllib
+
+        profile = tomllib.loads(spec.text).get("base", {}).get("profile")
+    except Exception:  # noqa: BLE001 (the spec parsed once already; a profile is optional)
+        profile = None
+    if isinstance(profile, str):
+        run["profile"] = profile
+    return run
+
+
 def best_toml(spec: TuneSpec, res: TuneResult) -> str:
-    """The best parameters as a TOML fragment for `simulate --params` and a sweep's `params_file`."""
+    """The best parameters as a TOML fragment for `simulate --params` and a sweep's `params_file`.
+
+    Holds the tuned values, every other parameter of the tuning's base that differs from the
+    defaults (its [base.params], profile, params_file), and a [run] table with the tuning's run
+    settings (:func:`run_table`), so that ``simulate --params best.toml`` replays the tuned run.
+    """
+    from funnel_jax.sim.components import default_params
+
     groups: dict[str, dict[str, Any]] = {}
+    defaults = default_params(spec.cfg)
+    for g in spec.base._fields:  # the base's own settings (not the tuned ones: those follow)
+        b, d = getattr(spec.base, g), getattr(defaults, g, None)
+        for f in getattr(b, "_fields", ()):
+            try:
+                bv = np.asarray(getattr(b, f), dtype=np.float64)
+                dv = np.asarray(getattr(d, f), dtype=np.float64) if d is not None else None
+            except (TypeError, ValueError):
+                continue
+            if dv is None or bv.shape != dv.shape or not np.array_equal(bv, dv, equal_nan=True):
+                groups.setdefault(g, {})[f] = bv
     for n, v in res.best.items():
         t = target(n, spec.base)
         cur = np.asarray(getattr(getattr(spec.base, t.group), t.field), dtype=np.float64).copy()
@@ -536,6 +588,11 @@ def best_toml(spec: TuneSpec, res: TuneResult) -> str:
             cur[t.index] = v
         groups.setdefault(t.group, {})[t.field] = cur
     lines = [f"# funnel-jax tune {spec.name}: loss {res.initial_loss:.6g} → {res.best_loss:.6g}"]
+    if spec.robust:
+        lines.append("# tuned robustly over " + ", ".join(f"{'/'.join(a.names)} ({len(a.values)} values)" for a in spec.robust)
+                     + "; the base values are below")
+    lines.append("[run]  # the tuning's run settings: `funnel-jax simulate --params` replays them")
+    lines += [f"{k} = {_toml_value(v)}" for k, v in run_table(spec).items()]
     for g, fields in groups.items():
         lines.append(f"[{g}]")
         for f, v in fields.items():
