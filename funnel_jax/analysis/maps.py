@@ -117,19 +117,26 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
     from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
 
     panels = [
-        ("violated", "funnel violated (fraction)", "RdYlGn_r", (0, 1)),
-        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None),
-        ("divergence_time", "divergence time [s]\n(white: never)", "magma", None),
+        ("violated", "funnel violated (fraction)", "RdYlGn_r", (0, 1), None),
+        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None, "no run violated the funnel"),
+        ("divergence_time", "divergence time [s]\n(white: never)", "magma", None, "no run diverged"),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
     verified = "verified" in df
-    for ax, (col, label, cmap, lim) in zip(axes, panels):
+    for ax, (col, label, cmap, lim, never) in zip(axes, panels):
         g = grid(df, x, y, col)
         xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
         data = np.ma.masked_invalid(g.to_numpy(float))
-        kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
-        mesh = ax.pcolormesh(_edges(xs, log), _edges(ys, log), data, cmap=cmap, shading="flat", **kw)
-        fig.colorbar(mesh, ax=ax, label=label)
+        if never is not None and data.mask.all():  # no event anywhere: say so, no colour bar of an empty range
+            ax.pcolormesh(_edges(xs, log), _edges(ys, log), np.zeros(data.shape), cmap="Greys", vmin=0, vmax=1,
+                          shading="flat")
+            ax.text(0.5, 0.5, never, transform=ax.transAxes, ha="center", va="center", fontsize=12,
+                    bbox={"facecolor": "white", "edgecolor": "0.6"})
+            ax.set_title(label.split("\n")[0], fontsize=10)
+        else:
+            kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
+            mesh = ax.pcolormesh(_edges(xs, log), _edges(ys, log), data, cmap=cmap, shading="flat", **kw)
+            fig.colorbar(mesh, ax=ax, label=label)
         if verified:  # cells with an unverified run: hatched grey (funnel_jax.sim.verify)
             hatch_unverified(ax, df, x, y, log)
         if log:

@@ -59,7 +59,12 @@ def resolve(name: str, params: Params | None = None) -> tuple[str, str]:
     index = FIELDS if params is None else field_index(params)
     if name in index:
         return index[name]
-    close = difflib.get_close_matches(name, list(index), n=1, cutoff=0.5)
+    group, _, field = name.rpartition(".")
+    same_field = [k for k in index if "." in k and k.rpartition(".")[2] == field] if group else []
+    if same_field:  # the right field in another group (vessel.k1 → controller.k1) before a look-alike name
+        close = same_field[:1]
+    else:
+        close = difflib.get_close_matches(name, list(index), n=1, cutoff=0.5)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise ParamError(f"unknown parameter {name!r}{hint}")
 
@@ -194,7 +199,10 @@ def check_value(group: str, field: str, value, cls: type | None = None) -> None:
         bad |= (arr > hi) if hi_in else (arr >= hi)
     if np.any(bad):
         first = arr[bad].flat[0] if arr.ndim else float(arr)
-        raise ParamError(f"{group}.{field} = {first:g} is outside the allowed range {_describe(dom)}")
+        allowed = _describe(dom)
+        if lo is None and hi is None:  # no bounds: only a non-finite value is refused
+            raise ParamError(f"{group}.{field} = {first:g}: must be a finite number")
+        raise ParamError(f"{group}.{field} = {first:g} is outside the allowed range {allowed}")
 
 
 def validate_params(params: Params, cfg=None) -> None:

@@ -53,6 +53,7 @@ BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
 SAMPLER_KEYS = {"low", "high", "n", "seed"}
+LOGSPACE_MAX_DECADE = 308  # 10^308 is the largest power of ten a float64 holds
 
 
 class SpecError(ValueError):
@@ -183,8 +184,16 @@ def _sample(kind: str, arg: Any, k: int, where: str) -> np.ndarray:
         num = arg[2]
         if not isinstance(num, int) or isinstance(num, bool) or num < 1:
             raise SpecError(f"{where}.{kind}: num must be an integer ≥ 1, got {num!r}")
+        if kind == "logspace" and max(start, stop) > LOGSPACE_MAX_DECADE:
+            raise SpecError(f"{where}.logspace = [{start:g}, {stop:g}, {num}]: 10^{max(start, stop):g} overflows a "
+                            f"float64 (start and stop are decades, at most {LOGSPACE_MAX_DECADE}); did you mean "
+                            f"linspace = [{start:g}, {stop:g}, {num}]?")
         f = np.linspace if kind == "linspace" else np.logspace
-        return f(start, stop, num)[:, None]
+        with np.errstate(over="raise", under="ignore"):
+            try:
+                return f(start, stop, num)[:, None]
+            except FloatingPointError:
+                raise SpecError(f"{where}.{kind} = [{start:g}, {stop:g}, {num}]: the values overflow a float64") from None
     if not isinstance(arg, dict):
         raise SpecError(f"{where}.{kind}: expected a table {{ low, high, n, seed }}")
     _unknown(arg, SAMPLER_KEYS, f"{where}.{kind}")

@@ -1,0 +1,171 @@
+"""One command line: the study and bench subcommands, --help without the heavy modules, no `python -m` scripts."""
+import os
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from funnel_jax import registry
+from funnel_jax.cli.main import main
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+
+
+def run_cli(argv):
+    try:
+        return main(argv)
+    except SystemExit as e:  # argparse: --help and usage errors
+        return e.code
+
+
+def test_builtin_names_for_help_are_the_registries_names():
+    from funnel_jax.cli.common import BUILTIN_NAMES
+
+    for kind, names in BUILTIN_NAMES.items():
+        reg = getattr(registry, kind + "s")
+        assert set(names) <= set(reg.names()), kind
+        reg._load_builtins()
+        assert set(names) == set(reg._factories), f"{kind}: update cli.common.BUILTIN_NAMES"
+
+
+def test_cli_constants_mirror_the_library():
+    from funnel_jax.analysis import convergence
+    from funnel_jax.cli import study, sweep
+    from funnel_jax.sweep import execute
+
+    assert sweep.EXECUTORS == execute.EXECUTORS
+    assert study.SPECS == convergence.SPECS
+    assert {k: tuple(float(x) / 1e3 for x in v.split(",")) for k, v in study.LADDER_MS.items()} == convergence.LADDER
+
+
+# (jax and funnel_jax.sim.rollout come with funnel_jax/__init__.py itself: test_help_does_not_import_jax)
+HEAVY = ("pandas", "matplotlib", "optax", "pyarrow", "funnel_jax.sim.driver", "funnel_jax.sweep.execute",
+         "funnel_jax.sweep.tune", "funnel_jax.analysis.plots")
+PROBE = """
+import sys
+from funnel_jax.cli.main import main
+try:
+    main(sys.argv[1:])
+except SystemExit as e:
+    assert e.code == 0, e.code
+print("imported:", " ".join(m for m in {mods!r} if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["simulate", "--help"], ["sweep", "--help"], ["study", "otter", "--help"],
+                                  ["bench", "--help"], ["tune", "--help"], ["reproduce", "--help"], ["map", "--help"]])
+def test_help_imports_none_of_the_heavy_modules(argv):
+    r = subprocess.run([sys.executable, "-c", PROBE.format(mods=HEAVY), *argv], capture_output=True, text=True,
+                       cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert last == "imported:", f"--help {last}"
+
+
+@pytest.mark.xfail(strict=True, reason="funnel_jax/__init__.py imports JAX eagerly; lazy imports there make --help 0.4 s")
+def test_help_does_not_import_jax():
+    r = subprocess.run([sys.executable, "-c", PROBE.format(mods=("jax",)), "simulate", "--help"], capture_output=True,
+                       text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "imported:", r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("argv", [["study", "convergence"], ["study", "stiffness"], ["study", "otter"], ["study", "comparison"],
+                                  ["study", "verified"], ["bench"]])
+def test_every_study_and_bench_has_help_with_an_example(argv, capsys):
+    assert run_cli([*argv, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "example" in out and "usage: funnel-jax " + " ".join(argv) in out
+
+
+def test_bench_help_names_the_other_benches(capsys):
+    assert run_cli(["bench", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--verification" in out and "--ablation" in out and "--work-precision" in out
+
+
+def test_no_python_m_or_import_time_scripts_remain():
+    for d in ("analysis", "bench"):
+        for f in (REPO / "funnel_jax" / d).glob("*.py"):
+            assert '__name__ == "__main__"' not in f.read_text(), f
+    from funnel_jax.analysis import comparison, otter_study, verified  # importing runs nothing
+
+    assert callable(otter_study.run) and callable(comparison.run) and callable(verified.run)
+
+
+def _without_line_3(text):
+    lines = text.splitlines()
+    return lines[:2] + lines[3:], lines[2]
+
+
+def test_study_comparison_and_verified_regenerate_the_committed_tables(tmp_path):
+    res = tmp_path / "results"
+    shutil.copytree(REPO / "results", res)
+    assert run_cli(["study", "comparison", "--results", str(res)]) == 0
+    assert run_cli(["study", "verified", "--results", str(res)]) == 0
+    for rel, cmd in (("comparison/summary.md", "funnel-jax study comparison"), ("verified.md", "funnel-jax study verified")):
+        new, made = _without_line_3((res / rel).read_text())
+        old, _ = _without_line_3((REPO / "results" / rel).read_text())
+        assert new == old, rel
+        assert f"`{cmd}`" in made, made
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["study", "otter", "--tf", "-1"], ["--tf -1", "> 0"]),
+    (["study", "otter", "--tf", "1.00001"], ["--tf 1.00001"]),
+    (["study", "convergence", "out", "nope"], ["'nope'", "no such spec file sweeps/nope.toml"]),
+    (["study", "convergence", "out", "--euler", "1,x"], ["--euler", "ms"]),
+    (["study", "convergence", "out", "--from", "missing.parquet"], ["--from missing.parquet", "no such file"]),
+    (["study", "comparison", "--results", "missing"], ["--results", "no such directory"]),
+    (["study", "comparison", "--results", "."], ["no dataset in", "funnel-jax sweep sweeps/comparison/paper.toml"]),
+    (["study", "verified", "--results", "."], ["no dataset below", "verification columns"]),
+    (["study"], ["required"]),
+    (["bench", "--ablation", "--quick"], ["--ablation runs on its own", "--quick"]),
+    (["bench", "--verification", "--ablation"], ["one bench at a time"]),
+    (["bench", "--batch", "8"], ["--batch goes with --ablation"]),
+    (["bench", "--ablation", "--steps", "0"], ["--steps 0", "≥ 1"]),
+    (["bench", "--verification", "f"], ["--verification f", "is a file"]),
+])
+def test_study_and_bench_bad_input_is_a_named_error_and_writes_nothing(argv, words, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "f").write_text("x")
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    assert run_cli(argv) == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+
+
+def test_work_precision_runs_the_bench_module_or_says_it_is_missing(tmp_path, monkeypatch, capsys):
+    import types
+
+    calls = []
+
+    def fake_run(out_dir, log=print):
+        calls.append(out_dir)
+        p = pathlib.Path(out_dir) / "work_precision.md"
+        p.write_text("# work precision\n")
+        return p
+
+    monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", types.SimpleNamespace(run=fake_run))
+    assert run_cli(["bench", "--work-precision", str(tmp_path)]) == 0
+    assert calls == [str(tmp_path)] and "# work precision" in capsys.readouterr().out
+    monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", None)  # not installed
+    import funnel_jax.bench as bench_pkg
+
+    monkeypatch.delattr(bench_pkg, "work_precision", raising=False)
+    assert run_cli(["bench", "--work-precision", str(tmp_path / "w")]) == 2
+    assert "no funnel_jax.bench.work_precision" in capsys.readouterr().err
+
+
+def test_study_docstrings_name_the_new_commands():
+    for mod, cmd in (("analysis/convergence.py", "funnel-jax study convergence"), ("analysis/stiffness.py", "funnel-jax study stiffness"),
+                     ("analysis/otter_study.py", "funnel-jax study otter"), ("analysis/comparison.py", "funnel-jax study comparison"),
+                     ("analysis/verified.py", "funnel-jax study verified"), ("bench/verification.py", "funnel-jax bench --verification"),
+                     ("bench/ablation.py", "funnel-jax bench --ablation")):
+        text = (REPO / "funnel_jax" / mod).read_text()
+        assert cmd in text and not re.search(r"python (-m funnel_jax|results/)", text), mod
