@@ -92,6 +92,12 @@ row(1, "map-empty-dir", ["map", "ds", "--x", "k1", "--y", "k2", "--out", "m.png"
     dataset="ds", damage="only_dir")
 row(1, "sweep-into-garbage-manifest", S[:2] + ["--out", "ds", "--resume"], ["_manifest.json", "unreadable"],
     files={"s.toml": DS}, dataset="ds", damage="garbage_manifest")
+row(1, "sweep-resume-stray-chunk", S[:2] + ["--out", "ds", "--resume"], ["chunk-000007.parquet", "not a chunk of this sweep",
+                                                                      "move it out"],
+    files={"s.toml": DS}, dataset="ds", damage="stray")
+row(1, "sweep-resume-list-manifest", S[:2] + ["--out", "ds", "--resume"], ["_manifest.json", "not a funnel-jax manifest"],
+    files={"s.toml": DS}, dataset="ds", damage="list_manifest")
+row(1, "map-list-manifest", M, ["_manifest.json", "not a funnel-jax manifest"], dataset="ds", damage="list_manifest")
 row(1, "sweep-claimed-by-live-writer", S[:2] + ["--out", "ds", "--resume"], ["being computed by another", "--resume"],
     files={"s.toml": DS}, dataset="ds", damage="claimed_live")
 row(1, "sweep-resume-another-spec", S[:2] + ["--out", "ds", "--resume"], ["holds another sweep"],
@@ -232,6 +238,10 @@ row(6, "simulate-verify-refine-0", ["simulate", "--tf", "1", "--verify", "--veri
 row(6, "sweep-shard-out-of-range", S + ["--shard", "3/2"], ["--shard '3/2'"], files={"s.toml": SPEC})
 row(6, "sweep-shard-garbage", S + ["--shard", "x"], ["expected I/N"], files={"s.toml": SPEC})
 row(6, "sweep-address-without-ray", S + ["--address", "auto"], ["--address is for --executor ray"], files={"s.toml": SPEC})
+row(6, "cpu-devices-beyond-cores", ["--cpu-devices", "100000", "sweep", "s.toml"], ["--cpu-devices 100000", "CPU core"],
+    files={"s.toml": SPEC})
+row(5, "cpu-devices-beyond-memory", ["--cpu-devices", "1", "sweep", "s.toml"], ["--cpu-devices 1", "needs an estimated"],
+    files={"s.toml": SPEC}, env={"FUNNEL_JAX_MEMORY_MB": "10"})
 row(6, "cpu-devices-0", ["--cpu-devices", "0", "sweep", "s.toml"], ["--cpu-devices 0: must be ≥ 1"], files={"s.toml": SPEC})
 for old, new, words in [('learning_rate = 0.1', 'learning_rate = 0.1\noptimizer = "clip_by_global_norm"', "not an optimiser that takes a learning rate"),
                         ('learning_rate = 0.1', 'learning_rate = 0.1\noptimizer = "adamm"', "not an optax optimiser"),

@@ -58,6 +58,8 @@ def damage(ds: pathlib.Path, how: str, stack: list) -> None:
         shutil.copy(c0, ds / "chunk-000007.parquet")
     elif how == "garbage_manifest":
         man.write_text("{not json")
+    elif how == "list_manifest":  # valid JSON of the wrong shape
+        man.write_text("[1, 2]")
     elif how == "no_manifest":
         man.unlink()
     elif how == "only_dir":

@@ -116,9 +116,10 @@ def test_cpu_devices_option_splits_a_batch_and_rejects_zero(tmp_path):
     spec.write_text('name = "s"\nchunk_size = 5\n[base]\ntf = 0.2\n'
                     '[[axis]]\nname = "k1"\nlinspace = [4.0, 12.0, 5]\n')  # 5 runs: padded for 3 devices
     rows = {}
-    for n in ("1", "3"):
+    many = str(min(3, os.cpu_count() or 1))  # at most one host device per core (--cpu-devices refuses more)
+    for n in ("1", many):
         r = cli("--cpu-devices", n, "sweep", str(spec), "--out", str(tmp_path / n), "--no-progress", cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         rows[n] = pd.concat([pd.read_parquet(f) for f in sorted((tmp_path / n).glob("chunk-*.parquet"))])
     cols = [c for c in rows["1"].columns if not c.startswith("_")]
-    pd.testing.assert_frame_equal(rows["1"][cols].reset_index(drop=True), rows["3"][cols].reset_index(drop=True))
+    pd.testing.assert_frame_equal(rows["1"][cols].reset_index(drop=True), rows[many][cols].reset_index(drop=True))
