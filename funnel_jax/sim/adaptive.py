@@ -189,23 +189,22 @@ def _row(t, x: SimState, p: Params, cfg: RunConfig, comps: Components) -> LogRec
                      jnp.asarray(zone, jnp.int32))
 
 
-def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
-    """The error-controlled rollout of one run (axes None) or a batch; returns (RolloutResult, trace)."""
+def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carry, _Ctx, Params, Components]:
+    """The loop's carry at t = 0 and what every attempt reads; params already cast to cfg.dtype.
+
+    Returns (carry, ctx, params in the trailing layout, components).
+    """
     if cfg.stepsize != "pi":
         raise ValueError(f"funnel_jax.sim.adaptive runs stepsize='pi', not stepsize={cfg.stepsize!r}")
     dtype = jnp.dtype(cfg.dtype)
-    params = as_dtype(params, dtype)
     comps = components(cfg)
     sv = solver(cfg.integrator)
     bnd = 0 if axes is None else 1
     hot = params if axes is None else trailing_params(params)
-    to_last = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, 0, -1), tree))
-    to_first = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, -1, 0), tree))
-    per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
-
-    x0 = initial_state(params, comps) if axes is None else jax.vmap(lambda p: initial_state(p, comps),
-                                                                    in_axes=(axes,))(params)
-    x0 = to_last(x0)
+    if axes is None:
+        x0 = initial_state(params, comps)
+    else:
+        x0 = tree_map(lambda a: jnp.moveaxis(a, 0, -1), jax.vmap(lambda p: initial_state(p, comps), in_axes=(axes,))(params))
     bshape = np.shape(x0.plant.x)
     f = lambda tt, xx, tr=None: closed_loop(tt, xx, hot, cfg, comps, tr)  # noqa: E731
     sc = comps.scenario
@@ -213,7 +212,6 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
               else sc.switch_times(hot.scenario) + jnp.zeros(bshape, dtype))
     norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * bnd)
     cx = _Ctx(f, sv, pi_controller(cfg, sv.error_order), hot.metrics, bnd, norm_times, switch, cfg.max_steps)
-
     zeros = jnp.zeros(bshape, dtype)
     acc0 = tree_map(lambda a: jnp.broadcast_to(a.reshape(a.shape + (1,) * bnd), a.shape + bshape),
                     M.init_metrics(dtype, len(cfg.norm_times)))
@@ -221,6 +219,17 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
     trace = jnp.full((n_trace,) + bshape, jnp.nan, dtype) if n_trace else None
     carry = Carry(zeros, x0, sv.init(f, zeros, x0), zeros + min(cfg.dt, cfg.dtmax), zeros + 1.0,
                   jnp.zeros(bshape, bool), jnp.zeros(bshape, bool), acc0, izero, izero, izero, trace)
+    return carry, cx, hot, comps
+
+
+def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
+    """The error-controlled rollout of one run (axes None) or a batch; returns (RolloutResult, trace)."""
+    dtype = jnp.dtype(cfg.dtype)
+    params = as_dtype(params, dtype)
+    carry, cx, hot, comps = _setup(params, cfg, axes, n_trace)
+    to_first = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, -1, 0), tree))
+    per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
+    norm_times = cx.norm_times
 
     dt, spl = jnp.asarray(cfg.dt, dtype), cfg.steps_per_log
     row = per_run(lambda t, x, p: _row(t, x, p, cfg, comps))

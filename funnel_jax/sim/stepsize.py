@@ -48,13 +48,17 @@ def pi_controller(cfg, error_order: int) -> PIController:
 
 
 def error_norm(err, x0, x1, rtol: float, atol: float, batch_ndim: int = 0) -> Array:
-    """The scaled RMS error ε of a step, per run (``batch_ndim`` trailing batch axes)."""
+    """The scaled RMS error ε of a step, per run (``batch_ndim`` trailing batch axes).
+
+    Summed component by component in one fixed order (no reduce), so that a run's ε has the
+    same bits alone and inside a batch: the step-size decisions then are the same too.
+    """
     total, count = 0.0, 0
     for e, a, b in zip(jax.tree_util.tree_leaves(err), jax.tree_util.tree_leaves(x0), jax.tree_util.tree_leaves(x1)):
-        scale = atol + rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))
-        axes = tuple(range(np.ndim(e) - batch_ndim))
-        total = total + jnp.sum((e / scale) ** 2, axis=axes)
-        count += int(np.prod(np.shape(e)[:np.ndim(e) - batch_ndim]))
+        for idx in np.ndindex(np.shape(e)[:np.ndim(e) - batch_ndim]):
+            scale = atol + rtol * jnp.maximum(jnp.abs(a[idx]), jnp.abs(b[idx]))
+            total = total + (e[idx] / scale) ** 2
+            count += 1
     return jnp.sqrt(total / count)
 
 

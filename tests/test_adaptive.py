@@ -1,0 +1,179 @@
+"""The error-controlled rollout (funnel_jax/sim/adaptive.py, RunConfig(stepsize="pi")).
+
+Most checks use a plug-in controller whose ξ is a known function of time (a clock: ξ_1 = A sin ωt,
+ξ_2 = B e^{-λt}, τ = 0), so event times have closed forms and compiles are quick; the lock-step
+batch is checked on the look-ahead law.
+"""
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import funnel_jax as fj
+from funnel_jax import registry
+from funnel_jax.domains import ANY, NONNEG, POS
+from funnel_jax.model.controllers.base import ControlOutput, Controller, vessel_position
+from funnel_jax.model.layout import stack
+from funnel_jax.params import as_dtype, funnel_width
+from funnel_jax.sim import adaptive
+from funnel_jax.sim import metrics as M
+
+
+class ClockParams(NamedTuple):
+    """ξ_1 = amp sin(ω t), ξ_2 = b e^{-λ t}; a state q with q' = q², q(0) = q0 (blows up at 1/q0)."""
+
+    omega: float = 0.5
+    amp: float = 30.0
+    b: float = 2.0
+    lam: float = 1.0
+    q0: float = 0.0
+
+    DOMAINS = dict(omega=POS, amp=ANY, b=ANY, lam=NONNEG, q0=ANY)
+
+
+def clock() -> Controller:
+    def init(p, dtype):
+        one = jnp.ones((), dtype)
+        return stack([one, 0 * one, one, p.q0 * one])  # (cos ωt, sin ωt, e^{-λt}, q)
+
+    def apply(t, meas, ref, s, p):
+        xi = stack([p.amp * s[1], p.b * s[2]])
+        xi_dot = stack([p.amp * p.omega * s[0], -p.lam * p.b * s[2]])
+        d = stack([-p.omega * s[1], p.omega * s[0], -p.lam * s[2], s[3] ** 2])
+        return ControlOutput(stack([0 * s[0], 0 * s[0]]), xi, xi_dot), d
+
+    return Controller(ClockParams(), init, apply, vessel_position)
+
+
+registry.controllers.register("test-clock", clock)
+
+CLOCK = fj.RunConfig(controller="test-clock", integrator="tsit5", stepsize="pi", rtol=1e-8, atol=1e-10, tf=4.0,
+                     log_interval=0.5, current_layout="none", norm_times=(1.3, 2.0))
+CLOCK_PARAMS = fj.Params(controller=ClockParams())
+
+
+@pytest.fixture(scope="module")
+def clock_run():
+    return adaptive.run(CLOCK_PARAMS, CLOCK)
+
+
+def test_events_are_located_inside_the_step_to_rtol_level(clock_run):
+    m = clock_run.metrics
+    mp = fj.MetricParams()
+    p = ClockParams()
+    exact_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - float(funnel_width(t, mp)), 0.0, np.pi / (2 * p.omega))
+    exact_conv = np.log(p.b / (2 * mp.rho_inf)) / p.lam  # b e^{-λt} = ε = 2 ϱ∞
+    assert abs(float(m["first_violation_time_1"]) - exact_violation) < 1e-7, (float(m["first_violation_time_1"]), exact_violation)
+    assert abs(float(m["conv_time_2"]) - exact_conv) < 1e-7, (float(m["conv_time_2"]), exact_conv)
+    assert np.isnan(float(m["first_violation_time_2"])) and int(m["solver_status"]) == M.STATUS_OK
+    # The steps are long: a time on the accepted grid would be off by far more.
+    assert int(m["n_accepted"]) < 200
+    # The fixed-step rollout quantises the same times to its grid (dt = 1 ms).
+    fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4")).metrics
+    assert 1e-6 < abs(float(fixed["first_violation_time_1"]) - exact_violation) < 1e-3
+
+
+def test_rows_and_norms_land_exactly_on_their_times_and_the_names_match_the_fixed_rollout(clock_run):
+    log_t = np.asarray(clock_run.log.t)
+    fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4"))
+    np.testing.assert_array_equal(log_t, np.asarray(fixed.log.t))
+    assert set(fixed.metrics) | {"solver_status", "n_accepted", "n_rejected"} == set(clock_run.metrics)
+    p = ClockParams()
+    for tn in CLOCK.norm_times:  # recorded only where a step ended exactly on the time
+        expect = np.hypot(p.amp * np.sin(p.omega * tn), p.b * np.exp(-p.lam * tn))
+        np.testing.assert_allclose(float(clock_run.metrics[f"err_norm_at_{tn:g}"]), expect, rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(clock_run.log.out.xi[:, 0]), p.amp * np.sin(p.omega * log_t), rtol=1e-7,
+                               atol=1e-7)
+
+
+def test_steps_end_exactly_on_log_norm_and_switch_times():
+    sc = fj.ScenarioParams(t_c1=0.37, t_c2=2.71)
+    params = CLOCK_PARAMS._replace(scenario=sc)
+    ends = np.asarray(adaptive.step_times(params, CLOCK, 400))
+    ends = ends[~np.isnan(ends)]
+    assert ends[-1] == CLOCK.tf and np.all(np.diff(ends) > 0)
+    for t in (0.37, 2.71, *CLOCK.norm_times, *np.asarray(fj.simulate(CLOCK_PARAMS, CLOCK.replace(
+            stepsize="constant", integrator="rk4")).log.t)[1:]):
+        assert np.any(ends == t), t
+
+
+def test_a_rejected_step_leaves_the_metrics_untouched():
+    cfg = CLOCK.replace(dt=0.5, rtol=1e-12, atol=1e-14)  # the first trial step is far too long
+    params = as_dtype(CLOCK_PARAMS, jnp.float64)
+    c0, cx, _, _ = adaptive._setup(params, cfg, None)
+    c1 = adaptive._attempt(c0, jnp.asarray(0.5), cx)
+    assert int(c1.n_rejected) == 1 and int(c1.n_accepted) == 0 and float(c1.dt) < float(c0.dt)
+    for a, b in zip(jax.tree_util.tree_leaves((c0.acc, c0.t, c0.x)), jax.tree_util.tree_leaves((c1.acc, c1.t, c1.x))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # An accepted step does change them, and weighs the integrals by its length.
+    c2 = c1
+    while int(c2.n_accepted) == 0:
+        c2 = adaptive._attempt(c2, jnp.asarray(0.5), cx)
+    h = float(c2.t)
+    np.testing.assert_allclose(np.asarray(c2.acc.iae), h * np.abs(np.array([0.0, 2.0])), rtol=1e-15)
+
+
+def test_dtmin_and_max_steps_stop_a_run_with_its_status_not_an_error():
+    res = adaptive.run(CLOCK_PARAMS, CLOCK.replace(max_steps=7))
+    m = res.metrics
+    assert int(m["solver_status"]) == M.STATUS_MAX_STEPS and int(m["n_accepted"]) + int(m["n_rejected"]) == 7
+    assert np.asarray(res.log.t).shape == (9,) and np.all(np.isfinite(np.asarray(res.log.plant.x)))
+    # Its later rows hold the state it stopped at.
+    np.testing.assert_array_equal(np.asarray(res.log.plant.x)[-1], np.asarray(res.log.plant.x)[-2])
+    res = adaptive.run(CLOCK_PARAMS, CLOCK.replace(dt=0.5, dtmin=0.25, rtol=1e-12, atol=1e-14))
+    m = res.metrics
+    assert int(m["solver_status"]) == M.STATUS_DTMIN and int(m["n_accepted"]) == 0 and not bool(m["diverged"])
+    # Its metrics are those of the one sample it has, at t = 0 (ξ = (0, b), ν(0) = ϱ0).
+    assert float(m["max_ratio"]) == 2.0 / 25.0 and float(m["iae_2"]) == 0.0
+
+
+def test_divergence_freezes_the_run_and_is_located_inside_the_step():
+    res = adaptive.run(CLOCK_PARAMS._replace(controller=ClockParams(q0=1.0)), CLOCK.replace(tf=2.0))
+    m = res.metrics
+    blowup = fj.MetricParams().blowup
+    exact = 1.0 - 1.0 / blowup  # q = 1 / (1 - t) reaches blowup
+    assert bool(m["diverged"]) and int(m["solver_status"]) == M.STATUS_OK
+    # within 5 % of the distance to the pole (the cubic interpolates 1 / (1 - t) there), not at the step's end
+    assert abs(float(m["divergence_time"]) - exact) < 5e-8, float(m["divergence_time"])
+    q = float(res.final.ctrl[3])
+    assert np.isfinite(q) and q < blowup and np.isnan(float(m["conv_time"]))
+
+
+LOOK = fj.RunConfig(controller="lookahead", integrator="bosh3", stepsize="pi", rtol=1e-5, tf=0.3, log_interval=0.1,
+                    norm_times=(0.2,))
+
+
+def _one(batch, i):
+    return jax.tree_util.tree_map(lambda a, ax: a[i] if ax == 0 else a, batch, fj.batch_axes(batch))
+
+
+def test_the_batch_equals_the_runs_one_by_one():
+    """Lanes do not interact: each run takes its own steps inside the lock-step batch.
+
+    To the tolerance, not to the bit: the closed loop's last bits depend on the layout (one run
+    or a trailing batch; the fixed-step rollout agrees to 1e-12 only), the error estimate is a
+    difference of stages that magnifies them, and so the steps' ends differ by ~1e-8 s here.
+    """
+    batch = CLOCK_PARAMS._replace(controller=ClockParams(omega=np.array([0.4, 0.5, 0.7]), q0=np.array([0.0, 0.0, 0.5])))
+    rb = adaptive.run(batch, CLOCK)
+    assert len(set(np.asarray(rb.metrics["n_accepted"]).tolist())) > 1 and bool(rb.metrics["diverged"][2])
+    for i in range(3):
+        solo = adaptive.run(_one(batch, i), CLOCK)
+        for a, b in zip(jax.tree_util.tree_leaves(rb), jax.tree_util.tree_leaves(solo)):
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
+
+
+def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
+    """As above, on the look-ahead law's fast transient (its steps' counts may differ by a few)."""
+    k1 = np.array([6.0, 8.0, 10.0])
+    batch = fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)),
+                      scenario=fj.ScenarioParams(psi0=np.array([0.5, 0.0, -0.3])))
+    rb = adaptive.run(batch, LOOK)
+    for i in range(3):
+        solo = adaptive.run(_one(batch, i), LOOK)
+        assert abs(int(rb.metrics["n_accepted"][i]) - int(solo.metrics["n_accepted"])) <= 3
+        for a, b in zip(rb.final.plant, solo.final.plant):
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK.rtol, atol=20 * LOOK.rtol)
