@@ -65,7 +65,6 @@ def test_help_imports_none_of_the_heavy_modules(argv):
     assert last == "imported:", f"--help {last}"
 
 
-@pytest.mark.xfail(strict=True, reason="funnel_jax/__init__.py imports JAX eagerly; lazy imports there make --help 0.4 s")
 def test_help_does_not_import_jax():
     r = subprocess.run([sys.executable, "-c", PROBE.format(mods=("jax",)), "simulate", "--help"], capture_output=True,
                        text=True, cwd=REPO, timeout=120)
