@@ -1,0 +1,180 @@
+"""The solvers of the work-precision bench (funnel_jax.bench.work_precision), each as one jitted program.
+
+Every method maps a batch of Params to the same per-run summary (NumPy arrays, leading batch axis):
+violated, diverged, converged, first_violation_time, divergence_time, conv_time, max_ratio, x, y
+(final position, m) and steps (attempted steps per run). How each gets there:
+
+  fixed     funnel_jax.sim.rollout.rollout_batch (the program driver.run runs in segments): Euler or
+            RK4 at a constant dt, metrics folded at every step (event times on the step grid).
+  pi        funnel_jax.sim.adaptive.run: the project's embedded pairs (bosh3, tsit5) under its PI
+            controller, events located inside the step on the Hermite interpolant.
+  diffrax   diffrax.diffeqsolve on ``closed_loop`` as an ODETerm (the state is the SimState pytree),
+            jax.vmap over the runs, PIDController (the scenario's switch times as jump_ts), an Event
+            that stops a run once max |x_j| ≥ blowup. diffrax has no per-step metric hook, so its
+            dense output is sampled on a grid (SaveAt ts, :data:`GRID_DT`) and the project's own
+            accumulators (funnel_jax.sim.metrics) are folded over the samples, with the first
+            violation and the convergence crossing located between samples on the cubic Hermite
+            interpolant of ξ, ξ̇ (the closed loop's output there) — what the adaptive rollout does
+            inside its steps. The divergence time is the first sample past diffrax's stop.
+
+A program is compiled ahead of time (``jax.jit(...).lower(...).compile()``), so compile time and
+warm wall time are measured apart.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from funnel_jax.config import RunConfig, specialise
+from funnel_jax.model.controllers.base import ControlOutput
+from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
+from funnel_jax.sim import adaptive
+from funnel_jax.sim import metrics as M
+from funnel_jax.sim.components import components
+from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
+from funnel_jax.sim.solvers import hermite
+
+GRID_DT = 1e-3  # s: where diffrax's dense output is sampled for the metrics (the maps' step)
+KEYS = ("violated", "diverged", "converged", "first_violation_time", "divergence_time", "conv_time", "max_ratio")
+
+
+def _summary(metrics: dict, x, y, steps) -> dict[str, np.ndarray]:
+    out = {k: np.asarray(metrics[k]) for k in KEYS}
+    out.update(x=np.asarray(x, float), y=np.asarray(y, float), steps=np.asarray(steps, float))
+    return out
+
+
+def _fixed(cfg: RunConfig):
+    def fn(p):
+        r = rollout_batch(p, cfg)
+        return r.metrics, r.final.plant.x, r.final.plant.y
+
+    return fn, lambda res: _summary(res[0], res[1], res[2], np.full(np.shape(res[1]), cfg.n_steps))
+
+
+def _pi(cfg: RunConfig):
+    def fn(p):
+        r = adaptive.run(p, cfg)
+        return r.metrics, r.final.plant.x, r.final.plant.y
+
+    def post(res):
+        m = res[0]
+        return _summary(m, res[1], res[2], np.asarray(m["n_accepted"]) + np.asarray(m["n_rejected"])) | {
+            "status": np.asarray(m["solver_status"])}
+
+    return fn, post
+
+
+def _max_abs(tree) -> jax.Array:
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(a)) for a in jax.tree_util.tree_leaves(tree)]))
+
+
+def _diffrax(cfg: RunConfig, solver_name: str, max_steps: int):
+    """A program (params, rtol, atol) → summary, vmapped over runs; rtol/atol traced (one compile per solver)."""
+    import diffrax as dfx
+
+    comps = components(cfg)
+    dtype = jnp.dtype(cfg.dtype)
+    tf = cfg.tf
+    n = int(round(tf / GRID_DT))
+    grid = np.linspace(0.0, tf, n + 1)
+
+    def one(p: Params, rtol, atol, jump_ts):
+        f = lambda t, y, args: closed_loop(t, y, p, cfg, comps)[0]  # noqa: E731
+        x0 = initial_state(p, comps)
+        blow = p.metrics.blowup
+        event = dfx.Event(lambda t, y, args, **kw: ~(_max_abs(y) < blow))
+        ctl = dfx.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts)
+        solver = getattr(dfx, solver_name)()
+        sol = dfx.diffeqsolve(dfx.ODETerm(f), solver, 0.0, tf, cfg.dt, x0, saveat=dfx.SaveAt(ts=jnp.asarray(grid, dtype)),
+                              stepsize_controller=ctl, max_steps=max_steps, event=event, throw=False,
+                              adjoint=dfx.ForwardMode())
+        return _grid_metrics(sol.ts, sol.ys, p, cfg, comps), sol.stats["num_steps"], sol.result._value
+
+    def fn(p, rtol, atol, jump_ts):
+        (m, xf, yf), steps, result = jax.vmap(one, in_axes=(batch_axes(p), None, None, None))(p, rtol, atol, jump_ts)
+        return m, xf, yf, steps, result
+
+    def post(res):
+        m, xf, yf, steps, result = res
+        return _summary(m, xf, yf, steps) | {"status": np.asarray(result)}
+
+    return fn, post
+
+
+def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
+    """The project's metrics (funnel_jax.sim.metrics) folded over samples (ts, ys) of one run's solution.
+
+    A sample that is not finite, beyond blowup or has a non-finite τ (diffrax stopped before it)
+    marks the divergence at its time; the metrics then freeze, as in the project's rollouts.
+    """
+    mp = p.metrics
+    dtype = ts.dtype
+
+    def sample(t, y):
+        _, out = closed_loop(t, y, p, cfg, comps)
+        ok = (_max_abs(y) < mp.blowup) & jnp.all(jnp.isfinite(out.tau))
+        return ControlOutput(out.tau, out.xi, out.xi_dot), ok
+
+    no_norm = jnp.zeros((0,), jnp.int32)
+    t0 = ts[0]
+    y0 = jax.tree_util.tree_map(lambda a: a[0], ys)
+    out0, ok0 = sample(t0, y0)
+    acc = M.mark_divergence(M.init_metrics(dtype, 0), ~ok0, t0)
+
+    def body(c, k):
+        acc, t_a, y_a, out_a = c
+        t_b = ts[k + 1]
+        y_b = jax.tree_util.tree_map(lambda a: a[k + 1], ys)
+        out_b, ok_b = sample(t_b, y_b)
+        h = t_b - t_a
+        acc = M.update_metrics(acc, t_a, jnp.zeros((), jnp.int32), out_a, funnel_width(t_a, mp), y_a.plant, mp, h,
+                               no_norm)
+        live = ~acc.diverged & ok_b
+        xi_at = lambda th: hermite(th, h, out_a.xi, out_b.xi, out_a.xi_dot, out_b.xi_dot)  # noqa: E731
+        acc = M.locate_crossings(acc, t_a, h, xi_at, out_b.xi, mp, live)
+        acc = M.mark_divergence(acc, ~ok_b, t_b)
+        keep = lambda new, old: jax.tree_util.tree_map(lambda u, v: jnp.where(ok_b, u, v), new, old)  # noqa: E731
+        return (acc, t_b, keep(y_b, y_a), keep(out_b, out_a)), None
+
+    (acc, t_l, y_l, out_l), _ = jax.lax.scan(body, (acc, t0, y0, out0), jnp.arange(ts.shape[0] - 1))
+    acc = M.update_metrics(acc, t_l, jnp.zeros((), jnp.int32), out_l, funnel_width(t_l, mp), y_l.plant, mp,
+                           jnp.zeros((), dtype), no_norm)
+    return M.finalize(acc, ts[-1], ()), y_l.plant.x, y_l.plant.y
+
+
+def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 2_000_000):
+    """(run, compile_s) for one method: ``run()`` executes the compiled program and returns the summary.
+
+    kind: "fixed" (cfg.integrator at cfg.dt), "pi" (cfg carries stepsize="pi", rtol, atol) or
+    "diffrax" (setting = (solver name, rtol, atol)).
+    """
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    cfg = specialise(cfg, params)
+    if kind == "diffrax":
+        name, rtol, atol = setting
+        fn, post = _diffrax(cfg, name, max_steps)
+        sc = components(cfg).scenario
+        base_sc = jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(-1)[0] if np.ndim(a) else a, params.scenario)
+        sw = np.asarray(sc.switch_times(base_sc)) if sc.switch_times is not None else np.zeros(0)
+        sw = sw[(sw > 0) & (sw < cfg.tf)]
+        jump = jnp.asarray(sw, jnp.dtype(cfg.dtype)) if sw.size else None
+        args = (params, jnp.asarray(rtol, cfg.dtype), jnp.asarray(atol, cfg.dtype))
+        jitted = jax.jit(lambda p, r, a: fn(p, r, a, jump))
+    else:
+        fn, post = _fixed(cfg) if kind == "fixed" else _pi(cfg)
+        args = (params,)
+        jitted = jax.jit(fn)
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    def run():
+        res = compiled(*args)
+        jax.block_until_ready(res)
+        return post(res)
+
+    return run, compile_s
