@@ -56,21 +56,18 @@ def test_each_pair_has_its_order_and_so_has_its_error_estimate(name):
 @pytest.mark.parametrize("name", S.PAIRS)
 def test_fsal_hands_the_last_stage_to_the_next_step(name):
     sv = S.solver(name)
-    calls = []
-    f = lambda t, y, trig=None: (calls.append(t), _field(t, y))[1]  # noqa: E731
+    f = lambda t, y, trig=None: (_field(t, y)[0], {"y": y, "t": t})  # noqa: E731
     y0 = jnp.array([1.0, 0.0])
     m = sv.init(f, 0.0, y0)
-    calls.clear()
     r = sv.step(f, 0.0, y0, 0.1, None, m)
-    assert len(calls) == sv.stages - 1  # the first stage came from the memory
-    k1, out1 = _field(0.1, r.x)
+    assert float(r.out["t"]) == 0.0 and r.dense.f0 is m.k  # the first stage is the memory's
+    k1, out1 = f(0.1, r.x)
     np.testing.assert_array_equal(np.asarray(r.state.k), np.asarray(k1))
     np.testing.assert_array_equal(np.asarray(r.state.out["y"]), np.asarray(out1["y"]))
     np.testing.assert_array_equal(np.asarray(r.dense.f1), np.asarray(k1))
     # t_end moves the c = 1 stages only (a step ending on a switch sees the piece before it).
-    calls.clear()
-    sv.step(f, 0.0, y0, 0.1, None, m, t_end=0.0999)
-    assert 0.0999 in [float(t) for t in calls] and 0.1 not in [float(t) for t in calls]
+    r = sv.step(f, 0.0, y0, 0.1, None, m, t_end=0.0999)
+    assert float(r.dense.out1["t"]) == 0.0999
 
 
 @pytest.mark.parametrize("name", ["euler", "heun", "midpoint", "rk4"])

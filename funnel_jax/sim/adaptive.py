@@ -16,6 +16,10 @@ Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's 
 (``Scenario.switch_times``: Simulation A's T_c1, T_c2 of eqs (64)-(65)); a step landing on a
 switch evaluates its last stages just before it and the next step starts afresh (no FSAL reuse
 across the jump). A step is stretched by up to 1 % to land on such a time (HNW I, §II.4).
+Discontinuities in the state are not located: the current of Simulation A jumps where the
+vessel crosses a zone boundary (current_layout="sectors"), and the controller only shrinks the
+step across it, which costs rejections and, at tight tolerances, may end at dtmin (status 1);
+the fixed-step error there is O(dt) whatever the scheme's order.
 
 Metrics: an accepted step folds the sample at its start with the weight of its length (the
 fixed-step rectangle rule on the accepted grid); a rejected step touches nothing. The first

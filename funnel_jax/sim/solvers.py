@@ -41,6 +41,8 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from funnel_jax import registry
 
@@ -118,6 +120,14 @@ def _weighted(coeffs, ks):
     return tree_map(leaf, *[k for _, k in terms])
 
 
+def _dot(w, K, m: int):
+    """Σ_j w[j] K[j] over the leading axis of K, term by term in order (w traced)."""
+    s = w[0] * K[0]
+    for j in range(1, m):
+        s = s + w[j] * K[j]
+    return s
+
+
 def _axpy(a, dx, x):
     """x + a dx, leaf by leaf."""
     return tree_map(lambda xi, di: xi + a * di, x, dx)
@@ -130,27 +140,41 @@ def _erk(tab: Tableau) -> Solver:
     def init(f, t, x, trig=None):
         return FsalState(*f(t, x, trig))
 
-    def stages(f, t, x, dt, k1, t_end, last: int):
-        ks = [k1]
-        xs = None
-        for i in range(last):
-            xs = _axpy(dt, _weighted(tab.a[i], ks), x)
-            ti = t_end if tab.c[i] == 1.0 else t + tab.c[i] * dt
+    a = np.zeros((n, n + 1))
+    for i, row in enumerate(tab.a):
+        a[i, :len(row)] = row
+    at_end = np.array([c == 1.0 for c in tab.c])
+
+    def stages(f, t, x, dt, k1, o1, t_end, last: int):
+        """Stages 2 … last + 1 as a loop over stages (``lax.scan``), their k's stacked on a leading axis.
+
+        One stage per iteration: unrolled, XLA:CPU compiled tsit5's dense rows into a step some
+        1000x slower than its six evaluations of f, and took minutes to compile it.
+        """
+        ks = tree_map(lambda k: jnp.zeros((last + 1,) + jnp.shape(k), jnp.result_type(k)).at[0].set(k), k1)
+
+        def body(carry, i):
+            ks, _, _ = carry
+            w = jnp.asarray(a)[i]
+            xs = tree_map(lambda xi, K: xi + dt * _dot(w, K, last + 1), x, ks)
+            ti = jnp.where(jnp.asarray(at_end)[i], t_end, t + jnp.asarray(tab.c)[i] * dt)
             k, o = f(ti, xs)
-            ks.append(k)
-        return ks, xs, o
+            return (tree_map(lambda K, kk: K.at[i + 1].set(kk), ks, k), o, xs), None
+
+        (ks, o, xs), _ = jax.lax.scan(body, (ks, o1, x), jnp.arange(last))
+        return [tree_map(lambda K: K[j], ks) for j in range(last + 1)], o, xs
 
     def step(f, t, x, dt, trig=None, state=None, t_end=None):
         if state is None:
             state = init(f, t, x, trig)
         t_end = t + dt if t_end is None else t_end
-        ks, x_new, out1 = stages(f, t, x, dt, state.k, t_end, n)
+        ks, out1, x_new = stages(f, t, x, dt, state.k, state.out, t_end, n)  # row a[-1] = b: the FSAL stage's x
         err = tree_map(lambda e: dt * e, _weighted(tab.e, ks))
         return Step(x_new, err, state.out, Dense(state.k, ks[-1], out1), FsalState(ks[-1], out1))
 
     def increment(f, t, x, dt, trig=None):
         k1, out = f(t, x, trig)
-        ks, _, _ = stages(f, t, x, dt, k1, t + dt, n - 1)  # the FSAL stage is not needed for Δ
+        ks, _, _ = stages(f, t, x, dt, k1, out, t + dt, n - 1)  # the FSAL stage is not needed for Δ
         return _weighted(tab.a[-1], ks), out
 
     return Solver(increment, tab.order, init, step, tab.error_order, n + 1)
