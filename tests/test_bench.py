@@ -49,6 +49,16 @@ def test_numba_peer_agrees_with_funnel_jax_serial_and_prange():
         _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, "paper", ns, parallel=parallel), params, cfg)
 
 
+@pytest.mark.parametrize("controller", ["paper", "lookahead"])
+def test_numba_rk4_peer_agrees_with_funnel_jax_rk4(controller):
+    """The peer's RK4 (controller re-evaluated at every stage) is funnel_jax's, including a diverging run."""
+    peer_numba = pytest.importorskip("funnel_jax.bench.peer_numba")
+    cfg = fj.RunConfig(controller=controller, integrator="rk4", tf=0.3, log_interval=0.1, norm_times=(0.1, 0.3))
+    params = _batch()
+    ns = pack.norm_steps(cfg.norm_times, cfg.dt, cfg.n_steps)
+    _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, controller, ns, integrator="rk4"), params, cfg)
+
+
 def test_pack_puts_every_field_in_its_column():
     params = _batch(3)
     P = pack.pack(params, 3)
@@ -74,7 +84,10 @@ def test_flop_count_sees_the_papers_transcendentals():
 def test_bench_cli_quick_writes_table_json_and_throughput(tmp_path, capsys):
     assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     table = (tmp_path / "bench.md").read_text()
-    assert "| funnel_jax | float64 | 64 |" in table and "numpy-loop" in table and "Agreement" in table
+    assert "| funnel_jax | euler | float64 | 64 |" in table and "numpy-loop" in table and "Agreement" in table
+    # RK4, the maps' integration, beside the Numba prange peer's RK4, and its cost in Euler steps
+    assert "| funnel_jax | rk4 | float64 | 64 |" in table and "| numba-prange | rk4 |" in table
+    assert "One RK4 step of funnel_jax costs" in table and "One RK4 step of numba-prange costs" in table
     data = json.loads((tmp_path / "bench.json").read_text())
     impls = {c["impl"] for c in data["cases"]}
     assert {"numpy-loop", "numpy-batch", "funnel_jax"} <= impls

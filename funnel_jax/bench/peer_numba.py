@@ -1,7 +1,7 @@
 """Numba peer: a compiled scalar loop over time per run, ``prange`` over the runs.
 
 Written from the paper (vessel eqs 1-2, controller eqs 8-26, Simulation A of
-Section 5.1, Euler), with funnel_jax's metric definitions, for the bench only.
+Section 5.1, Euler or RK4), with funnel_jax's metric definitions, for the bench only.
 One run is a plain scalar loop (what a careful C or Fortran port would be); the
 batch is spread over all cores with ``numba.prange``. Supports the vessel plant,
 the ``paper`` and ``lookahead`` controllers and the ``sectors`` current layout.
@@ -203,20 +203,43 @@ def _update(acc, t, k, out, X, p, weight, norm_steps):
 
 
 @jit
-def _run_one(p, n_steps, dt, look, norm_steps, X, acc):
-    """One run: Euler steps with divergence freezing (funnel_jax.sim.rollout.advance), then the final sample."""
+def _run_one(p, n_steps, dt, look, norm_steps, X, acc, rk4=False):
+    """One run: Euler (or RK4) steps with divergence freezing (funnel_jax.sim.rollout.advance), then the final sample.
+
+    rk4: the classical RK4 step of funnel_jax.sim.integrators.rk4, the controller re-evaluated at every
+    stage and its states integrated with the plant's; the metrics read the first stage's output.
+    """
     dX = np.zeros(N_STATE)
     Xn = np.zeros(N_STATE)
+    Xs = np.zeros(N_STATE)  # a later stage's state
+    kS = np.zeros(N_STATE)  # a later stage's derivative
+    dsum = np.zeros(N_STATE)  # k1 + 2 k2 + 2 k3 + k4
     out = np.zeros(5)
+    out_s = np.zeros(5)  # a later stage's controller output (not used)
     for i in range(6):
         X[i] = p[X0 + i]
     blow = p[BLOWUP]
     for k in range(n_steps):
         t = k * dt
         _closed_loop(t, X, p, look, dX, out)
+        if rk4:
+            for i in range(N_STATE):
+                dsum[i] = dX[i]
+                Xs[i] = X[i] + 0.5 * dt * dX[i]
+            _closed_loop(t + 0.5 * dt, Xs, p, look, kS, out_s)
+            for i in range(N_STATE):
+                dsum[i] += 2.0 * kS[i]
+                Xs[i] = X[i] + 0.5 * dt * kS[i]
+            _closed_loop(t + 0.5 * dt, Xs, p, look, kS, out_s)
+            for i in range(N_STATE):
+                dsum[i] += 2.0 * kS[i]
+                Xs[i] = X[i] + dt * kS[i]
+            _closed_loop(t + dt, Xs, p, look, kS, out_s)
+            for i in range(N_STATE):
+                dsum[i] = (dsum[i] + kS[i]) / 6.0
         ok = math.isfinite(out[0]) and math.isfinite(out[1]) and acc[A_DIV] < 0.5
         for i in range(N_STATE):
-            Xn[i] = X[i] + dt * dX[i]
+            Xn[i] = X[i] + dt * (dsum[i] if rk4 else dX[i])
             ok = ok and abs(Xn[i]) < blow  # NaN compares false
         _update(acc, t, k, out, X, p, dt, norm_steps)
         if ok:
@@ -230,28 +253,32 @@ def _run_one(p, n_steps, dt, look, norm_steps, X, acc):
 
 
 @numba.njit(parallel=True, cache=False)
-def _run_batch(P, n_steps, dt, look, norm_steps, X, A):
+def _run_batch(P, n_steps, dt, look, norm_steps, X, A, rk4):
     for b in numba.prange(P.shape[0]):
-        _run_one(P[b], n_steps, dt, look, norm_steps, X[b], A[b])
+        _run_one(P[b], n_steps, dt, look, norm_steps, X[b], A[b], rk4)
 
 
-def rollout(P: np.ndarray, n_steps: int, dt: float, controller: str, norm_steps: np.ndarray, parallel: bool = True):
+def rollout(P: np.ndarray, n_steps: int, dt: float, controller: str, norm_steps: np.ndarray, parallel: bool = True,
+            integrator: str = "euler"):
     """Simulate the runs of P (B, N_PARAMS); returns final states (B, 28) and accumulators.
 
     parallel: prange over the runs on all Numba threads; False runs the same
-    compiled scalar loop one run after another.
+    compiled scalar loop one run after another. integrator: ``euler`` or ``rk4``.
     """
     if controller not in ("paper", "lookahead"):
         raise ValueError(f"the Numba peer supports controller paper or lookahead, not {controller!r}")
+    if integrator not in ("euler", "rk4"):
+        raise ValueError(f"the Numba peer supports integrator euler or rk4, not {integrator!r}")
     B = P.shape[0]
     X = np.zeros((B, N_STATE))
     A = init_acc(B, len(norm_steps))
     look = controller == "lookahead"
+    rk4 = integrator == "rk4"
     if parallel:
-        _run_batch(P, n_steps, dt, look, norm_steps, X, A)
+        _run_batch(P, n_steps, dt, look, norm_steps, X, A, rk4)
     else:
         for b in range(B):
-            _run_one(P[b], n_steps, dt, look, norm_steps, X[b], A[b])
+            _run_one(P[b], n_steps, dt, look, norm_steps, X[b], A[b], rk4)
     return X, A
 
 

@@ -8,9 +8,23 @@ from funnel_jax.sim.io import write_text_atomic
 from funnel_jax.sweep.tune import FORWARD_MAX_PARAMS
 
 
-def best_peer(cases: list[dict], controller: str) -> dict | None:
-    peers = [c for c in cases if c["controller"] == controller and c["impl"] != "funnel_jax"]
+def best_peer(cases: list[dict], controller: str, integrator: str = "euler") -> dict | None:
+    peers = [c for c in cases if c["controller"] == controller and c["impl"] != "funnel_jax"
+             and c.get("integrator", "euler") == integrator]
     return max(peers, key=lambda c: c["run_steps_per_s"]) if peers else None
+
+
+def step_cost(cases: list[dict], controller: str, impl: str, batch: int | None = None) -> float | None:
+    """An RK4 step's cost in Euler steps of ``impl`` (float64, the same batch; the largest batch both have)."""
+    rate = {}
+    for c in cases:
+        if c["controller"] == controller and c["impl"] == impl and c["dtype"] == "float64":
+            rate[(c.get("integrator", "euler"), c["batch"])] = c["run_steps_per_s"]
+    both = sorted(b for (i, b) in rate if i == "rk4" and ("euler", b) in rate)
+    if not both:
+        return None
+    b = batch if batch in both else both[-1]
+    return rate[("euler", b)] / rate[("rk4", b)], b
 
 
 def table(result: dict, command: str) -> str:
@@ -21,7 +35,8 @@ def table(result: dict, command: str) -> str:
              f"NumPy {m['numpy']}, Numba {m['numba']}, Python {m['python']}.",
              f"Peak float64 rate assumed: {m['peak_f64_gflops']} GFLOP/s ({m['cores']} cores × {m['ghz']} GHz × "
              f"{m['simd_f64_lanes']} lanes × 2 FMA pipes × 2 flops).", "",
-             "Scenario: Simulation A, vessel plant, Euler, dt = 1 ms; run b of a batch has k1 = 6 + 4b/(B-1) on both axes.", ""]
+             "Scenario: Simulation A, vessel plant, Euler and RK4 (the integration the maps use), dt = 1 ms; run b of a "
+             "batch has k1 = 6 + 4b/(B-1) on both axes. Each row is compared with the best peer of the same integrator.", ""]
     for ctrl in sorted({c["controller"] for c in result["cases"]}):
         fl = result["flops"][ctrl]
         peer = best_peer(result["cases"], ctrl)
@@ -30,15 +45,25 @@ def table(result: dict, command: str) -> str:
                   f"{fl['transcendentals']} transcendental calls (" +
                   ", ".join(f"{k} {v}" for k, v in sorted(fl.items()) if k not in ("flops", "transcendentals")) + ").", ""]
         if peer:
-            lines.append(f"Ratios are to the best peer, {peer['impl']} at batch {peer['batch']} "
+            lines.append(f"Euler ratios are to the best Euler peer, {peer['impl']} at batch {peer['batch']} "
                          f"({peer['run_steps_per_s']:.3g} run-steps/s).")
-            lines.append("")
-        lines += ["| implementation | dtype | batch | steps timed | run-steps/s | ns/step (1 run) | × best peer | compile s | peak MB | % f64 peak | note |",
-                  "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+        peer_rk4 = best_peer(result["cases"], ctrl, "rk4")
+        if peer_rk4:
+            lines.append(f"RK4 ratios are to the best RK4 peer, {peer_rk4['impl']} at batch {peer_rk4['batch']} "
+                         f"({peer_rk4['run_steps_per_s']:.3g} run-steps/s).")
+        for impl in ("funnel_jax", "numba-prange"):
+            cost = step_cost(result["cases"], ctrl, impl, 1024)
+            if cost:
+                lines.append(f"One RK4 step of {impl} costs {cost[0]:.2f} Euler steps (batch {cost[1]}).")
+        lines.append("")
+        lines += ["| implementation | integrator | dtype | batch | steps timed | run-steps/s | ns/step (1 run) | × best peer | compile s | peak MB | % f64 peak | note |",
+                  "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
         for c in [c for c in result["cases"] if c["controller"] == ctrl]:
-            ratio = c["run_steps_per_s"] / peer["run_steps_per_s"] if peer else float("nan")
+            integ = c.get("integrator", "euler")
+            ref = peer_rk4 if integ == "rk4" else peer
+            ratio = c["run_steps_per_s"] / ref["run_steps_per_s"] if ref else float("nan")
             ns = f"{c['ns_per_step']:.0f}" if c.get("ns_per_step") else ""
-            lines.append(f"| {c['impl']} | {c['dtype']} | {c['batch']} | {c['n_steps']} | {c['run_steps_per_s']:.3g} | {ns} | "
+            lines.append(f"| {c['impl']} | {integ} | {c['dtype']} | {c['batch']} | {c['n_steps']} | {c['run_steps_per_s']:.3g} | {ns} | "
                          f"{ratio:.2f} | {c['compile_s']:.2f} | {c['peak_mb']:.1f} | {c['pct_peak']:.2f} | {c['note']} |")
         agree = result["agreement"][ctrl]
         lines += ["", "Agreement with funnel_jax float64 before timing (16 runs, 2 s; max |a − b|/(1 + |b|)): " +
@@ -95,7 +120,8 @@ def write(result: dict, out: str | pathlib.Path, command: str) -> pathlib.Path:
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(json.dumps({**result, "command": command}, indent=1) + "\n", out / "bench.json")
     write_text_atomic(table(result, command), out / "bench.md")
-    jax64 = [c for c in result["cases"] if c["impl"] == "funnel_jax" and c["dtype"] == "float64" and c["batch"] > 1]
+    jax64 = [c for c in result["cases"] if c["impl"] == "funnel_jax" and c["dtype"] == "float64" and c["batch"] > 1
+             and c.get("integrator", "euler") == "euler"]
     if jax64:
         ref = min(jax64, key=lambda c: abs(c["batch"] - 1024))
         by_batch = {}

@@ -1,7 +1,7 @@
 """The benchmark behind ``funnel-jax bench``: check agreement, then time every implementation.
 
-Scenario: Simulation A (Section 5.1), vessel plant, Euler, dt = 1 ms, float64,
-controllers ``paper`` and ``lookahead``; run b of a batch has k1 = 6 + 4 b/(B-1)
+Scenario: Simulation A (Section 5.1), vessel plant, Euler and RK4 (the integration the maps
+use), dt = 1 ms, float64, controllers ``paper`` and ``lookahead``; run b of a batch has k1 = 6 + 4 b/(B-1)
 on both axes, so no two runs follow the same path. Each case is timed on a
 horizon long enough to last about a second (steady-state cost per step does not
 depend on the horizon) and reported as run-steps per second; compile time is
@@ -45,6 +45,7 @@ class Case:
     run_s: float
     peak_mb: float
     note: str = ""
+    integrator: str = "euler"
 
     @property
     def run_steps_per_s(self) -> float:
@@ -59,10 +60,11 @@ def horizon(target_run_steps: float, batch: int, lo: int = 200, hi: int = 400_00
 
 # --- funnel_jax ---------------------------------------------------------------------------------
 
-def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float64", devices=None):
+def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float64", devices=None,
+                 integrator: str = "euler"):
     """(compiled function, its argument, compile seconds) for funnel_jax on this batch."""
     params = batch_params(batch)
-    cfg = specialise(bench_config(controller, n_steps, dtype), params)
+    cfg = specialise(bench_config(controller, n_steps, dtype, integrator), params)
     if batch == 1:
         params = jax.tree_util.tree_map(lambda a: np.asarray(a)[0] if np.ndim(a) == 2 and a.shape[0] == 1 else a, params)
         fn = jax.jit(lambda p: rollout(p, cfg))
@@ -80,17 +82,19 @@ def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float6
     return compiled, params, time.perf_counter() - t0
 
 
-def time_jax(controller: str, batch: int, n_steps: int, dtype: str = "float64", repeats: int = 2, devices=None) -> Case:
-    compiled, params, t_compile = jax_compiled(controller, batch, n_steps, dtype, devices)
+def time_jax(controller: str, batch: int, n_steps: int, dtype: str = "float64", repeats: int = 2, devices=None,
+             integrator: str = "euler") -> Case:
+    compiled, params, t_compile = jax_compiled(controller, batch, n_steps, dtype, devices, integrator)
     jax.block_until_ready(compiled(params))  # first execution: allocation, thread start-up
     run_s = best_of(lambda: jax.block_until_ready(compiled(params)), repeats)
     n_dev = 1 if batch == 1 else len(devices if devices is not None else jax.local_devices())
-    return Case("funnel_jax", controller, dtype, batch, n_steps, t_compile, run_s, memory_mb(compiled), f"{n_dev} device(s)")
+    return Case("funnel_jax", controller, dtype, batch, n_steps, t_compile, run_s, memory_mb(compiled), f"{n_dev} device(s)",
+                integrator)
 
 
-def jax_final(controller: str, batch: int, n_steps: int, dtype: str = "float64"):
+def jax_final(controller: str, batch: int, n_steps: int, dtype: str = "float64", integrator: str = "euler"):
     """(final state (B, 28), metrics dict of (B,) arrays) from funnel_jax; batch ≥ 2."""
-    compiled, params, _ = jax_compiled(controller, batch, n_steps, dtype)
+    compiled, params, _ = jax_compiled(controller, batch, n_steps, dtype, integrator=integrator)
     res = compiled(params)
     f = res.final
     parts = [np.asarray(a)[:, None] for a in f.plant]
@@ -100,19 +104,21 @@ def jax_final(controller: str, batch: int, n_steps: int, dtype: str = "float64")
 
 # --- peers --------------------------------------------------------------------------------------
 
-def _peer(impl: str):
+def _peer(impl: str, integrator: str = "euler"):
     if impl == "numpy":
+        if integrator != "euler":
+            raise ValueError("the NumPy peer integrates with Euler only")
         from funnel_jax.bench import peer_numpy
 
         return lambda P, n, ctrl, ns: peer_numpy.rollout(P, n, DT, ctrl, ns)
     from funnel_jax.bench import peer_numba
 
     parallel = impl == "numba-prange"
-    return lambda P, n, ctrl, ns: peer_numba.rollout(P, n, DT, ctrl, ns, parallel=parallel)
+    return lambda P, n, ctrl, ns: peer_numba.rollout(P, n, DT, ctrl, ns, parallel=parallel, integrator=integrator)
 
 
-def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int = 1) -> Case:
-    run = _peer(impl)
+def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int = 1, integrator: str = "euler") -> Case:
+    run = _peer(impl, integrator)
     cfg = bench_config(controller, n_steps)
     P = pack.pack(batch_params(batch), batch)
     ns = pack.norm_steps(cfg.norm_times, DT, n_steps)
@@ -131,12 +137,12 @@ def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int
         from funnel_jax.bench import peer_numba
 
         threads = f"{peer_numba.n_threads()} threads"
-    return Case(impl, controller, "float64", batch, n_steps, compile_s, run_s, peak / 1e6, threads)
+    return Case(impl, controller, "float64", batch, n_steps, compile_s, run_s, peak / 1e6, threads, integrator)
 
 
-def peer_final(impl: str, controller: str, batch: int, n_steps: int):
+def peer_final(impl: str, controller: str, batch: int, n_steps: int, integrator: str = "euler"):
     cfg = bench_config(controller, n_steps)
-    X, A = _peer(impl)(pack.pack(batch_params(batch), batch), n_steps, controller, pack.norm_steps(cfg.norm_times, DT, n_steps))
+    X, A = _peer(impl, integrator)(pack.pack(batch_params(batch), batch), n_steps, controller, pack.norm_steps(cfg.norm_times, DT, n_steps))
     return X, pack.finalize(A, cfg.tf, cfg.norm_times)
 
 
@@ -149,13 +155,14 @@ def _rel_err(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.nanmax(np.where(np.isnan(d), np.inf, d))) if d.size else 0.0
 
 
-def agreement(impls, controller: str, batch: int = 16, n_steps: int = 2000) -> dict[str, dict[str, float]]:
+def agreement(impls, controller: str, batch: int = 16, n_steps: int = 2000,
+              integrator: str = "euler") -> dict[str, dict[str, float]]:
     """Max relative deviation (|a - b| / (1 + |b|)) of each peer from funnel_jax float64: state and metrics."""
-    X0, M0 = jax_final(controller, batch, n_steps)
+    X0, M0 = jax_final(controller, batch, n_steps, integrator=integrator)
     out = {}
     for impl in impls:
         t0 = time.perf_counter()
-        X, M = peer_final(impl, controller, batch, n_steps)
+        X, M = peer_final(impl, controller, batch, n_steps, integrator)
         first_call_s = time.perf_counter() - t0
         keys = [k for k in M if k in M0]
         out[impl] = {"state": _rel_err(X, X0), "metrics": max(_rel_err(M[k], M0[k]) for k in keys), "n_metrics": len(keys),
@@ -186,6 +193,8 @@ class Plan:
     float32_batches: tuple[int, ...] = (1024, 16384)
     target_run_steps: float = 2e7
     peer_target_run_steps: float = 2e6
+    # RK4 (the maps' integration) at these batches, beside the Numba prange peer's RK4 at peer_batch.
+    rk4_batches: tuple[int, ...] = (64, 1024)
     repeats: int = 3  # best of, for every implementation (Numba prange varies by ±15 % between calls)
     # The gradient section (funnel_jax.bench.gradient): n tuned parameters, B runs × N steps.
     grad_n: tuple[int, ...] = (3, 6, 12)
@@ -197,7 +206,7 @@ class Plan:
     @classmethod
     def quick(cls) -> Plan:
         return cls(controllers=("lookahead",), batches=(1, 64), peer_batch=64, float32_batches=(64,),
-                   target_run_steps=2e5, peer_target_run_steps=2e4, repeats=1,
+                   target_run_steps=2e5, peer_target_run_steps=2e4, repeats=1, rk4_batches=(64,),
                    grad_n=(3,), grad_batch=4, grad_steps=400, grad_memory_steps=(), grad_modes=("reverse",))
 
 
@@ -231,10 +240,18 @@ def run_bench(plan: Plan, log=print) -> dict:
             log(f"agreement {ctrl} {impl}: state {a['state']:.1e}, metrics {a['metrics']:.1e}")
             if not (a["state"] < 1e-8 and a["metrics"] < 1e-8):
                 raise AssertionError(f"{impl} disagrees with funnel_jax on {ctrl}: {a}")
+        if plan.rk4_batches and "numba-prange" in peers:
+            a = agreement(["numba-prange"], ctrl, integrator="rk4")["numba-prange"]
+            result["agreement"][ctrl]["numba-prange rk4"] = a
+            log(f"agreement {ctrl} numba-prange rk4: state {a['state']:.1e}, metrics {a['metrics']:.1e}")
+            if not (a["state"] < 1e-8 and a["metrics"] < 1e-8):
+                raise AssertionError(f"numba-prange rk4 disagrees with funnel_jax on {ctrl}: {a}")
         result["float32"][ctrl] = float32_agreement(ctrl)
         from funnel_jax.bench.flops import count_step
 
         result["flops"][ctrl] = count_step(fj.RunConfig(controller=ctrl))
+        if plan.rk4_batches:
+            result.setdefault("flops_rk4", {})[ctrl] = count_step(fj.RunConfig(controller=ctrl, integrator="rk4"))
     first = result["agreement"][plan.controllers[0]]
     for ctrl in plan.controllers:
         log(f"timing {ctrl}")
@@ -248,6 +265,17 @@ def run_bench(plan: Plan, log=print) -> dict:
                 case = time_jax(ctrl, b, horizon(plan.target_run_steps, b, lo=LOG_STEPS * 10), dtype, plan.repeats)
                 log(f"  funnel_jax {dtype} B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, compile {case.compile_s:.1f} s")
                 result["cases"].append(dataclasses.asdict(case))
+        if plan.rk4_batches:  # the maps' integration: RK4 at dt = 1 ms, an RK4 step ÷ an Euler step
+            if "numba-prange" in peers:
+                case = time_peer("numba-prange", ctrl, plan.peer_batch, horizon(plan.peer_target_run_steps * 5 / 4,
+                                 plan.peer_batch, lo=LOG_STEPS), plan.repeats, "rk4")
+                log(f"  numba-prange rk4 B={plan.peer_batch:6d}: {case.run_steps_per_s:10.3g} run-steps/s")
+                result["cases"].append(dataclasses.asdict(case))
+            for b in plan.rk4_batches:
+                case = time_jax(ctrl, b, horizon(plan.target_run_steps / 4, b, lo=LOG_STEPS * 10), "float64", plan.repeats,
+                                integrator="rk4")
+                log(f"  funnel_jax rk4 B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, compile {case.compile_s:.1f} s")
+                result["cases"].append(dataclasses.asdict(case))
     if plan.grad_n:
         from funnel_jax.bench.gradient import gradient_section
 
@@ -257,7 +285,8 @@ def run_bench(plan: Plan, log=print) -> dict:
     for c in result["cases"]:
         c["run_steps_per_s"] = c["batch"] * c["n_steps"] / c["run_s"]
         c["ns_per_step"] = 1e9 * c["run_s"] / c["n_steps"] if c["batch"] == 1 else None
-        fl = result["flops"][c["controller"]]["flops"]
+        rk4 = c.get("integrator", "euler") == "rk4"
+        fl = (result["flops_rk4"] if rk4 else result["flops"])[c["controller"]]["flops"]
         c["pct_peak"] = 100 * fl * c["run_steps_per_s"] / (result["machine"]["peak_f64_gflops"] * 1e9 or np.nan)
     return result
 

@@ -23,11 +23,11 @@ def batch_params(n: int) -> fj.Params:
     return fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)))
 
 
-def bench_config(controller: str, n_steps: int, dtype: str = "float64") -> fj.RunConfig:
-    """The bench's RunConfig: Simulation A, ``controller``, Euler at :data:`DT`, ``n_steps`` steps, a row every LOG_STEPS."""
+def bench_config(controller: str, n_steps: int, dtype: str = "float64", integrator: str = "euler") -> fj.RunConfig:
+    """The bench's RunConfig: Simulation A, ``controller``, ``integrator`` at :data:`DT`, ``n_steps`` steps, a row every LOG_STEPS."""
     tf = n_steps * DT
     return fj.RunConfig(controller=controller, dt=DT, tf=tf, log_interval=tf / max(1, n_steps // LOG_STEPS) if n_steps >= LOG_STEPS else tf,
-                        dtype=dtype)
+                        dtype=dtype, integrator=integrator)
 
 
 def best_of(fn, repeats: int) -> float:

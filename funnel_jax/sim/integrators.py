@@ -3,7 +3,8 @@
 An :class:`Integrator` gives the increment Δ of one step, x(t + dt) = x(t) + dt Δ, of a
 closed-loop field ``f(t, x, trig=None) -> (dx/dt, output)``, together with the output
 (controller τ, ξ, …) at the step's start. Stages after the first call ``f`` without
-``trig`` (the heading's trig is only precomputed for x itself).
+``trig`` (the heading's trig is only precomputed for x itself; funnel_jax.sim.rollout.increment
+then materialises the stage's state and computes its trig with fastmath.heading_trig).
 
   euler     Δ = k1                                  order 1 (the paper's MATLAB setup)
   heun      Δ = (k1 + k2) / 2, k2 = f(t + dt, x + dt k1)            order 2 (explicit trapezoid)
