@@ -36,7 +36,7 @@ Array = jax.Array
 
 
 class MetricParams(NamedTuple):
-    """The task: the performance funnel of eq (10) and the thresholds of the per-run metrics (README, "Metrics").
+    """The task: the performance funnel of eq (10) and the thresholds of the per-run metrics (docs/reference/metrics.md).
 
     Attributes:
       rho_0: funnel initial width ϱ0, eq (10), m.

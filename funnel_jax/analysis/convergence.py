@@ -9,7 +9,7 @@ reference than the probe does, and only verdicts and statistics of times are mea
 
 ``funnel-jax study convergence [OUT] [SPEC ...]`` writes ``convergence.parquet`` (one row per
 run × scheme × step), ``convergence.md`` and ``convergence.png`` into OUT (default
-results/convergence). This study chose the example sweeps' integration (README, "Verified maps").
+results/convergence). This study chose the example sweeps' integration (docs/guide/verification.md).
 """
 from __future__ import annotations
 

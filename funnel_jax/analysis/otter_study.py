@@ -1,4 +1,4 @@
-"""Does the funnel law stay in its funnel on the Otter with its real thrust limits? (issue 13, item 5)
+"""Does the funnel law stay in its funnel on the Otter with its real thrust limits?
 
     funnel-jax study otter [--tf S] [--out DIR]     # → results/otter/summary.md (+ .csv)
 

@@ -62,7 +62,7 @@ def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) 
     lines += ["| " + " | ".join(str(x) for x in r) + " |" for r in t.itertuples(index=False)]
     text = ("# Verified fraction of every committed example dataset\n\n"
             "Made by `funnel-jax study verified` from the datasets below `results/` that carry verification columns "
-            "(README, \"Verified maps\"). Statuses (funnel_jax.sim.verify): *verdict changed* — a verdict (violated, "
+            "(docs/guide/verification.md). Statuses (funnel_jax.sim.verify): *verdict changed* — a verdict (violated, "
             "diverged, converged) differs at the finer step; *chaotic* — the probe (initial state moved by 1e-10) "
             "changes a verdict or moves an event time by more than the tolerance (5 %, 2 steps); *time not "
             "converged* — verdicts agree but an event time's estimated error exceeds the tolerance. The last "

@@ -223,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
         write_text_atomic(v.to_csv(index=False), out / "verified.csv")
         body += (f"\n## Beside it, the converged answer\n\nEach variant again with {args.verify_integrator} at dt = "
                  f"{1e3 * base.dt / args.verify_refine:g} ms (*fine*) and, at Euler 1 ms, from an initial state moved by "
-                 "1e-10 (chaos probe); status as in funnel_jax.sim.verify (README, \"Verified maps\"). verified.csv has "
+                 "1e-10 (chaos probe); status as in funnel_jax.sim.verify (docs/guide/verification.md). verified.csv has "
                  "every column.\n\n" + _markdown(checked, VERIFIED_TABLE_COLUMNS))
     write_text_atomic(header + body, out / "summary.md")
     print(json.dumps(rows, indent=1, default=str))

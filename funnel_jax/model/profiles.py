@@ -2,7 +2,7 @@
 
 A profile is applied first; the user's own settings (``--set``, ``[base.params]``, run options)
 override it. ``funnel-jax simulate --profile asv-small``, ``[base] profile = "asv-small"`` in a
-sweep or tune spec. The numbers and where they come from: README, "A small ASV: the asv-small
+sweep or tune spec. The numbers and where they come from: docs/guide/real-boat.md, "A small ASV: the asv-small
 profile".
 """
 from __future__ import annotations

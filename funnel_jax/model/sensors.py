@@ -43,7 +43,7 @@ def _pair(a):
 
 
 class SensorParams(NamedTuple):
-    """Sampling and sensor parameters of the sampled controller (README, "Sampled control, sensors, thrusters").
+    """Sampling and sensor parameters of the sampled controller (docs/guide/real-boat.md).
 
     Attributes:
       control_period: T_c, the controller's sample period, s; a whole multiple of dt, 0 = every step (T_c = dt).

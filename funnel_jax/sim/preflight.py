@@ -22,7 +22,7 @@ from typing import Any
 MEMORY_FRACTION = 0.8  # of the available memory a single run or chunk may plan to use
 BASELINE_BYTES = 400e6  # the Python process with JAX, XLA and pandas loaded
 # Per run of a sweep chunk: carry, metric accumulators, per-device copies and XLA temporaries.
-# Measured (issue 14): a 1048576-run chunk of a 20 s lookahead sweep grew to 24 GB → ~24 kB per run.
+# Measured: a 1048576-run chunk of a 20 s lookahead sweep grew to 24 GB → ~24 kB per run.
 SWEEP_BYTES_PER_RUN = 24e3
 # Per logged row of a single run: the 45 trajectory columns as float64 on the device, on the host,
 # in the DataFrame, in the Arrow table and in the parquet writer's buffers (~6 copies).

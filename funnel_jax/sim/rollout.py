@@ -194,7 +194,7 @@ class Carry(NamedTuple):
     next step first *settles* it — a state that is non-finite or beyond
     ``blowup``, or that came from a non-finite τ, marks its run diverged at that
     time and is replaced by ``x_prev``. The numbers are those of checking at once;
-    the check then reads the stored state instead of recomputing it (README, Numerics).
+    the check then reads the stored state instead of recomputing it (docs/reference/numerics.md).
     """
 
     k: Array  # () int32 step index; t = k dt

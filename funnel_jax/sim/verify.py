@@ -1,7 +1,8 @@
 """Verification of a batch's verdicts: every run repeated at a finer integration, and a chaos probe.
 
-A map of where the controller is safe is only as true as the integration behind it (README,
-"Verified maps"). With a :class:`Verification`, each run of a batch is simulated three ways:
+A map of where the controller is safe is only as true as the integration behind it
+(docs/guide/verification.md). With a :class:`Verification`, each run of a batch is simulated
+three ways:
 
   primary  the run as configured (its numbers are never changed by verification);
   fine     the same run at dt / ``refine``, with the same or another (``integrator``) scheme;

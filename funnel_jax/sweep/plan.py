@@ -64,7 +64,7 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
     return np.broadcast_to(inside, (len(plan),)).copy()  # no swept initial condition: one value for all
 
 
-# Run settings and parameter groups added with the sampled loop (issue 16): left out of the hash while
+# Run settings and parameter groups of the sampled loop: left out of the hash while
 # at their defaults / unread, so every earlier dataset's _pset_hash stays what it was.
 SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal"}
 SAMPLED_GROUPS = ("sensor", "actuator")

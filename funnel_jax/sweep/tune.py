@@ -1,6 +1,6 @@
 """Gradient-based gain tuning through the closed-loop rollout, with optax.
 
-The loss (README, "Tuning") is a weighted sum of time averages over the horizon T:
+The loss (docs/guide/tuning.md) is a weighted sum of time averages over the horizon T:
 
     L = w_s · safety/T + w_t · (ISE_1 + ISE_2)/T + w_c · band_time/T + w_e · effort/T + w_d · divergence
 
