@@ -177,3 +177,20 @@ def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
         assert abs(int(rb.metrics["n_accepted"][i]) - int(solo.metrics["n_accepted"])) <= 3
         for a, b in zip(rb.final.plant, solo.final.plant):
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK.rtol, atol=20 * LOOK.rtol)
+
+
+def test_the_sweep_path_runs_the_error_controlled_mode_by_name():
+    """driver.run (the sweep's path) dispatches stepsize="pi"; the pairs resolve by name in a fresh registry lookup."""
+    import subprocess
+    import sys
+
+    code = ("import funnel_jax as fj, numpy as np\n"
+            "from funnel_jax.sim.driver import run\n"
+            "cfg = fj.RunConfig(controller='lookahead', integrator='tsit5', stepsize='pi', rtol=1e-5, atol=1e-7, "
+            "tf=2.0, log_interval=1.0)\n"
+            "p = fj.Params(controller=fj.ControllerParams(k1=np.array([[6.0, 6.0], [9.0, 9.0]])))\n"
+            "m = run(p, cfg).metrics\n"
+            "assert np.all(np.asarray(m['solver_status']) == 0) and np.all(np.asarray(m['n_accepted']) > 0), m\n"
+            "print('ok', int(np.asarray(m['n_accepted']).max()))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and r.stdout.startswith("ok"), r.stdout + r.stderr

@@ -186,3 +186,14 @@ def test_three_levels_on_a_smooth_run_give_the_finest_columns():
     assert {"finer_converged", "finer_conv_time", "conv_time_order"} <= set(c)
     assert c["finer_converged"][0] == c["fine_converged"][0]
     assert c["verify_status"][0] in STATUSES
+
+
+def test_an_error_controlled_primary_is_checked_at_a_tenth_of_its_tolerance():
+    cfg = RunConfig(integrator="tsit5", stepsize="pi", rtol=1e-6, atol=1e-8, dt=1e-3, tf=10.0, log_interval=10.0)
+    fine = Verification().fine_config(cfg)
+    assert (fine.rtol, fine.atol, fine.stepsize) == (pytest.approx(1e-7), pytest.approx(1e-9), "pi")
+    assert Verification().error_factor(cfg) == 1.0
+    assert Verification(chaos=0.0).cost(RunConfig(integrator="tsit5")) == pytest.approx(1 + 2)  # tsit5: 6 stages / 6
+    prim = _metrics(violated=[False])
+    with pytest.raises(ValueError, match="fixed step"):
+        compare(prim, prim, None, cfg, Verification(levels=3), finer=prim)

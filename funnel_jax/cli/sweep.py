@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
             # the bench's rate is Euler's with continuous control: another scheme or the sampled loop costs
             # what bench.verification measured per step; unmeasured, a scheme of s stages costs s× (rk4: 4)
             cfg = spec.cfg
-            step = _step_cost(cfg.integrator, cfg.control) or float(registry.integrators.get(cfg.integrator).order)
+            step = _step_cost(cfg.integrator, cfg.control) or float(getattr(registry.integrators.get(cfg.integrator), "stages", registry.integrators.get(cfg.integrator).order))
             secs = steps / rate * step * (spec.verify.cost(cfg) if spec.verify else 1.0)
             if spec.verify:
                 v = spec.verify

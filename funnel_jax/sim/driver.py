@@ -104,6 +104,15 @@ def run(
     """
     batched = batch_size(params) is not None
     cfg = specialise(cfg, params)
+    if cfg.stepsize != "constant":  # error-controlled steps (funnel_jax.sim.adaptive): one jitted call
+        from funnel_jax.sim import adaptive
+
+        if on_segment is not None:
+            on_segment(0.0)
+        res = adaptive.run(params, cfg)
+        if on_segment is not None:
+            on_segment(1.0)
+        return res
     n_real, m = None, None
     if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.sim.devices)
         params, n_real = pad_batch(params, len(jax.local_devices()))

@@ -99,7 +99,14 @@ class Verification:
                 raise ValueError(f"verify.{name}={v!r} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
 
     def fine_config(self, cfg: RunConfig) -> RunConfig:
-        """The fine run's settings: dt / refine, the fine scheme, everything else as cfg."""
+        """The fine run's settings: dt / refine, the fine scheme, everything else as cfg.
+
+        An error-controlled primary (stepsize "pi") is checked at rtol / 10 and atol / 10 instead
+        (its first trial step dt / refine); its error is then |T − T_fine| (no order to trust).
+        """
+        if cfg.stepsize != "constant":
+            return cfg.replace(dt=cfg.dt / self.refine, rtol=cfg.rtol / 10, atol=cfg.atol / 10,
+                               integrator=self.integrator or cfg.integrator)
         return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator)
 
     def finer_config(self, cfg: RunConfig) -> RunConfig:
@@ -108,16 +115,21 @@ class Verification:
 
     def cost(self, cfg: RunConfig) -> float:
         """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels)."""
-        stages = lambda name: registry.integrators.get(name).order  # noqa: E731  (= stages for euler … rk4)
+        stages = lambda name: _stages(registry.integrators.get(name))  # noqa: E731
         fine = self.refine * stages(self.integrator or cfg.integrator) / stages(cfg.integrator)
         return 1.0 + (self.chaos > 0) + fine + (self.refine**2 if self.levels == 3 else 0)
 
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
-        if (self.integrator or cfg.integrator) != cfg.integrator:
+        if (self.integrator or cfg.integrator) != cfg.integrator or cfg.stepsize != "constant":
             return 1.0
         p = registry.integrators.get(cfg.integrator).order
         return self.refine**p / (self.refine**p - 1.0)
+
+
+def _stages(integrator) -> int:
+    """Evaluations of the closed loop per step (a solver's ``stages``; euler … rk4: their order)."""
+    return int(getattr(integrator, "stages", integrator.order))
 
 
 def from_table(table) -> Verification:
@@ -180,6 +192,8 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     ``verified``; ``fine_max_ratio`` when the metrics have max_ratio. With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
     ``finer_<time>`` and ``<time>_order`` (the observed order, NaN where it is not defined).
     """
+    if v.levels == 3 and cfg.stepsize != "constant":
+        raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no order to observe")
     if (finer is None) != (v.levels == 2):
         raise ValueError(f"verify.levels={v.levels} needs {'no' if v.levels == 2 else 'a'} third-level run")
     factor = v.error_factor(cfg)
