@@ -275,8 +275,6 @@ def test_resume_accepts_a_spec_that_differs_only_in_comments(tmp_path, monkeypat
     assert "holds another sweep" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(strict=True, reason="conv_time is made in funnel_jax/sim/metrics.py (finalize): NaN for a run that "
-                                       "never converged needs the change there")
 def test_conv_time_is_nan_for_a_run_that_never_converged():
     import funnel_jax as fj
 

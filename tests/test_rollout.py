@@ -137,7 +137,8 @@ def test_metrics_match_definitions_on_oracle_trajectory():
         np.testing.assert_allclose(float(m[f"ise_{i + 1}"]), (xi[:-1, i] ** 2).sum() * dt, rtol=1e-8)
         eps = 2 * 0.5
         exceed = np.abs(xi[:, i]) >= eps
-        np.testing.assert_allclose(float(m[f"conv_time_{i + 1}"]), t[np.nonzero(exceed)[0][-1]] if exceed.any() else 0.0, atol=1e-9)
+        conv = np.nan if exceed[-1] else (t[np.nonzero(exceed)[0][-1]] if exceed.any() else 0.0)  # NaN: never converged
+        np.testing.assert_allclose(float(m[f"conv_time_{i + 1}"]), conv, atol=1e-9)
         assert bool(m[f"converged_{i + 1}"]) == (not exceed[-1])
     np.testing.assert_allclose(float(m["time_outside"]), out[:-1].any(1).sum() * dt, atol=1e-9)
     np.testing.assert_allclose(float(m["effort"]), (tau[:-1] ** 2).sum() * dt, rtol=1e-8)

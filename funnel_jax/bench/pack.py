@@ -82,8 +82,8 @@ def finalize(acc: np.ndarray, t_final: float, norm_times) -> dict[str, np.ndarra
         m["max_ratio_" + a] = g("max_ratio", i)
         m["first_violation_time_" + a] = g("first_violation", i)
         m["time_outside_" + a] = g("time_outside", i)
-        m["conv_time_" + a] = np.where(diverged, np.nan, np.maximum(last, 0.0))
         m["converged_" + a] = (last < t_final) & ~diverged
+        m["conv_time_" + a] = np.where(m["converged_" + a], np.maximum(last, 0.0), np.nan)
         m["iae_" + a] = g("iae", i)
         m["ise_" + a] = g("ise", i)
     m["max_ratio"] = np.maximum(m["max_ratio_1"], m["max_ratio_2"])

@@ -147,10 +147,10 @@ def mark_divergence(acc: MetricsAcc, bad: Array, t: Array) -> MetricsAcc:
 
 
 def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> dict[str, Array]:
-    """Named scalar metrics of one run (README, "Metrics")."""
+    """Named scalar metrics of one run (docs/reference/metrics.md)."""
     conv_time = jnp.maximum(acc.last_exceed, 0.0)
     converged = (acc.last_exceed < t_final) & ~acc.diverged
-    conv_time = jnp.where(acc.diverged, jnp.nan, conv_time)
+    conv_time = jnp.where(acc.diverged | ~converged, jnp.nan, conv_time)  # never converged (or diverged): no time
     first_any = jnp.where(
         jnp.all(jnp.isnan(acc.first_violation)), jnp.nan, jnp.nanmin(acc.first_violation)
     )
