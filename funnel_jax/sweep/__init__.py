@@ -1,4 +1,7 @@
-"""Declarative parameter sweeps: TOML spec → plan → chunked, resumable runs → parquet dataset."""
+"""Declarative parameter sweeps (TOML spec → plan → chunked, resumable runs → parquet dataset) and gradient tuning.
+
+May import the contract, ``model`` and ``sim``; never ``analysis``, ``bench`` or ``cli``.
+"""
 from funnel_jax.sweep.execute import (
     ChunksFailed,
     ExecutorError,
