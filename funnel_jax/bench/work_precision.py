@@ -39,6 +39,7 @@ MAP_TIME_RTOL = 0.01  # "the accuracy the maps need": verdicts all equal, event 
 DATASETS = {"paper": (("paper_gains", 32),), "lookahead": (("lookahead_verified", 16), ("initial_conditions_verified", 16))}
 TF = 5.0  # s, the default horizon (module doc of work_precision_report: what the full horizon would cost)
 REF_DT = 5e-5  # s
+MAX_STEPS = 100_000  # attempted steps per run of an error-controlled method (then it stops: status 2 / diffrax's 'max_steps_reached')
 
 
 def methods(family: str, quick: bool = False) -> list[tuple[str, str, object]]:
@@ -150,13 +151,13 @@ def _config(base, tf: float, kind: str, name: str, setting):
     if kind == "fixed":
         return cfg.replace(integrator=name, dt=setting)
     if kind == "pi":
-        return cfg.replace(integrator=name, stepsize="pi", rtol=setting, atol=setting * 1e-2)
+        return cfg.replace(integrator=name, stepsize="pi", rtol=setting, atol=setting * 1e-2, max_steps=MAX_STEPS)
     return cfg.replace(integrator="rk4")  # diffrax: only the field's settings and the first trial step cfg.dt matter
 
 
 def _measure(kind, name, setting, cfg, params, repeats: int, log) -> tuple[dict, float, float]:
     prog_setting = (name, setting, setting * 1e-2) if kind == "diffrax" else None
-    run, compile_s = program(kind, cfg, params, prog_setting)
+    run, compile_s = program(kind, cfg, params, prog_setting, MAX_STEPS)
     walls, res = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -17,8 +17,8 @@ violated, diverged, converged, first_violation_time, divergence_time, conv_time,
             interpolant of ξ, ξ̇ (the closed loop's output there) — what the adaptive rollout does
             inside its steps. The divergence time is the first sample past diffrax's stop.
 
-A program is compiled ahead of time (``jax.jit(...).lower(...).compile()``), so compile time and
-warm wall time are measured apart.
+A program is compiled ahead of time (``lower(...).compile()``, with the project's XLA options:
+funnel_jax.sim.devices.jit), so compile time and warm wall time are measured apart.
 """
 from __future__ import annotations
 
@@ -31,10 +31,12 @@ import numpy as np
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
+from funnel_jax.model.layout import trailing_params
 from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
 from funnel_jax.sim import adaptive
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import components
+from funnel_jax.sim.devices import jit
 from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
 from funnel_jax.sim.solvers import hermite
 
@@ -57,12 +59,10 @@ def _fixed(cfg: RunConfig):
 
 
 def _pi(cfg: RunConfig):
-    def fn(p):
-        r = adaptive.run(p, cfg)
-        return r.metrics, r.final.plant.x, r.final.plant.y
+    fn = None  # the project's own jitted program (adaptive.run's), lowered as it is
 
-    def post(res):
-        m = res[0]
+    def post(r):
+        m, res = r.metrics, (None, r.final.plant.x, r.final.plant.y)
         return _summary(m, res[1], res[2], np.asarray(m["n_accepted"]) + np.asarray(m["n_rejected"])) | {
             "status": np.asarray(m["solver_status"])}
 
@@ -70,33 +70,37 @@ def _pi(cfg: RunConfig):
 
 
 def _max_abs(tree) -> jax.Array:
-    return jnp.max(jnp.stack([jnp.max(jnp.abs(a)) for a in jax.tree_util.tree_leaves(tree)]))
+    """max_j |x_j| per run of a state in the trailing layout (the batch axis last)."""
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(a), axis=tuple(range(a.ndim - 1))) for a in jax.tree_util.tree_leaves(tree)]),
+                   axis=0)
 
 
 def _diffrax(cfg: RunConfig, solver_name: str, max_steps: int):
-    """A program (params, rtol, atol) → summary, vmapped over runs; rtol/atol traced (one compile per solver)."""
+    """A program (params, rtol, atol, jump_ts) → summary: diffrax vmapped over runs, then the metrics of the batch."""
     import diffrax as dfx
 
     comps = components(cfg)
     dtype = jnp.dtype(cfg.dtype)
     tf = cfg.tf
-    n = int(round(tf / GRID_DT))
-    grid = np.linspace(0.0, tf, n + 1)
+    grid = np.linspace(0.0, tf, int(round(tf / GRID_DT)) + 1)
 
     def one(p: Params, rtol, atol, jump_ts):
         f = lambda t, y, args: closed_loop(t, y, p, cfg, comps)[0]  # noqa: E731
         x0 = initial_state(p, comps)
         blow = p.metrics.blowup
-        event = dfx.Event(lambda t, y, args, **kw: ~(_max_abs(y) < blow))
+        leaves = lambda y: jnp.max(jnp.stack([jnp.max(jnp.abs(a)) for a in jax.tree_util.tree_leaves(y)]))  # noqa: E731
+        event = dfx.Event(lambda t, y, args, **kw: ~(leaves(y) < blow))
         ctl = dfx.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts)
         solver = getattr(dfx, solver_name)()
         sol = dfx.diffeqsolve(dfx.ODETerm(f), solver, 0.0, tf, cfg.dt, x0, saveat=dfx.SaveAt(ts=jnp.asarray(grid, dtype)),
                               stepsize_controller=ctl, max_steps=max_steps, event=event, throw=False,
                               adjoint=dfx.ForwardMode())
-        return _grid_metrics(sol.ts, sol.ys, p, cfg, comps), sol.stats["num_steps"], sol.result._value
+        return sol.ys, sol.stats["num_steps"], sol.result._value
 
     def fn(p, rtol, atol, jump_ts):
-        (m, xf, yf), steps, result = jax.vmap(one, in_axes=(batch_axes(p), None, None, None))(p, rtol, atol, jump_ts)
+        ys, steps, result = jax.vmap(one, in_axes=(batch_axes(p), None, None, None))(p, rtol, atol, jump_ts)
+        ys = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), ys)  # (n_grid, …, batch): the trailing layout
+        m, xf, yf = _grid_metrics(jnp.asarray(grid, dtype), ys, trailing_params(p), cfg, comps)
         return m, xf, yf, steps, result
 
     def post(res):
@@ -107,24 +111,30 @@ def _diffrax(cfg: RunConfig, solver_name: str, max_steps: int):
 
 
 def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
-    """The project's metrics (funnel_jax.sim.metrics) folded over samples (ts, ys) of one run's solution.
+    """The project's metrics (funnel_jax.sim.metrics) folded over samples (ts, ys) of a batch's solutions.
 
-    A sample that is not finite, beyond blowup or has a non-finite τ (diffrax stopped before it)
-    marks the divergence at its time; the metrics then freeze, as in the project's rollouts.
+    Trailing layout (params and states with the batch axis last), so that the crossing search runs
+    only where a crossing is (a lax.cond on the whole batch). A sample that is not finite, beyond
+    blowup or has a non-finite τ (diffrax stopped before it) marks the divergence at its time; the
+    metrics then freeze, as in the project's rollouts.
     """
     mp = p.metrics
     dtype = ts.dtype
 
     def sample(t, y):
         _, out = closed_loop(t, y, p, cfg, comps)
-        ok = (_max_abs(y) < mp.blowup) & jnp.all(jnp.isfinite(out.tau))
+        ok = (_max_abs(y) < mp.blowup) & jnp.all(jnp.isfinite(out.tau), axis=0)
         return ControlOutput(out.tau, out.xi, out.xi_dot), ok
 
     no_norm = jnp.zeros((0,), jnp.int32)
+    k0 = jnp.zeros((), jnp.int32)
     t0 = ts[0]
     y0 = jax.tree_util.tree_map(lambda a: a[0], ys)
+    bshape = np.shape(y0.plant.x)
     out0, ok0 = sample(t0, y0)
-    acc = M.mark_divergence(M.init_metrics(dtype, 0), ~ok0, t0)
+    acc = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a.reshape(a.shape + (1,)), a.shape + bshape),
+                                 M.init_metrics(dtype, 0))
+    acc = M.mark_divergence(acc, ~ok0, t0)
 
     def body(c, k):
         acc, t_a, y_a, out_a = c
@@ -132,8 +142,7 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
         y_b = jax.tree_util.tree_map(lambda a: a[k + 1], ys)
         out_b, ok_b = sample(t_b, y_b)
         h = t_b - t_a
-        acc = M.update_metrics(acc, t_a, jnp.zeros((), jnp.int32), out_a, funnel_width(t_a, mp), y_a.plant, mp, h,
-                               no_norm)
+        acc = M.update_metrics(acc, t_a, k0, out_a, funnel_width(t_a, mp), y_a.plant, mp, h, no_norm)
         live = ~acc.diverged & ok_b
         xi_at = lambda th: hermite(th, h, out_a.xi, out_b.xi, out_a.xi_dot, out_b.xi_dot)  # noqa: E731
         acc = M.locate_crossings(acc, t_a, h, xi_at, out_b.xi, mp, live)
@@ -142,36 +151,59 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
         return (acc, t_b, keep(y_b, y_a), keep(out_b, out_a)), None
 
     (acc, t_l, y_l, out_l), _ = jax.lax.scan(body, (acc, t0, y0, out0), jnp.arange(ts.shape[0] - 1))
-    acc = M.update_metrics(acc, t_l, jnp.zeros((), jnp.int32), out_l, funnel_width(t_l, mp), y_l.plant, mp,
-                           jnp.zeros((), dtype), no_norm)
-    return M.finalize(acc, ts[-1], ()), y_l.plant.x, y_l.plant.y
+    acc = M.update_metrics(acc, t_l, k0, out_l, funnel_width(t_l, mp), y_l.plant, mp, jnp.zeros((), dtype), no_norm)
+    metrics = jax.vmap(lambda a: M.finalize(a, ts[-1], ()), in_axes=-1)(acc)
+    return metrics, y_l.plant.x, y_l.plant.y
 
 
-def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 2_000_000):
+_COMPILED: dict = {}  # the diffrax programs (its rtol and atol are arguments)
+
+
+def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 100_000):
     """(run, compile_s) for one method: ``run()`` executes the compiled program and returns the summary.
 
     kind: "fixed" (cfg.integrator at cfg.dt), "pi" (cfg carries stepsize="pi", rtol, atol) or
-    "diffrax" (setting = (solver name, rtol, atol)).
+    "diffrax" (setting = (solver name, rtol, atol)), at most max_steps steps per run (then
+    diffrax's status max_steps_reached and the rest of the run counts as diverged). A diffrax
+    program is compiled once per solver and batch (compile_s repeats that one compile).
     """
+    key = (cfg, setting and setting[0], max_steps, id(params))
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     cfg = specialise(cfg, params)
     if kind == "diffrax":
         name, rtol, atol = setting
-        fn, post = _diffrax(cfg, name, max_steps)
-        sc = components(cfg).scenario
-        base_sc = jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(-1)[0] if np.ndim(a) else a, params.scenario)
-        sw = np.asarray(sc.switch_times(base_sc)) if sc.switch_times is not None else np.zeros(0)
-        sw = sw[(sw > 0) & (sw < cfg.tf)]
-        jump = jnp.asarray(sw, jnp.dtype(cfg.dtype)) if sw.size else None
+        if key not in _COMPILED:  # rtol, atol are traced: one program per solver and batch
+            fn, post = _diffrax(cfg, name, max_steps)
+            sc = components(cfg).scenario
+            base_sc = jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(-1)[0] if np.ndim(a) else a, params.scenario)
+            sw = np.asarray(sc.switch_times(base_sc)) if sc.switch_times is not None else np.zeros(0)
+            sw = sw[(sw > 0) & (sw < cfg.tf)]
+            jump = jnp.asarray(sw, jnp.dtype(cfg.dtype)) if sw.size else None
+            tol = jnp.zeros((), cfg.dtype)
+            t0 = time.perf_counter()
+            compiled = jit(lambda p, r, a: fn(p, r, a, jump)).lower(params, tol, tol).compile()
+            _COMPILED[key] = (compiled, post, time.perf_counter() - t0, params)
+        compiled, post, compile_s, _ = _COMPILED[key]
         args = (params, jnp.asarray(rtol, cfg.dtype), jnp.asarray(atol, cfg.dtype))
-        jitted = jax.jit(lambda p, r, a: fn(p, r, a, jump))
-    else:
-        fn, post = _fixed(cfg) if kind == "fixed" else _pi(cfg)
+
+        def run():
+            res = compiled(*args)
+            jax.block_until_ready(res)
+            return post(res)
+
+        return run, compile_s
+    if kind == "fixed":
+        fn, post = _fixed(cfg)
         args = (params,)
-        jitted = jax.jit(fn)
+        lowered = lambda: jit(fn).lower(*args)  # noqa: E731
+    else:
+        _, post = _pi(cfg)
+        args = (params,)
+        lowered = lambda: adaptive._run_jit.lower(params, cfg)  # noqa: E731  what adaptive.run calls
     t0 = time.perf_counter()
-    compiled = jitted.lower(*args).compile()
+    compiled = lowered().compile()
     compile_s = time.perf_counter() - t0
+
     def run():
         res = compiled(*args)
         jax.block_until_ready(res)

@@ -16,6 +16,10 @@ KINDS = (("verdicts", "1 − fraction of verdicts equal"), ("time_worst", "worst
          ("position_worst_m", "worst final-position error, m"), ("max_ratio_worst", "worst relative error of max |ξ|/ν"))
 
 
+COLORS = {"euler": "tab:green", "rk4": "tab:red", "bosh3": "tab:purple", "tsit5": "tab:brown", "Tsit5": "tab:orange",
+          "Dopri5": "tab:blue", "Kvaerno5": "tab:gray"}
+
+
 def _plain(o):
     if isinstance(o, (np.bool_,)):
         return bool(o)
@@ -66,10 +70,15 @@ def _err_value(p: dict, kind: str):
     return 1.0 - e["verdicts_equal"] if kind == "verdicts" else e[kind]
 
 
-def headline(doc: dict, fam: str) -> dict:
-    """Fastest project method and diffrax configuration at the maps' accuracy, and the speed-ups."""
+def headline(doc: dict, fam: str, strict: bool = False) -> dict:
+    """Fastest project method and diffrax configuration at the maps' accuracy, and the speed-ups.
+
+    strict: also max |ξ|/ν within the same relative tolerance (for a horizon without events).
+    """
     pts = [p for p in doc["points"] if p["family"] == fam and "errors" in p]
-    ok = [p for p in pts if p["errors"]["map_accuracy"]]
+    tol = doc["map_time_rtol"]
+    ok = [p for p in pts if p["errors"]["map_accuracy"]
+          and (not strict or (p["errors"]["max_ratio_worst"] or 0.0) <= tol)]
     own = min((p for p in ok if p["kind"] != "diffrax"), key=lambda p: p["wall_s"], default=None)
     dfx = min((p for p in ok if p["kind"] == "diffrax"), key=lambda p: p["wall_s"], default=None)
     rk4 = next((p for p in pts if p["kind"] == "fixed" and p["method"] == "rk4" and abs(p["setting"] - 1e-3) < 1e-12), None)
@@ -112,18 +121,25 @@ def _md(doc: dict) -> str:
                  f"{c['verdicts_equal']:.3f} equal, worst event-time error {c['time_worst']:.2e}, final position "
                  f"{_f(c['position_worst_m'])} m, max |ξ|/ν {_f(c['max_ratio_worst'])}. Reference outcomes in "
                  f"[0, {doc['tf']:g}] s: {v['reference_outcomes']} of {v['n_runs']}.")
-    L += ["", "Events are compared only where both the method and the reference have them (the verdicts count the "
+    L += ["", "Errors smaller than the reference's own difference to its coarser level (above) are not resolved by "
+          "this reference.", "", "Events are compared only where both the method and the reference have them (the verdicts count the "
           "rest). Relative time errors are |T − T_ref| / max(|T_ref|, "
           f"{doc['t_floor']:g} s), so that ≤ 1 % is the maps' verification rule max(1 % |T|, 2 steps of 1 ms). "
           "Final position and max |ξ|/ν: over the runs neither diverged.", ""]
     L += ["## Headline: the accuracy the maps need", "",
           "\"The accuracy the maps need\": all verdicts equal to the reference's and every event time within 1 %.", ""]
-    for f in fams:
-        h = headline(doc, f)
+    for f, strict in [(f, st) for f in fams for st in (False, True)]:
+        h = headline(doc, f, strict)
+        out = fams[f]["reference_outcomes"]
+        what = f"{f}, also max |ξ|/ν within 1 %" if strict else f
+        if not strict and not any(out.values()):
+            L.append(f"- **{f}**: the reference has no violation, divergence or convergence in [0, {doc['tf']:g}] s, "
+                     "so this criterion is met by any method whose runs stay finite and inside; the next line adds "
+                     "max |ξ|/ν within 1 %, which does tell the methods apart.")
         if h["fastest_project"] is None:
-            L.append(f"- **{f}**: no method of the project reached it in this run.")
+            L.append(f"- **{what}**: no method of the project reached it in this run.")
             continue
-        s = (f"- **{f}**: fastest project method **{h['fastest_project']}** ({h['fastest_project_wall_s']:.3g} s); "
+        s = (f"- **{what}**: fastest project method **{h['fastest_project']}** ({h['fastest_project_wall_s']:.3g} s); "
              f"RK4 at 1 ms {_f(h['rk4_1ms_wall_s'], '{:.3g}')} s "
              f"({'at' if h['rk4_1ms_at_map_accuracy'] else 'not at'} map accuracy), speed-up "
              f"{_f(h['speedup_over_rk4_1ms'], '{:.2f}')}×; ")
@@ -152,6 +168,13 @@ def _md(doc: dict) -> str:
                      f"{t('divergence_time')} | {t('conv_time')} | {_f(e['max_ratio_worst'])} | "
                      f"{_f(e['position_worst_m'])} | {'yes' if e['map_accuracy'] else 'no'} | {st} |")
         L.append("")
+    stopped = [f"{p['family']} {p['label']} ({', '.join(f'{v} at status {k}' for k, v in p['status_counts'].items() if k != '0')})"
+               for p in doc["points"] if any(k != "0" for k in p.get("status_counts", {}))]
+    if stopped:
+        L += ["Error-controlled points with runs that stopped early (the project's status 1: the step would have to "
+              "shrink below dtmin = 1e-9 s, 2: max_steps; diffrax's RESULTS code 1: max_steps reached) — their "
+              "metrics cover only [0, t_stop], which is what moves their convergence times and positions: "
+              + "; ".join(stopped) + ".", ""]
     if doc["skipped"]:
         L += ["Skipped (the budget was spent): " + ", ".join(f"{p['family']} {p['label']}" for p in doc["skipped"]), ""]
     L += ["## What diffrax is compared on", "",
@@ -166,8 +189,11 @@ def _md(doc: dict) -> str:
           "a failed solve: status ≠ 0 in the table is diffrax's RESULTS code), so it is quantised to the sample "
           "spacing. The sampling and the metric fold are inside the timed program. Compared on everything in the "
           "table; the integrals (IAE, effort, time outside) are not compared for any method. diffrax's error norm "
-          "is its default RMS over all state components, as the project's (HNW I §II.4), and its PID controller "
-          "runs as a PI controller (its defaults), not with the project's β1, β2 = 0.7, 0.4.", ""]
+          "is its default RMS over all state components, as the project's (HNW I §II.4), and its PIDController "
+          "runs with its defaults (pcoeff 0, icoeff 1: an integral controller, safety 0.9, factors [0.2, 10]), the "
+          "project's with Gustafsson's PI gains β1, β2 = 0.7, 0.4. The project's fixed-step rollouts fold their "
+          "metrics at every step (event times on the step grid); its adaptive rollout locates the first violation "
+          "and the convergence crossing inside its steps and the divergence on the Hermite interpolant.", ""]
     return "\n".join(L)
 
 
@@ -189,7 +215,7 @@ def _png(doc: dict, path: str) -> None:
                 w = [p["wall_s"] for p in cp]
                 v = [_err_value(p, kind) for p in cp]
                 v = [1e-16 if x is None or x == 0 else x for x in v]  # zero (or nothing to compare) drawn at 1e-16
-                ax.plot(w, v, "o-" if c[0] != "diffrax" else "s--", label=f"{'diffrax ' if c[0] == 'diffrax' else ''}{c[1]}")
+                ax.plot(w, v, "o-" if c[0] != "diffrax" else "s--", color=COLORS.get(c[1]), label=f"{'diffrax ' if c[0] == 'diffrax' else ''}{c[1]}")
             if kind == "time_worst":
                 ax.axhline(doc["map_time_rtol"], color="grey", lw=0.8, ls=":")
             ax.set_xscale("log")
@@ -206,7 +232,8 @@ def _png(doc: dict, path: str) -> None:
 
 def write(doc: dict, out: pathlib.Path, log=print) -> pathlib.Path:
     """work_precision.{json,md,png} in ``out``; returns the md's path."""
-    doc = dict(doc, headline={f: headline(doc, f) for f in doc["families"]})
+    doc = dict(doc, headline={f: headline(doc, f) for f in doc["families"]},
+               headline_strict={f: headline(doc, f, True) for f in doc["families"]})
     doc = _clean(json.loads(json.dumps(doc, default=_plain)))
     md = out / "work_precision.md"
 
