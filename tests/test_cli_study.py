@@ -28,7 +28,8 @@ def test_builtin_names_for_help_are_the_registries_names():
         reg = getattr(registry, kind + "s")
         assert set(names) <= set(reg.names()), kind
         reg._load_builtins()
-        assert set(names) == set(reg._factories), f"{kind}: update cli.common.BUILTIN_NAMES"
+        builtin = {n for n in reg._factories if not n.startswith("test-")}  # a test may register its own
+        assert set(names) == builtin, f"{kind}: update cli.common.BUILTIN_NAMES"
 
 
 def test_cli_constants_mirror_the_library():
@@ -150,12 +151,14 @@ def test_work_precision_runs_the_bench_module_or_says_it_is_missing(tmp_path, mo
         p.write_text("# work precision\n")
         return p
 
-    monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", types.SimpleNamespace(run=fake_run))
+    import funnel_jax.bench as bench_pkg
+
+    fake = types.SimpleNamespace(run=fake_run)
+    monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", fake)
+    monkeypatch.setattr(bench_pkg, "work_precision", fake, raising=False)  # as if already imported
     assert run_cli(["bench", "--work-precision", str(tmp_path)]) == 0
     assert calls == [str(tmp_path)] and "# work precision" in capsys.readouterr().out
     monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", None)  # not installed
-    import funnel_jax.bench as bench_pkg
-
     monkeypatch.delattr(bench_pkg, "work_precision", raising=False)
     assert run_cli(["bench", "--work-precision", str(tmp_path / "w")]) == 2
     assert "no funnel_jax.bench.work_precision" in capsys.readouterr().err

@@ -235,8 +235,3 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
     doc["total_s"] = time.perf_counter() - start
     return report.write(doc, pathlib.Path(out_dir), log)
 
-
-if __name__ == "__main__":
-    import sys
-
-    run(sys.argv[1] if len(sys.argv) > 1 else "results/bench")

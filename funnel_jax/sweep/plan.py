@@ -68,12 +68,16 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
 # at their defaults / unread, so every earlier dataset's _pset_hash stays what it was.
 SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal"}
 SAMPLED_GROUPS = ("sensor", "actuator")
+# The error-controlled mode's settings, likewise left out while at their defaults (a fixed step).
+STEP_SETTINGS = ("stepsize", "rtol", "atol", "dtmin", "dtmax", "max_steps", "safety", "factor_min", "factor_max",
+                 "pi_beta1", "pi_beta2")
 
 
 def _hashed_settings(cfg) -> dict:
     d = dataclasses.asdict(cfg)
-    for k, default in SAMPLED_SETTINGS.items():
-        if d.get(k) == default:
+    defaults = {f.name: f.default for f in dataclasses.fields(cfg)}
+    for k, default in {**SAMPLED_SETTINGS, **{k: defaults[k] for k in STEP_SETTINGS}}.items():
+        if k in d and d[k] == default:
             del d[k]
     return d
 
