@@ -54,3 +54,17 @@ def test_shrink_spec_subsamples_axes_and_horizon():
     spec = parse_spec("[base]\ntf = 100.0\n[[axis]]\nname = 'k1'\nlinspace = [1.0, 9.0, 9]\n")
     small = shrink_spec(spec, max_per_axis=3, tf=2.0)
     assert small.axes[0].values[:, 0].tolist() == [1.0, 5.0, 9.0] and small.cfg.tf == 2.0
+
+
+def test_gain_map_leads_with_the_outcome_and_never_paints_a_diverged_run_safe():
+    # Every run diverges without leaving the funnel: the old "violated" panel was all green here.
+    k1, k2 = np.meshgrid([1.0, 2.0], [3.0, 4.0])
+    df = pd.DataFrame({"k1": k1.ravel(), "k2": k2.ravel(), "violated": False, "first_violation_time": np.nan,
+                       "diverged": True, "divergence_time": 500.0, "max_ratio": 0.5})
+    fig = fig_gain_maps(df, "k1", "k2")
+    from funnel_jax.analysis.outcomes import CLASSES
+
+    mesh = fig.axes[0].collections[0]
+    assert set(np.asarray(mesh.get_array()).ravel().tolist()) == {float(CLASSES.index("diverged"))}
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "safe (0)" in labels and "diverged (4)" in labels

@@ -236,7 +236,8 @@ def test_a_map_without_violations_or_divergence_says_so():
     fig = fig_gain_maps(df, "k1", "k2")
     texts = [t.get_text() for ax in fig.axes for t in ax.texts]
     assert "no run violated the funnel" in texts and "no run diverged" in texts
-    assert len(fig.axes) == 4  # three maps, one colour bar (the violated fraction's)
+    assert len(fig.axes) == 3  # the outcome map (a legend, no colour bar) and the two empty time maps
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()][0] == "safe (4)"
 
 
 def test_wording_of_range_and_unknown_name_errors(tmp_path, monkeypatch, capsys):

@@ -105,7 +105,12 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "", mark: tuple | None = None,
                   log: bool = True):
-    """Three maps over (x, y): funnel violated, first violation time, divergence time.
+    """Three maps over (x, y): the outcome of each cell, first violation time, divergence time.
+
+    The first panel is the categorical outcome map of :mod:`funnel_jax.analysis.outcomes` (safe,
+    left the funnel, diverged, undecidable, unverified): one panel says whether a cell is safe, so
+    a run that diverges without leaving the funnel is never painted safe. The time maps stand
+    beside it. Cells holding a run whose verification did not pass are hatched on every panel.
 
     Args:
       df: sweep dataset (one row per run).
@@ -116,14 +121,16 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
     """
     from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
 
+    from funnel_jax.analysis.outcomes import fig_outcome_map
+
     panels = [
-        ("violated", "funnel violated (fraction)", "RdYlGn_r", (0, 1), None),
         ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None, "no run violated the funnel"),
         ("divergence_time", "divergence time [s]\n(white: never)", "magma", None, "no run diverged"),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)
     verified = "verified" in df
-    for ax, (col, label, cmap, lim, never) in zip(axes, panels):
+    fig_outcome_map(df, x, y, title="outcome (worst run of each cell)", log=log, ax=axes[0])
+    for ax, (col, label, cmap, lim, never) in zip(axes[1:], panels):
         g = grid(df, x, y, col)
         xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
         data = np.ma.masked_invalid(g.to_numpy(float))
@@ -137,6 +144,12 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
             kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
             mesh = ax.pcolormesh(_edges(xs, log), _edges(ys, log), data, cmap=cmap, shading="flat", **kw)
             fig.colorbar(mesh, ax=ax, label=label)
+        if mark is not None:
+            ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k", label="Table 2")
+            ax.legend(loc="upper right", fontsize=8)
+    if mark is not None:  # the outcome panel's legend is its classes: the point gets no entry there
+        axes[0].plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k")
+    for ax in axes:
         if verified:  # cells with an unverified run: hatched grey (funnel_jax.sim.verify)
             hatch_unverified(ax, df, x, y, log)
         if log:
@@ -149,9 +162,6 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
                 axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(x)
         ax.set_ylabel(y)
-        if mark is not None:
-            ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k", label="Table 2")
-            ax.legend(loc="upper right", fontsize=8)
     if verified:
         title = (title + "; " if title else "") + (f"verified {100 * verified_fraction(df):.1f} % of runs "
                                                    "(hatched: a cell with a run not verified)")

@@ -50,6 +50,8 @@ def classify(df: pd.DataFrame, min_err: float = 1e-9) -> pd.Series:
     violated = df["violated"].astype(bool).to_numpy()
     diverged = df["diverged"].astype(bool).to_numpy()
     out = np.where(violated, CLASSES[1], np.where(diverged, CLASSES[2], CLASSES[0])).astype(object)
+    if "max_ratio" not in df:  # no peak ratio recorded: no margin, so no run can be called undecidable
+        df = df.assign(max_ratio=np.nan)
     mg = margin(df)
     known = mg["margin_err"].notna().to_numpy()
     close = known & (mg["margin"].abs().to_numpy() <= np.maximum(mg["margin_err"].to_numpy(), min_err))
