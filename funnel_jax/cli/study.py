@@ -1,4 +1,4 @@
-"""Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison table, the verified fractions.
+"""Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison table, the verified fractions and their precision.
 
 example:
   funnel-jax study convergence                       # every example sweep → results/convergence/convergence.{parquet,md,png}
@@ -7,6 +7,7 @@ example:
   funnel-jax study otter --tf 300 --out /tmp/otter   # the Otter with its thrust limits → summary.{md,csv}
   funnel-jax study comparison                        # the tables of sweeps/comparison/*.toml → results/comparison/summary.md
   funnel-jax study verified                          # the verified fraction of every dataset → results/verified.md
+  funnel-jax study precision                         # how often "verified" is right → results/verified_precision.{md,json}
 """
 from __future__ import annotations
 
@@ -17,11 +18,14 @@ import sys
 
 from funnel_jax.cli.common import UsageError
 
-HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, verified)"
+HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, verified, precision)"
 
 LADDER_MS = {"euler": "1,0.5,0.25,0.125", "rk4": "2,1,0.5,0.25"}  # analysis.convergence.LADDER, in ms
 SPECS = ("paper_gains", "lookahead", "model_mismatch", "funnel_shape", "initial_conditions",
          "tuned_neighbourhood")  # analysis.convergence.SPECS (checked by the tests)
+# analysis.precision's DEFAULT_SAMPLE, DEFAULT_CONFIRM, DEFAULT_SEED, REFINE, CONFIRM_REFINE (checked by the tests)
+PRECISION = {"sample": 12, "confirm": 3, "seed": 0, "refine": 10, "confirm_refine": 20}
+PRECISION_BUDGET_MIN = 40.0
 
 
 def _log(s: str) -> None:
@@ -76,6 +80,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "The verified fraction of every dataset below RESULTS that carries verification columns\n"
              "→ RESULTS/verified.md (funnel_jax.analysis.verified).\n\nexample:\n  funnel-jax study verified")
     sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
+
+    d = PRECISION
+    sp = add("precision", _precision, 'how often a row labelled "verified" is right, against a 10x finer RK4 step',
+             f"The precision of \"verified\" (funnel_jax.analysis.precision): for every dataset below RESULTS with\n"
+             f"verification columns, a stratified sample of the rows labelled verified (strata: safe / left the funnel /\n"
+             f"diverged, each converged or not; a fixed seed) is re-run from the dataset's own spec with RK4 at\n"
+             f"dt/{d['refine']} (the truth; a smaller subset also at dt/{d['confirm_refine']}: the truth's own error). A row is right\n"
+             f"when its verdicts equal the truth's and each event time is within max(5 % |T_truth|, 2 primary steps).\n"
+             f"Per dataset: the fraction right, its Wilson 95 % interval, the floor (>= 95 %) met or not\n"
+             f"→ RESULTS/verified_precision.{{md,json}}. Datasets of the same truth settings share one batch. Each\n"
+             f"finished batch is saved: --resume continues, and --budget stops starting batches that would not fit.\n\n"
+             f"example:\n  funnel-jax study precision --dry-run                 # the plan and its cost, nothing run\n"
+             f"  funnel-jax study precision\n"
+             f"  funnel-jax study precision --datasets paper_gains comparison/paper --sample 20 --budget 0\n"
+             f"  funnel-jax study precision --resume                  # continue: reuse the truths already in the JSON")
+    sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
+    sp.add_argument("--datasets", nargs="+", metavar="NAME",
+                    help="datasets to study, as paths below RESULTS (e.g. paper_gains comparison/paper; default: every "
+                         "dataset with verification columns)")
+    sp.add_argument("--sample", type=int, default=d["sample"], metavar="N",
+                    help=f"verified rows drawn per dataset, all if fewer (1 … 10000; default {d['sample']})")
+    sp.add_argument("--confirm", type=int, default=d["confirm"], metavar="K",
+                    help=f"of those, rows also run at dt/{d['confirm_refine']} (0 … N; default {d['confirm']})")
+    sp.add_argument("--seed", type=int, default=d["seed"], help=f"the sampler's seed (default {d['seed']})")
+    sp.add_argument("--budget", type=float, default=PRECISION_BUDGET_MIN, metavar="MIN",
+                    help=f"minutes: no batch starts that is estimated to end later (0: no limit; default "
+                         f"{PRECISION_BUDGET_MIN:g}); the datasets left are named in the report")
+    sp.add_argument("--resume", action="store_true",
+                    help="reuse the truths in RESULTS/verified_precision.json (same spec, seed and rows)")
+    sp.add_argument("--dry-run", action="store_true", help="print the plan and its cost estimate; run nothing")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -193,4 +227,40 @@ def _verified(args) -> int:
         verified.run(root)
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
+    return 0
+
+
+def _precision(args) -> int:
+    from funnel_jax.sim.preflight import check_input_dir, check_output_file
+
+    if not (math.isfinite(args.budget) and args.budget >= 0):
+        raise UsageError(f"--budget {args.budget:g}: minutes must be a finite number ≥ 0 (0: no limit)")
+    from funnel_jax.analysis import precision
+
+    try:  # every option, then the names, before any dataset is read or run
+        precision.check_options(args.sample, args.confirm, args.seed, args.budget * 60)
+        root = check_input_dir(args.results, "--results")
+        precision.select(root, args.datasets)
+    except precision.PrecisionError as e:
+        raise UsageError(str(e)) from None
+    except FileNotFoundError as e:
+        raise UsageError(str(e)) from None
+    for suffix in (".md", ".json"):
+        check_output_file(root / f"verified_precision{suffix}", "--results")
+    if args.resume and not (root / "verified_precision.json").is_file():
+        _log(f"--resume: no {root / 'verified_precision.json'} yet; starting afresh")
+    from funnel_jax.bench.timing import machine
+
+    m = machine()
+    opts = [f"--datasets {' '.join(args.datasets)}" if args.datasets else ""] + [
+        f"--{k} {getattr(args, k)}" for k in ("sample", "confirm", "seed") if getattr(args, k) != PRECISION[k]]
+    opts += [f"--budget {args.budget:g}"] if args.budget != PRECISION_BUDGET_MIN else []
+    opts += [f"--results {args.results}"] if args.results != "results" else []
+    command = " ".join(["funnel-jax study precision", *[o for o in opts if o]])
+    path = precision.run(root, args.datasets, sample=args.sample, confirm=args.confirm, seed=args.seed,
+                         budget_s=args.budget * 60, resume=args.resume, dry_run=args.dry_run, command=command,
+                         machine=f"{m['cpu']}, {m['cores']} cores, {m['simd_f64_lanes']} float64 SIMD lanes, "
+                                 f"JAX {m['jax']}", log=_log)
+    if path is not None:
+        print(path)
     return 0
