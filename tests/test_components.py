@@ -196,7 +196,12 @@ def test_no_controller_reads_the_sway_velocity_except_through_gnss(controller):
 # ---- bit-identity with the code before the components refactor, anchored by the NumPy oracle -------
 
 GOLDEN = np.load(__import__("pathlib").Path(__file__).parent / "data" / "golden_af52789.npz")
-VARIANTS = list(itertools.product(["vessel", "design-model"], ["paper", "no-funnel", "lookahead"], ["euler", "rk4"]))
+# Every Euler variant and the vessel's paper and lookahead RK4 in the quick set; the other RK4 ones
+# (about 40 s each, the RK4 oracle is slow) in the slow set.
+QUICK_RK4 = {("vessel", "paper"), ("vessel", "lookahead")}
+VARIANTS = [pytest.param(p, c, i, marks=[] if i == "euler" or (p, c) in QUICK_RK4 else [pytest.mark.slow])
+            for p, c, i in itertools.product(["vessel", "design-model"], ["paper", "no-funnel", "lookahead"],
+                                             ["euler", "rk4"])]
 
 
 def _golden_batch():

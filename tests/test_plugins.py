@@ -39,6 +39,7 @@ values = [0.5, 1.0, 2.0]
 """
 
 
+@pytest.mark.slow  # about 1 min of subprocesses; the plug-in plant below keeps the CLI path in the quick set
 def test_readme_controller_is_swept_from_the_cli_and_its_unread_or_unknown_names_are_errors(tmp_path):
     (tmp_path / "mylaws.py").write_text(_example("mylaws.py"))
     (tmp_path / "pd.toml").write_text(SPEC)
@@ -113,6 +114,7 @@ def test_a_plant_from_outside_the_package_is_simulated_and_swept(tmp_path):
     assert bad.returncode == 2 and "c_v" in bad.stderr and not (tmp_path / "x.parquet").exists()
 
 
+@pytest.mark.slow  # about 1 min of subprocesses, as the controller above
 def test_a_scenario_from_outside_the_package_is_simulated_and_swept(tmp_path):
     """The documentation's one file: `--scenario myscen:circle` (or an entry point); the logged reference is the analytic circle."""
     (tmp_path / "myscen.py").write_text(_example("myscen.py"))

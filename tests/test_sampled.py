@@ -80,6 +80,7 @@ def test_zero_order_hold_keeps_tau_constant_between_samples():
     assert np.all(rho[:, 1:] == rho[:, 1:2]) and np.any(rho[1:, 1] != rho[:-1, 1])
 
 
+@pytest.mark.slow  # one compile per period alone
 def test_a_swept_control_period_equals_each_period_alone():
     cfg = CFG.replace(control="sampled", sensor="noisy", actuator="lag")
     sp = SensorParams(control_period=np.array([0.001, 0.02, 0.05]), sigma_p=0.05, sigma_psi=0.02, seed=np.array([0., 1., 2.]))

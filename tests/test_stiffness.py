@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.flatten_util import ravel_pytree
 
 import funnel_jax as fj
@@ -21,6 +22,7 @@ def test_stable_steps_match_the_closed_forms():
     assert np.isinf(max_stable_dt(np.array([[0.5 + 0j, 0.0 + 1j]]), "euler"))[0]
 
 
+@pytest.mark.slow  # a full finite-difference Jacobian
 def test_jacobian_of_the_closed_loop_matches_central_differences():
     params, cfg = fj.Params(), fj.RunConfig(controller="lookahead", tf=2.0, log_interval=1.0)
     res = simulate(params, cfg)

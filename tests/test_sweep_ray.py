@@ -70,6 +70,7 @@ def count_writes(monkeypatch):
     return calls
 
 
+@pytest.mark.slow  # about 1 min: the resume test below keeps Ray in the quick set
 def test_ray_sweep_gives_the_local_executors_dataset(local_ray, local_result, tmp_path, monkeypatch):
     writes = count_writes(monkeypatch)
     res = run_sweep(parse_spec(SMALL), tmp_path / "small", executor="ray")
@@ -102,6 +103,7 @@ def test_a_resumed_ray_sweep_skips_finished_chunks(local_ray, local_result, tmp_
     same_dataset(local_result, out)
 
 
+@pytest.mark.slow  # retries restart workers, which compile again
 def test_chunks_failing_after_the_retries_are_reported_and_resume_completes(local_ray, local_result, tmp_path,
                                                                             monkeypatch):
     spec, out = parse_spec(SMALL), tmp_path / "small"

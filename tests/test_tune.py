@@ -53,6 +53,7 @@ def test_gradient_matches_central_finite_differences():
         assert abs(got - fd) <= 1e-4 * abs(fd) + 1e-12, (name, idx, got, fd)
 
 
+@pytest.mark.slow  # the finite-difference check above covers the gradient in the quick set
 def test_forward_mode_gives_the_reverse_mode_gradient():
     from funnel_jax.sweep.tune import value_and_grad
 
