@@ -43,7 +43,8 @@ def test_the_safe_edge_is_bracketed_and_unknown_cells_widen_it():
     L = [0.1, 0.2, 0.3, 0.4, 0.5]
     # k1 = 1: unsafe, unsafe, safe, safe, safe → edge in [0.2, 0.3]; k1 = 2: unsafe, unverified, safe … → [0.1, 0.3]
     # k1 = 3: safe throughout; k1 = 4: unsafe throughout; k1 = 5: safe then unsafe then safe → no edge
-    pattern = {1: "UUSSS", 2: "U?SSS", 3: "SSSSS", 4: "UUUUU", 5: "SUSSS"}
+    # k1 = 6: safe below an edge in [0.3, 0.5] with an unknown cell inside it
+    pattern = {1: "UUSSS", 2: "U?SSS", 3: "SSSSS", 4: "UUUUU", 5: "SUSSS", 6: "SSS?U"}
     rows = []
     for k1, p in pattern.items():
         for lv, s in zip(L, p):
@@ -54,3 +55,29 @@ def test_the_safe_edge_is_bracketed_and_unknown_cells_widen_it():
     assert (e.loc[2, "lo"], e.loc[2, "hi"], e.loc[2, "n_unknown"]) == (0.1, 0.3, 1)
     assert e.loc[3, "state"] == "safe throughout" and e.loc[4, "state"] == "unsafe throughout"
     assert e.loc[5, "state"] == "no edge"
+    assert (e.loc[1, "safe_side"], e.loc[2, "safe_side"]) == ("above", "above")
+    assert (e.loc[6, "lo"], e.loc[6, "hi"], e.loc[6, "safe_side"], e.loc[6, "n_unknown"]) == (0.3, 0.5, "below", 1)
+
+
+def test_the_verified_summary_lists_outcomes_and_edges_of_a_dataset(tmp_path, monkeypatch):
+    import json
+
+    import funnel_jax.sweep
+    from funnel_jax.analysis import verified
+
+    d = tmp_path / "results" / "toy"
+    d.mkdir(parents=True)
+    rows = []
+    for k1, p in {1.0: "UUSSS", 2.0: "SSS?U"}.items():
+        for lv, s in zip([0.1, 0.2, 0.3, 0.4, 0.5], p):
+            rows.append(dict(k1=k1, L=lv, violated=s == "U", diverged=False, max_ratio=1.5 if s == "U" else 0.5,
+                             fine_max_ratio=1.5 if s == "U" else 0.5, verdict_changed=s == "?", chaotic=False,
+                             verify_status="verdict changed" if s == "?" else "verified", verified=s != "?"))
+    pd.DataFrame(rows).to_parquet(d / "chunk-000000.parquet")
+    (d / "_manifest.json").write_text(json.dumps({"columns": ["L", "k1"]}))
+    monkeypatch.setattr(funnel_jax.sweep, "load_dataset", lambda path: pd.read_parquet(path / "chunk-000000.parquet"))
+    row = verified.outcomes(d, tmp_path / "results")
+    assert (row["safe"], row["left funnel"], row["unverified"]) == (6, 3, 1)
+    assert row["undecidable: max |margin| ± max error"] == "none"  # the column exists; no run is near 1
+    text = verified.edges(d, tmp_path / "results")
+    assert "| 1 | [0.2, 0.3] | above | 0 | edge |" in text and "| 2 | [0.3, 0.5] | below | 1 | edge |" in text

@@ -137,16 +137,17 @@ def fig_outcome_map(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tup
 def safe_edge(df: pd.DataFrame, along: str, across: str) -> pd.DataFrame:
     """Where the safe region begins along one axis, for each value of the other, with its uncertainty.
 
-    For each value of ``across`` the cells are walked in increasing ``along``; the edge is bracketed
-    by the last decided unsafe cell (left funnel or diverged) below the first safe cell that is
-    followed only by safe or unknown cells. Cells that are undecidable or unverified between the two
-    widen the bracket: the edge is somewhere in [lo, hi], and ``edge`` is its midpoint (geometric
-    for a logarithmic axis is left to the caller: lo and hi are given).
+    For each value of ``across`` the decided cells (safe, or unsafe: left funnel or diverged) are
+    read in increasing ``along``. When every safe cell lies above every unsafe one the region is safe
+    *above* an edge bracketed by the last unsafe and the first safe cell; when every safe cell lies
+    below, it is safe *below* an edge bracketed by the last safe and the first unsafe cell. Undecidable
+    or unverified cells between the two widen the bracket: the edge is somewhere in [lo, hi], and
+    ``edge`` is its midpoint (for a logarithmic axis the caller may take the geometric one from lo, hi).
 
-    Returns a DataFrame indexed by ``across`` with columns lo, hi (NaN where the region is safe
-    everywhere, or nowhere), edge, n_unknown (undecidable or unverified cells in the bracket) and
-    state: "edge", "safe throughout", "unsafe throughout" or "no edge" (safe cells with unsafe ones
-    above them: the region is not one interval along this axis).
+    Returns a DataFrame indexed by ``across`` with columns lo, hi, edge (NaN without an edge),
+    safe_side ("above", "below" or ""), n_unknown (undecidable or unverified cells in the bracket,
+    or in the whole row without an edge) and state: "edge", "safe throughout", "unsafe throughout"
+    or "no edge" (safe and unsafe cells interleave: the region is not one interval along this axis).
     """
     g = outcome_grid(df, along, across)
     safe, unknown = CLASSES.index("safe"), (CLASSES.index("undecidable"), CLASSES.index("unverified"))
@@ -156,16 +157,16 @@ def safe_edge(df: pd.DataFrame, along: str, across: str) -> pd.DataFrame:
         c = cells.to_numpy()
         is_safe, is_unknown = c == safe, np.isin(c, unknown)
         is_unsafe = ~is_safe & ~is_unknown & np.isfinite(c)
-        if not is_unsafe.any():
-            rows.append((a, np.nan, np.nan, np.nan, int(is_unknown.sum()), "safe throughout" if is_safe.any() else "no edge"))
-            continue
-        last_unsafe = np.flatnonzero(is_unsafe)[-1]
-        above = np.flatnonzero(is_safe & (np.arange(len(c)) > last_unsafe))
-        if not above.size:
-            rows.append((a, np.nan, np.nan, np.nan, int(is_unknown.sum()), "unsafe throughout"))
-            continue
-        first_safe = above[0]
-        state = "no edge" if is_safe[:last_unsafe].any() else "edge"
-        lo, hi = xs[last_unsafe], xs[first_safe]
-        rows.append((a, lo, hi, (lo + hi) / 2, int(is_unknown[last_unsafe:first_safe].sum()), state))
-    return pd.DataFrame(rows, columns=[across, "lo", "hi", "edge", "n_unknown", "state"]).set_index(across)
+        i_safe, i_unsafe = np.flatnonzero(is_safe), np.flatnonzero(is_unsafe)
+        if not i_unsafe.size or not i_safe.size:
+            state = "unsafe throughout" if i_unsafe.size else ("safe throughout" if i_safe.size else "no edge")
+            rows.append((a, np.nan, np.nan, np.nan, "", int(is_unknown.sum()), state))
+        elif i_safe[0] > i_unsafe[-1]:  # unsafe … unsafe | safe … safe
+            lo, hi = i_unsafe[-1], i_safe[0]
+            rows.append((a, xs[lo], xs[hi], (xs[lo] + xs[hi]) / 2, "above", int(is_unknown[lo:hi].sum()), "edge"))
+        elif i_safe[-1] < i_unsafe[0]:  # safe … safe | unsafe … unsafe
+            lo, hi = i_safe[-1], i_unsafe[0]
+            rows.append((a, xs[lo], xs[hi], (xs[lo] + xs[hi]) / 2, "below", int(is_unknown[lo:hi].sum()), "edge"))
+        else:
+            rows.append((a, np.nan, np.nan, np.nan, "", int(is_unknown.sum()), "no edge"))
+    return pd.DataFrame(rows, columns=[across, "lo", "hi", "edge", "safe_side", "n_unknown", "state"]).set_index(across)

@@ -44,6 +44,60 @@ def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
             "safe verdict same at the finer step": f"{(safe == fine_safe).mean():.1%}"}
 
 
+def outcomes(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
+    """One row of the outcome classes of a verified dataset (funnel_jax.analysis.outcomes), with the margins.
+
+    The undecidable runs' margins 1 − max |ξ|/ν and their error bars (the difference to the finer
+    integration's peak ratio) are summarised by the largest |margin| and the largest error bar;
+    "–" where the dataset has no ``fine_max_ratio`` column (it was swept before the column existed),
+    so no run of it can be called undecidable.
+    """
+    from funnel_jax.analysis.outcomes import CLASSES, classify, margin
+    from funnel_jax.sweep import load_dataset
+
+    if not any(d.glob("chunk-*.parquet")):
+        return None
+    df = load_dataset(d)
+    if "verify_status" not in df:
+        return None
+    cls, mg = classify(df), margin(df)
+    und = cls == "undecidable"
+    has_err = "fine_max_ratio" in df
+    row = {"dataset": str(d.relative_to(root)), "runs": len(df), **{k: int((cls == k).sum()) for k in CLASSES}}
+    row["undecidable: max |margin| ± max error"] = (
+        f"{mg.margin[und].abs().max():.2e} ± {mg.margin_err[und].max():.2e}" if has_err and und.any()
+        else ("none" if has_err else "–"))
+    return row
+
+
+def edges(d: pathlib.Path, root: pathlib.Path = HERE) -> str | None:
+    """The safe region's edge along the first swept column, for each value of the second (two-axis datasets).
+
+    From :func:`funnel_jax.analysis.outcomes.safe_edge`: the edge lies in [lo, hi], the bracket between
+    the last decided unsafe cell and the first safe one; unknown cells inside it widen it.
+    """
+    import json
+
+    from funnel_jax.analysis.outcomes import safe_edge
+    from funnel_jax.sweep import load_dataset
+
+    cols = json.loads((d / "_manifest.json").read_text()).get("columns", [])
+    if len(cols) != 2 or not any(d.glob("chunk-*.parquet")):
+        return None
+    df = load_dataset(d)
+    if "verify_status" not in df:
+        return None
+    along, across = cols
+    e = safe_edge(df, along, across)
+    lines = [f"**{d.relative_to(root)}**: the safe region's edge along `{along}` for each `{across}`", "",
+             f"| {across} | edge in [lo, hi] | safe side | unknown cells (in the bracket, or the row) | state |",
+             "|---|---|---|---|---|"]
+    for a, r in e.iterrows():
+        br = f"[{r.lo:.4g}, {r.hi:.4g}]" if r.state == "edge" else "–"
+        lines.append(f"| {a:.4g} | {br} | {r.safe_side or '–'} | {int(r.n_unknown)} | {r.state} |")
+    return "\n".join(lines) + "\n"
+
+
 def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) -> pathlib.Path:
     """Describe every verified dataset below RESULTS; write RESULTS/verified.md; its path.
 
@@ -68,6 +122,23 @@ def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) 
             "converged* — verdicts agree but an event time's estimated error exceeds the tolerance. The last "
             "column compares only the safe / unsafe verdict (neither violated nor diverged), what a safe-set map "
             "shows.\n\n" + "\n".join(lines) + "\n")
+    dirs = sorted(p.parent for p in root.rglob("_manifest.json"))
+    oc = pd.DataFrame([r for d in dirs if (r := outcomes(d, root)) is not None])
+    ocols = list(oc.columns)
+    text += ("\n## Outcome of every run\n\nOne class per run (funnel_jax.analysis.outcomes): *safe*; *left funnel* "
+             "(max |ξ_i|/ν ≥ 1 at some time); *diverged* without leaving the funnel first; *undecidable* (the peak "
+             "ratio is within its error bar, the difference to the finer integration's, of 1: no affordable "
+             "integration decides it); *unverified* (a verdict changed at the finer step or under the probe). These "
+             "are the classes the maps' first panel shows.\n\n"
+             + "\n".join(["| " + " | ".join(ocols) + " |", "|" + "---|" * len(ocols)]
+                         + ["| " + " | ".join(str(x) for x in r) + " |" for r in oc.itertuples(index=False)]) + "\n")
+    blocks = [b for d in dirs if (b := edges(d, root)) is not None]
+    if blocks:
+        text += ("\n## Where the safe region's edge is\n\nFor the two-axis datasets: walking the first swept column "
+                 "upwards, the edge lies between the last decided unsafe cell and the first safe one; its error bar "
+                 "is that bracket, one grid spacing, widened by the undecidable or unverified cells inside it. "
+                 "*safe throughout* / *unsafe throughout*: no edge on the grid; *no edge*: safe cells below unsafe "
+                 "ones, the region is not one interval along this axis.\n\n" + "\n".join(blocks))
     path = write_text_atomic(text, root / "verified.md")
     log(text)
     return path
