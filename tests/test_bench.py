@@ -142,3 +142,16 @@ def test_verification_bench_table_reports_measured_and_predicted_factors_and_the
     text = vb.table(result)
     assert "| lookahead, euler 1 ms | 20000 | 0.500 | 2.250 | 4.50 | 4.00 | 4e+06 | 9.0 / 12.0 |" in text
     assert "One RK4 step costs 8.0× an Euler step" in text and "reads this measured factor" in text and "test cpu, 2 cores" in text
+
+
+@pytest.mark.slow  # four programs to compile, as the bench CLI's checks
+def test_verification_bench_runs_end_to_end_on_a_tiny_case(tmp_path, monkeypatch):
+    from funnel_jax.bench import verification as vb
+
+    monkeypatch.setattr(vb, "CASES", {"lookahead, euler 1 ms": (dict(integrator="euler", dt=1e-3), {})})
+    monkeypatch.setattr(vb, "REPEATS", 1)
+    real = vb.time_case
+    monkeypatch.setattr(vb, "time_case", lambda f, o: real(f, o, batch=2, tf=0.01))
+    md = vb.run(tmp_path, log=lambda s: None)
+    c = json.loads((tmp_path / "verification.json").read_text())["cases"]["lookahead, euler 1 ms"]
+    assert c["n_steps"] == 10 and c["batch"] == 2 and c["verified_s"] > 0 and "| lookahead, euler 1 ms | 10 |" in md.read_text()

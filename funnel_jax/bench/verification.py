@@ -20,7 +20,7 @@ import jax
 
 import funnel_jax as fj
 from funnel_jax.bench.timing import batch_params, best_of, machine
-from funnel_jax.sim.driver import run
+from funnel_jax.sim import driver
 from funnel_jax.sim.io import write_text_atomic
 from funnel_jax.model.profiles import get as get_profile
 from funnel_jax.sim.validate import apply_overrides
@@ -50,12 +50,12 @@ def time_case(run_fields: dict, overrides: dict, batch: int = BATCH, tf: float =
     params = apply_overrides(batch_params(batch), overrides)
     v = Verification()
     t0 = time.perf_counter()
-    _block(run(params, cfg))
+    _block(driver.run(params, cfg))
     plain_cold = time.perf_counter() - t0
     t0 = time.perf_counter()
     _block(run_verified(params, cfg, v))
     verified_cold = time.perf_counter() - t0
-    plain = best_of(lambda: _block(run(params, cfg)), REPEATS)
+    plain = best_of(lambda: _block(driver.run(params, cfg)), REPEATS)
     verified = best_of(lambda: _block(run_verified(params, cfg, v)), REPEATS)
     return {"integrator": cfg.integrator, "control": cfg.control, "dt": cfg.dt, "batch": batch, "n_steps": cfg.n_steps, "plain_s": plain, "verified_s": verified,
             "factor": verified / plain, "predicted_factor": v.cost(cfg), "plain_cold_s": plain_cold,
