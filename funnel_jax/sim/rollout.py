@@ -177,7 +177,8 @@ def _log_row_sampled(t, k, x: SimState, hold, params: Params, cfg: RunConfig, co
     row = LogRecord(t, x.plant, ref.p, funnel_width(t, params.metrics), sampled.log_signals(out, h.tau_cmd),
                     jnp.asarray(zone, jnp.int32))
     if with_hw:  # the final sample counts for the maxima (weight 0)
-        return row, sampled.update_hw(hold.acc, h.tau_cmd, sat, jnp.zeros((), jnp.result_type(t)))
+        return row, sampled.update_hw(hold.acc, hold.tau_cmd, h.tau_cmd, sat, jnp.zeros((), jnp.result_type(t)),
+                                      sampled.hw_scale(params, cfg, k))
     return row
 
 
@@ -319,7 +320,7 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_b
             def apply(x, x_stepped, out, acc, old, new, sat):
                 x_new, new_acc, tau_bad = fold(frozen)(t, c.k, x, x_stepped, out, acc)
                 live = ~acc.diverged if frozen else None
-                hw = sampled.update_hw(old.acc, new.tau_cmd, sat, dt, live)
+                hw = sampled.update_hw(old.acc, old.tau_cmd, new.tau_cmd, sat, dt, sampled.hw_scale(hot, cfg, c.k), live)
                 h = new if not frozen else jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, old)
                 return x_new, new_acc, tau_bad, h._replace(acc=hw)
             return apply

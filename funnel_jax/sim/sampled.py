@@ -19,7 +19,19 @@ dt, exact sensors, ideal actuators and Euler this is the continuous loop, bit fo
 Extra metrics (this loop only, so every existing dataset keeps its columns): the commanded
 maxima ``max_abs_tau_cmd_u``, ``max_abs_tau_cmd_r``, and the time the command exceeds the
 actuator's saturation ``time_saturated_1``, ``_2``, ``time_saturated`` (either); the existing
-``max_abs_tau_u``, ``max_abs_tau_r`` are then the applied maxima.
+``max_abs_tau_u``, ``max_abs_tau_r`` are then the applied maxima. Three smooth ones for the
+tuning loss (docs/reference/metrics.md; funnel_jax.sweep.tune), integrals by the rectangle rule
+like the others, with τ_c the held command and s = ``metrics.band_softness``:
+
+  time_saturated_soft = ∫ Σ_i σ((|τ_c,i| - τ_sat,i)/(s τ_sat,i)) dt,  s (→ time_saturated_1 + _2 as s → 0)
+  tau_excess          = ∫ Σ_i (max(|τ_c,i| - τ_sat,i, 0)/τ_sat,i)² dt,  s (C¹: a slope where σ has none)
+  tau_rate_use        = ∫ Σ_i (τ̇_c,i / r_i)² dt,  s
+
+τ̇_c is the command's difference quotient (τ_c,j - τ_c,j-1)/T_c, held over the period after sample j
+(0 after the first sample, which has no predecessor); r_i = ``rate_max_i``, or τ_sat,i/T_c where the
+rate is not limited (then the term is (Δτ_c/τ_sat)² per sample: full scale in one period counts 1).
+An axis with τ_sat,i = inf adds nothing to the first two, one with neither limit nothing to the third;
+with the ``ideal`` actuator (no limits, never saturated) all three are 0.
 """
 from __future__ import annotations
 
@@ -38,11 +50,27 @@ Array = jax.Array
 
 
 class HwAcc(NamedTuple):
-    """Accumulators of the sampled loop's extra metrics (one run)."""
+    """Accumulators of the sampled loop's extra metrics (one run; module docstring)."""
 
     max_tau_cmd: Array  # (2,) max |τ_commanded|, N, N m
     time_saturated: Array  # (2,) time with |τ_c,i| > τ_sat,i, s
     time_saturated_any: Array  # () time with either saturated, s
+    saturated_soft: Array  # () ∫ Σ_i σ((|τ_c,i| - τ_sat,i)/(s τ_sat,i)) dt, s
+    excess: Array  # () ∫ Σ_i (max(|τ_c,i| - τ_sat,i, 0)/τ_sat,i)² dt, s
+    rate_use: Array  # () ∫ Σ_i (τ̇_c,i / r_i)² dt, s
+    rate: Array  # (2,) τ̇_c held since the last sample, N/s, N m/s
+
+
+class HwScale(NamedTuple):
+    """What the smooth hardware terms of one step need besides the command (one run; :func:`hw_scale`)."""
+
+    tau_sat: Array  # (2,) τ_sat, N, N m (inf = none)
+    softness: Array  # () s of the saturation indicator
+    rate_ref: Array  # (2,) r_i, N/s, N m/s (inf = the axis is not counted)
+    t_c: Array  # () control period T_c, s
+    due: Array  # bool: a control sample at this step
+    first: Array  # bool: the first sample (k = 0), which has no predecessor
+    limited: bool  # static: the actuator has limits (False for "ideal": every term 0)
 
 
 class Hold(NamedTuple):
@@ -57,9 +85,9 @@ class Hold(NamedTuple):
 def init_hold(p, cfg, comps) -> Hold:
     """Hold at t = 0 (one run); overwritten at sample 0 but for the actuator's state."""
     dtype = jnp.dtype(cfg.dtype)
-    z2 = jnp.zeros(2, dtype)
+    z2, z = jnp.zeros(2, dtype), jnp.zeros((), dtype)
     return Hold(z2, comps.sensor.init(p.sensor, dtype), comps.actuator.init(p.actuator, dtype),
-                HwAcc(z2, z2, jnp.zeros((), dtype)))
+                HwAcc(z2, z2, z, z, z, z, z2))
 
 
 def _select(mask, a, b):
@@ -117,16 +145,54 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig):
     return incr
 
 
-def update_hw(acc: HwAcc, tau_cmd, sat, weight, live=None) -> HwAcc:
+def hw_scale(p, cfg, k) -> HwScale:
+    """The step's :class:`HwScale` from the actuator limits, ``metrics.band_softness`` and T_c.
+
+    p: params (one run, or the trailing layout); k: the step index (the sampling rule of :func:`control`).
+    """
+    dtype = jnp.dtype(cfg.dtype)
+    n = steps_per_sample(p.sensor.control_period, cfg.dt)
+    t_c = n.astype(dtype) * jnp.asarray(cfg.dt, dtype)
+    a = p.actuator
+    limited = cfg.actuator != "ideal"  # the ideal actuator reads no limit: neither do these terms
+    tau_sat = jnp.asarray(a.tau_sat, dtype) if limited else jnp.full(2, jnp.inf, dtype)
+    rate_max = jnp.asarray(a.rate_max, dtype) if limited else jnp.full(2, jnp.inf, dtype)
+    rate_ref = jnp.where(jnp.isfinite(rate_max), rate_max, tau_sat / t_c)
+    return HwScale(tau_sat, jnp.asarray(p.metrics.band_softness, dtype), rate_ref, t_c, k % n == 0, k == 0, limited)
+
+
+def _sum2(a: Array) -> Array:
+    return a[0] + a[1]
+
+
+def update_hw(acc: HwAcc, tau_prev, tau_cmd, sat, weight, sc: HwScale, live=None) -> HwAcc:
+    """Fold one step into the accumulators: tau_prev the command held before it, tau_cmd the one after.
+
+    weight: dt, or 0 for the final state (it counts for the maxima only); live: mask of the runs
+    that have not diverged (None: all).
+    """
     new = HwAcc(jnp.maximum(acc.max_tau_cmd, jnp.abs(tau_cmd)), acc.time_saturated + weight * sat,
-                acc.time_saturated_any + weight * (sat[0] | sat[1]))
+                acc.time_saturated_any + weight * (sat[0] | sat[1]), acc.saturated_soft, acc.excess,
+                acc.rate_use, acc.rate)
+    if sc.limited:
+        fin = jnp.isfinite(sc.tau_sat)
+        ts = jnp.where(fin, sc.tau_sat, 1.0)  # an unlimited axis: finite stand-ins, masked out below
+        over = (jnp.abs(tau_cmd) - ts) / ts
+        soft = jnp.where(fin, jax.nn.sigmoid(over / sc.softness), 0.0)
+        excess = jnp.where(fin, jnp.maximum(over, 0.0) ** 2, 0.0)
+        rate = jnp.where(sc.due, jnp.where(sc.first, 0.0, (tau_cmd - tau_prev) / sc.t_c), acc.rate)
+        use = (rate / sc.rate_ref) ** 2  # r_i = inf: 0 (and a zero gradient)
+        new = new._replace(saturated_soft=acc.saturated_soft + weight * _sum2(soft),
+                           excess=acc.excess + weight * _sum2(excess), rate_use=acc.rate_use + weight * _sum2(use),
+                           rate=rate)
     return new if live is None else _select(live, new, acc)
 
 
 def finalize_hw(acc: HwAcc) -> dict:
     return {"max_abs_tau_cmd_u": acc.max_tau_cmd[0], "max_abs_tau_cmd_r": acc.max_tau_cmd[1],
             "time_saturated_1": acc.time_saturated[0], "time_saturated_2": acc.time_saturated[1],
-            "time_saturated": acc.time_saturated_any}
+            "time_saturated": acc.time_saturated_any, "time_saturated_soft": acc.saturated_soft,
+            "tau_excess": acc.excess, "tau_rate_use": acc.rate_use}
 
 
 def log_signals(out: ControlOutput, tau_cmd) -> ControlOutput:

@@ -3,6 +3,7 @@
 The loss (docs/guide/tuning.md) is a weighted sum of time averages over the horizon T:
 
     L = w_s · safety/T + w_t · (ISE_1 + ISE_2)/T + w_c · band_time/T + w_e · effort/T + w_d · divergence
+        + w_sat · saturated/T + w_x · excess/T + w_r · rate/T     (hardware terms, sampled loop only)
 
 - safety = ∫ Σ_i softplus(κ(|ξ_i|/ν − 1 + m))/κ dt: smooth, grows as |ξ_i| approaches the funnel
   within the margin m (``MetricParams.safety_margin``, ``safety_sharpness``);
@@ -13,6 +14,15 @@ The loss (docs/guide/tuning.md) is a weighted sum of time averages over the hori
 - divergence = (T − t_div)/T for a run that diverged at t_div (0 otherwise): its metrics freeze at
   divergence, so without this term an early blow-up would lower the loss. It is piecewise constant
   (no gradient); it only makes such steps worse, weight w_d = 100 by default.
+- hardware terms, from the sampled loop's thrusters (funnel_jax.sim.sampled, metrics
+  ``time_saturated_soft``, ``tau_excess``, ``tau_rate_use``), with τ_c the commanded τ:
+  saturated = ∫ Σ_i σ((|τ_c,i| − τ_sat,i)/(s τ_sat,i)) dt, a logistic surrogate of the time saturated
+  (the hard one has zero slope; s = ``metrics.band_softness``);
+  excess = ∫ Σ_i (max(|τ_c,i| − τ_sat,i, 0)/τ_sat,i)² dt, the commanded thrust beyond τ_sat (C¹);
+  rate = ∫ Σ_i (τ̇_c,i / r_i)² dt, actuator rate use (r_i = ``rate_max_i``, or τ_sat,i/T_c where unlimited).
+  Weights 0 by default, and a zero weight adds nothing (not even 0 · term): every earlier loss is
+  unchanged bit for bit. A non-zero weight needs thrusters: [base] control = "sampled" with an actuator
+  that has limits (a SpecError otherwise; the continuous loop has none).
 
 Over a batch of scenarios (robust axes), the per-run losses are reduced by their mean or a soft
 maximum T_s·log mean exp(L/T_s). Tuned parameters live in bounds through a smooth
@@ -46,7 +56,9 @@ GRADIENT_MODES = ("auto", "reverse", "forward")
 # ≈ 0.20 s + 0.03 s per parameter on the bench's problem, reverse a flat ≈ 0.44 s, so they cross at
 # n ≈ 10 (results/bench/bench.md, "gradient of the tuning loss"; 2-core Xeon, 64 runs × 10⁴ steps).
 FORWARD_MAX_PARAMS = 8
-LOSS_KEYS = {"safety", "tracking", "convergence", "effort", "divergence", "reduce", "temperature"}
+LOSS_KEYS = {"safety", "tracking", "convergence", "effort", "divergence", "saturation", "excess", "rate", "reduce",
+             "temperature"}
+HARDWARE_TERMS = ("saturation", "excess", "rate")  # from the sampled loop's actuator (funnel_jax.sim.sampled)
 TOP_KEYS = {"name", "description", "base", "tune", "loss", "robust"}
 
 
@@ -59,6 +71,9 @@ class LossWeights:
     convergence: float = 0.1
     effort: float = 1e-10
     divergence: float = 100.0
+    saturation: float = 0.0  # smooth time saturated (hardware; sampled loop)
+    excess: float = 0.0  # commanded thrust beyond τ_sat (hardware)
+    rate: float = 0.0  # actuator rate use (hardware)
     reduce: str = "mean"  # or "softmax"
     temperature: float = 1.0
 
@@ -231,8 +246,40 @@ def parse_tune_spec(text: str, default_name: str = "tune") -> TuneSpec:
 
         sw = SweepSpec("robust", "", "", cfg, base, robust, 1)
         check_plan(sw, plan_table(sw))  # every robust value in its domain (SpecError naming it)
+    _check_hardware_terms(weights, cfg, base, robust)
     return TuneSpec(name, text, cfg, base, names, bounds, opt, float(lr),
                     dict(opt_args), steps, float(clip), weights, robust, int(max_bad), mode)
+
+
+def _check_hardware_terms(w: LossWeights, cfg: RunConfig, base: Params, robust: tuple[Axis, ...]) -> None:
+    """SpecError for a hardware term weighted where it is 0 by construction (no thrusters, or no limits).
+
+    The terms come from the sampled loop's actuator: the continuous loop has none, the ideal actuator
+    has no limits, and an axis without τ_sat (and, for the rate, without rate_max) adds nothing. The
+    limits are read from the base and from every robust value (a robust axis may set them).
+    """
+    weighted = [k for k in HARDWARE_TERMS if getattr(w, k) > 0]
+    if not weighted:
+        return
+    where = f"loss.{weighted[0]} = {getattr(w, weighted[0])!r}"
+    if cfg.control != "sampled":
+        raise SpecError(f"{where}: the hardware terms ({', '.join(HARDWARE_TERMS)}) need thrusters, i.e. the sampled "
+                        "loop: [base] control = \"sampled\" and actuator = \"lag\" (or profile = \"asv-small\"); "
+                        "the continuous loop has none, so the term would be 0")
+    if cfg.actuator == "ideal":
+        raise SpecError(f"{where}: the ideal actuator has no limits (never saturated), so the term would be 0; "
+                        "use actuator = \"lag\" with tau_sat (or profile = \"asv-small\")")
+    acts = [base.actuator]
+    if robust:
+        sw = SweepSpec("robust", "", "", cfg, base, robust, 1)
+        acts.append(batch_params(sw, plan_table(sw)).actuator)
+    sat = any(np.any(np.isfinite(np.asarray(a.tau_sat, np.float64))) for a in acts)
+    rate = sat or any(np.any(np.isfinite(np.asarray(a.rate_max, np.float64))) for a in acts)
+    for k in weighted:
+        if not (rate if k == "rate" else sat):
+            need = "tau_sat or rate_max" if k == "rate" else "tau_sat"
+            raise SpecError(f"loss.{k} = {getattr(w, k)!r}: actuator.{need} is inf on both axes, so the term "
+                            f"would be 0; set actuator.{need} (e.g. profile = \"asv-small\")")
 
 
 DEFAULT_BOUNDS = {"k1": (0.5, 64.0), "k2": (1.0, 400.0), "beta": (0.005, 1.0), "zeta": (0.05, 5.0),
@@ -282,18 +329,28 @@ def apply_values(base: Params, vals: dict[str, jax.Array]) -> Params:
 # ---- loss --------------------------------------------------------------------------------------
 
 
+HARDWARE_METRICS = {"saturation": "time_saturated_soft", "excess": "tau_excess", "rate": "tau_rate_use"}
+
+
 def loss_terms(metrics: dict, cfg: RunConfig) -> dict[str, jax.Array]:
-    """Per-run loss terms (time averages over the horizon)."""
+    """Per-run loss terms (time averages over the horizon); the hardware ones where the loop has them (sampled)."""
     T = cfg.tf
     # A diverged run's metrics freeze, so without this term diverging early would *lower* the loss.
     lost = jnp.where(metrics["diverged"], (T - jnp.nan_to_num(metrics["divergence_time"])) / T, 0.0)
-    return {"safety": metrics["safety_penalty"] / T, "tracking": (metrics["ise_1"] + metrics["ise_2"]) / T,
-            "convergence": metrics["band_time"] / T, "effort": metrics["effort"] / T, "divergence": lost}
+    terms = {"safety": metrics["safety_penalty"] / T, "tracking": (metrics["ise_1"] + metrics["ise_2"]) / T,
+             "convergence": metrics["band_time"] / T, "effort": metrics["effort"] / T, "divergence": lost}
+    terms.update({k: metrics[m] / T for k, m in HARDWARE_METRICS.items() if m in metrics})
+    return terms
 
 
 def total(terms: dict, w: LossWeights) -> jax.Array:
-    return (w.safety * terms["safety"] + w.tracking * terms["tracking"] + w.convergence * terms["convergence"]
-            + w.effort * terms["effort"] + w.divergence * terms["divergence"])
+    """The weighted sum; a hardware term with weight 0 is left out (so 0 · inf cannot make it NaN)."""
+    out = (w.safety * terms["safety"] + w.tracking * terms["tracking"] + w.convergence * terms["convergence"]
+           + w.effort * terms["effort"] + w.divergence * terms["divergence"])
+    for k in HARDWARE_TERMS:
+        if getattr(w, k):  # static: parse_tune_spec made sure the loop has the term
+            out = out + getattr(w, k) * terms[k]
+    return out
 
 
 def robust_params(spec: TuneSpec) -> Params | None:
