@@ -167,6 +167,8 @@ def test_the_study_reports_a_wrong_row_and_resumes_without_rerunning(results, mo
     assert d["sampled"] == 8 and d["right"] == 7 and d["floor_met"] is False
     wrong = [e for e in d["per_row"] if not e["right"]]
     assert [(e["run_id"], e["wrong"]) for e in wrong] == [(0, ["first_violation_time"])]
+    assert 0 in d["confirm_run_ids"] and len(d["confirm_run_ids"]) == 2  # the wrong row is confirmed first
+    assert [e["run_id"] for e in d["per_row"] if e["confirm"]] == d["confirm_run_ids"]
     md = (results / "verified_precision.md").read_text()
     assert "| tiny | rk4 1 ms | rk4 0.1 ms | 8 | 8 | 8 | 7 | 87.5% |" in md and "**not met**" in md
     assert "| tiny | 0 | " in md and "test machine" in md
@@ -174,6 +176,22 @@ def test_the_study_reports_a_wrong_row_and_resumes_without_rerunning(results, mo
     precision.run(results, sample=8, confirm=2, seed=0, resume=True, log=lambda s: None)
     assert calls == []  # every truth was in the JSON
     assert json.loads((results / "verified_precision.json").read_text())["datasets"]["tiny"]["right"] == 7
+
+
+def test_a_resume_of_some_datasets_keeps_the_others_and_the_earlier_call(results, monkeypatch):
+    from funnel_jax.sweep import parse_spec, run_sweep
+
+    run_sweep(parse_spec(SPEC.replace('"tiny"', '"tiny2"')), results / "group" / "tiny2", executor=FakeExecutor())
+    calls = []
+    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
+    precision.run(results, sample=3, confirm=0, log=lambda s: None, command="first")
+    assert calls == [("truth", 6)]  # one batch: the same truth settings
+    precision.run(results, ["tiny"], sample=3, confirm=1, resume=True, log=lambda s: None, command="second")
+    assert calls[1:] == [("confirm", 1)]
+    doc = json.loads((results / "verified_precision.json").read_text())
+    assert sorted(doc["datasets"]) == ["group/tiny2", "tiny"] and doc["datasets"]["group/tiny2"]["right"] == 3
+    assert [c["command"] for c in doc["calls"]] == ["first", "second"]
+    assert "`first`" in (results / "verified_precision.md").read_text()
 
 
 def test_a_batch_that_does_not_fit_the_budget_is_named_not_run(results, monkeypatch):

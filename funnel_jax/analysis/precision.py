@@ -1,6 +1,6 @@
 """The precision of "verified": a stratified sample of each verified dataset re-run at a 10× finer RK4 step.
 
-    funnel-jax study precision [--results DIR] [--sample N] [--confirm K] [--budget S] [--resume]
+    funnel-jax study precision [--results DIR] [--sample N] [--confirm K] [--budget MIN] [--resume]
                                                      # → RESULTS/verified_precision.{md,json}
 
 A row's status *verified* (funnel_jax.sim.verify) rests on a check at dt / 2 and a chaos probe. This
@@ -12,8 +12,9 @@ verification columns it
    fixed seed);
 2. re-runs them with the project's own driver (funnel_jax.sim.driver.run) from the dataset's own spec
    (plant, controller, scenario, tf, norm_times, every parameter) with only the integration changed:
-   RK4 at dt / :data:`REFINE` — the *truth* — and, for a smaller stratified subset, RK4 at
-   dt / :data:`CONFIRM_REFINE`, whose difference to the truth is the truth's own error;
+   RK4 at dt / :data:`REFINE` — the *truth* — and, for a smaller subset (:func:`confirm_subset`: the
+   rows the truth calls wrong first), RK4 at dt / :data:`CONFIRM_REFINE`, whose difference to the truth
+   is the truth's own error;
 3. calls a row *right* (:func:`judge`) when its committed verdicts (violated, diverged, converged)
    equal the truth's and each event time (first violation, divergence, convergence) is within
    max(:data:`TIME_RTOL` |T_truth|, :data:`TIME_ATOL_STEPS` primary steps) of the truth's;
@@ -190,7 +191,8 @@ class Job:
     n_verified: int
     strata_verified: dict[str, int]
     sample: pd.DataFrame  # the sampled verified rows (plan columns, committed metrics, ``stratum``)
-    confirm_ids: list[int]  # run ids of the subset also run at dt / CONFIRM_REFINE
+    n_confirm: int  # rows also run at dt / CONFIRM_REFINE (:func:`confirm_subset`)
+    seed: int
     truth: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / REFINE
     confirm: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / CONFIRM_REFINE
     wall_s: float = 0.0  # this dataset's share of the batches' wall time
@@ -198,6 +200,37 @@ class Job:
     @property
     def dt(self) -> float:
         return float(self.spec.cfg.dt)
+
+    @property
+    def ids(self) -> list[int]:
+        return [int(i) for i in self.sample["_run_id"]]
+
+    def committed(self) -> dict[str, np.ndarray]:
+        """The sample's committed verdicts and event times, name → (n,)."""
+        return {k: self.sample[k].to_numpy(float if k in EVENT_TIMES else bool) for k in VERDICTS + EVENT_TIMES}
+
+    def judged(self) -> dict[str, np.ndarray] | None:
+        """:func:`judge` of the sample against its truths; None until every truth is known."""
+        if not self.ids or any(i not in self.truth for i in self.ids):
+            return None
+        return judge(self.committed(), _values([self.truth[i] for i in self.ids], VERDICTS + EVENT_TIMES), self.dt)
+
+
+def confirm_subset(job: Job) -> list[int]:
+    """The run ids also run at dt / CONFIRM_REFINE: first the rows the truth calls wrong, then a stratified draw.
+
+    The truth's own error matters most where it overturns a committed answer, so those rows come first
+    (up to ``n_confirm``, by run id); the rest of the subset is drawn as the sample was. Empty until every
+    truth is known.
+    """
+    j = job.judged()
+    if not job.n_confirm or j is None:
+        return []
+    wrong = [i for i, r in zip(job.ids, j["right"]) if not r][:job.n_confirm]
+    rest = job.sample[~job.sample["_run_id"].isin(wrong)]
+    k = job.n_confirm - len(wrong)
+    fill = stratified_sample(rest.assign(verified=True), k, job.seed, salt=job.name + "/confirm") if k and len(rest) else rest.iloc[:0]
+    return sorted(wrong + [int(i) for i in fill["_run_id"]])
 
 
 def verified_datasets(root: pathlib.Path) -> list[pathlib.Path]:
@@ -281,12 +314,11 @@ def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed
     df = load_dataset(d)
     verified = df[df["verified"].astype(bool)]
     rows = stratified_sample(df, sample, seed, salt=name)
-    conf = stratified_sample(rows.assign(verified=True), confirm, seed, salt=name + "/confirm") if confirm else rows.iloc[:0]
     lab = strata(verified["violated"], verified["diverged"], verified["converged"]).astype(str)
     names_, counts = np.unique(lab, return_counts=True)
     sha = json.loads((d / "_manifest.json").read_text(encoding="utf-8")).get("spec_sha256", "")
     return Job(name, spec, sha, len(df), len(verified), {k: int(c) for k, c in zip(names_, counts)}, rows,
-               [int(i) for i in conf["_run_id"]])
+               confirm, seed)
 
 
 def _kind(cfg) -> str:
@@ -321,12 +353,19 @@ class Batch:
         return " + ".join(j.name for j, _ in self.parts)
 
 
-def batches(jobs: Sequence[Job], level: str) -> list[Batch]:
-    """The driver calls of one level, cheapest first; runs whose truth is already known are left out."""
+def batches(jobs: Sequence[Job], level: str, estimate: bool = False) -> list[Batch]:
+    """The driver calls of one level, cheapest first; runs whose truth is already known are left out.
+
+    The confirm subset depends on the truths (:func:`confirm_subset`); with ``estimate`` it is stood in for
+    by the first ``n_confirm`` rows, for the cost printed before anything runs.
+    """
     refine = REFINE if level == "truth" else CONFIRM_REFINE
     groups: dict[object, Batch] = {}
     for j in jobs:
-        ids = [int(i) for i in j.sample["_run_id"]] if level == "truth" else j.confirm_ids
+        if level == "truth":
+            ids = j.ids
+        else:
+            ids = j.ids[:j.n_confirm] if estimate and j.judged() is None else confirm_subset(j)
         have = j.truth if level == "truth" else j.confirm
         ids = [i for i in ids if i not in have]
         if not ids:
@@ -397,14 +436,10 @@ def _values(d: Mapping, names) -> dict[str, np.ndarray]:
 
 def assess(job: Job) -> dict:
     """A dataset's result: one entry per sampled row with its truth, and the summary (needs every truth)."""
-    rows = job.sample
-    ids = [int(i) for i in rows["_run_id"]]
-    committed = {k: rows[k].to_numpy(float if k in EVENT_TIMES else bool) for k in VERDICTS + EVENT_TIMES}
+    rows, ids, committed = job.sample, job.ids, job.committed()
     done = [i in job.truth for i in ids]
     per_row = []
-    if all(done) and ids:
-        truth = _values([job.truth[i] for i in ids], VERDICTS + EVENT_TIMES)
-        j = judge(committed, truth, job.dt)
+    j = job.judged()
     for r, i in enumerate(ids):
         e = {"run_id": i, "stratum": rows["stratum"].iloc[r],
              "committed": {k: _num(committed[k][r]) for k in VERDICTS + EVENT_TIMES},
@@ -427,7 +462,7 @@ def assess(job: Job) -> dict:
            "truth": _integration(truth_config(job.spec.cfg, REFINE)),
            "confirm": _integration(truth_config(job.spec.cfg, CONFIRM_REFINE)),
            "rows": job.n_rows, "verified": job.n_verified, "strata_verified": job.strata_verified,
-           "sampled": len(ids), "sample_run_ids": ids, "confirm_run_ids": job.confirm_ids,
+           "sampled": len(ids), "sample_run_ids": ids, "confirm_run_ids": confirm_subset(job),
            "complete": bool(all(done)), "wall_s": round(job.wall_s, 1), "per_row": per_row}
     if all(done) and ids:
         k = int(j["right"].sum())
@@ -466,23 +501,26 @@ def _fmt(x, spec: str = ".3g", none: str = "—") -> str:
     return none if x is None else format(x, spec)
 
 
+def _calls(calls: Sequence[Mapping]) -> str:
+    """`cmd` (12.3 min), then `cmd --resume` (4.5 min): the calls that made the report, in order."""
+    return ", then ".join(f"`{c['command']}` ({c['wall_s'] / 60:.1f} min)" for c in calls)
+
+
 def markdown(doc: dict) -> str:
     """results/verified_precision.md from the JSON document."""
     s = doc["settings"]
     lines = ["# The precision of \"verified\": sampled verified rows against a 10× finer RK4 step", "",
-             f"Made by `{doc['command']}` (funnel_jax/analysis/precision.py) on {doc['machine']}; wall time "
-             f"{doc['wall_s'] / 60:.1f} min"
-             + (f" (this call; {doc['wall_s_total'] / 60:.1f} min with the earlier calls it resumed)" if doc.get("resumed") else "")
-             + ". "
-             f"The machine was shared with other work (load average {doc['load_average']}).", "",
+             f"Made by {_calls(doc['calls'])} (funnel_jax/analysis/precision.py) on {doc['machine']}. The machine was "
+             "shared with other work while it ran (the load average at the end of each call is in the JSON).", "",
              "## What is measured", "",
              f"For each dataset below `results/` with verification columns, up to {s['sample']} rows labelled "
              "*verified* are drawn at random (seed "
              f"{s['seed']}), stratified by verdict class (safe / left the funnel / diverged, each converged or not: "
              "every class once while the sample allows, the rest in proportion). Each is re-run with the dataset's "
              f"own spec (plant, controller, scenario, tf, norm_times, parameters), only the integration changed: RK4 "
-             f"at dt / {s['refine']} is the **truth**; a stratified subset of {s['confirm']} rows per dataset is also "
-             f"run at dt / {s['confirm_refine']}, and the difference is the truth's own error.", "",
+             f"at dt / {s['refine']} is the **truth**; up to {s['confirm']} rows per dataset are also run at dt / "
+             f"{s['confirm_refine']} (first the rows the truth calls wrong, then a stratified draw), and the difference "
+             "is the truth's own error.", "",
              f"A row is **right** when its committed verdicts (violated, diverged, converged) equal the truth's and "
              f"each event time (first violation, divergence, convergence) is within max({s['time_rtol']:.0%} "
              f"|T_truth|, {s['time_atol_steps']:g} primary steps) of the truth's. An event time is compared where its "
@@ -495,33 +533,53 @@ def markdown(doc: dict) -> str:
     done = {k: v for k, v in ds.items() if v.get("complete") and v.get("sampled")}
     lines += ["## Per dataset", "",
               "| dataset | integration | truth | rows | verified | sampled | right | fraction right | Wilson 95 % "
-              "| worst rel. time error | floor ≥ 95 % |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| worst rel. time error | floor ≥ 95 % | wrong rows: truth confirmed / not confirmed / not run at dt / 20 |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, v in done.items():
+        wrong_rows = [e for e in v["per_row"] if not e["right"]]
+        checked = [e.get("truth_confirmed") for e in wrong_rows]
+        split = (f"{checked.count(True)} / {checked.count(False)} / {checked.count(None)}" if wrong_rows else "—")
         lines.append(f"| {name} | {v['integration']} | {v['truth']} | {v['rows']} | {v['verified']} | {v['sampled']} | "
                      f"{v['right']} | {v['fraction']:.1%} | [{v['wilson_low']:.2f}, {v['wilson_high']:.2f}] | "
-                     f"{_fmt(v['worst_rel_time_err'], '.1%')} | {'met' if v['floor_met'] else '**not met**'} |")
+                     f"{_fmt(v['worst_rel_time_err'], '.1%')} | {'met' if v['floor_met'] else '**not met**'} | {split} |")
+    lines += ["", f"*Floor* is judged against the truth at dt / {s['refine']}, as issue 25 asks. The last column says "
+                  f"how far that truth holds where it calls a row wrong: *confirmed* where RK4 at dt / {s['confirm_refine']} "
+                  "gives the same verdicts and times within 1 %; *not confirmed* where it does not, so that the row's "
+                  "event time is not settled by either step (the judgement of that row is then open, and the label "
+                  "*verified* claims a precision the run does not have at any step tried)."]
     if not done:
         lines.append("| (none finished yet) | | | | | | | | | | |")
     if done:
         k, n = sum(v["right"] for v in done.values()), sum(v["sampled"] for v in done.values())
         f = fraction(k, n)
         met = sum(bool(v["floor_met"]) for v in done.values())
+        wrong_rows = [e for v in done.values() for e in v["per_row"] if not e["right"]]
+        run20 = [e for e in wrong_rows if "truth_confirmed" in e]
+        conf = [e for e in run20 if e["truth_confirmed"]]
+        lines += ["", f"Of the {len(wrong_rows)} wrong rows, {len(run20)} were also run at dt / {s['confirm_refine']}: "
+                      f"{len(conf)} with the truth confirmed ({sum(not e['right_against_confirm'] for e in conf)} of them "
+                      f"wrong against dt / {s['confirm_refine']} too), {len(run20) - len(conf)} where dt / "
+                      f"{s['confirm_refine']} moves the truth by more than 1 % or changes a verdict "
+                      f"({sum(e['right_against_confirm'] for e in run20 if not e['truth_confirmed'])} of them right "
+                      f"against dt / {s['confirm_refine']})."]
         lines += ["", f"All sampled rows together: {k} of {n} right ({f['fraction']:.1%}, Wilson 95 % "
                       f"[{f['wilson_low']:.2f}, {f['wilson_high']:.2f}]); the floor is met by {met} of {len(done)} "
                       "datasets. (The pooled figure weighs datasets by their sample, not by their size.)"]
     wrong = [(name, e) for name, v in done.items() for e in v["per_row"] if not e["right"]]
     lines += ["", "## The wrong rows", ""]
     if wrong:
-        lines += ["| dataset | run id | stratum | quantity | committed | truth | tolerance | rel. error |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["| dataset | run id | stratum | quantity | committed | truth (dt / 10) | tolerance | rel. error "
+                  "| dt / 20 |", "|---|---|---|---|---|---|---|---|---|"]
         for name, e in wrong:
             for q in e["wrong"]:
-                c, t = e["committed"][q], e["truth"][q]
+                c, t, f = e["committed"][q], e["truth"][q], (e["confirm"] or {}).get(q, "not run")
                 if q in VERDICTS:
-                    lines.append(f"| {name} | {e['run_id']} | {e['stratum']} | {q} | {c} | {t} | | |")
+                    lines.append(f"| {name} | {e['run_id']} | {e['stratum']} | {q} | {c} | {t} | | | {f} |")
                 else:
+                    has = e["confirm"] is not None and e["confirm"][EVENT_OF[q]]
+                    f = _fmt_t(f if has else None) if e["confirm"] is not None else f
                     lines.append(f"| {name} | {e['run_id']} | {e['stratum']} | {q} | {_fmt_t(c)} | {_fmt_t(t)} | "
-                                 f"{_fmt_t(e['tolerance_s'][q])} | {_fmt(e['rel_err'][q], '.1%')} |")
+                                 f"{_fmt_t(e['tolerance_s'][q])} | {_fmt(e['rel_err'][q], '.1%')} | {f} |")
     else:
         lines.append("None.")
     lines += ["", "## The truth's own error", "",
@@ -529,21 +587,31 @@ def markdown(doc: dict) -> str:
               f"event times within max({CONFIRM_RTOL:.0%}, 2 of the truth's steps). *Right against dt / "
               f"{s['confirm_refine']}*: the criterion above with dt / {s['confirm_refine']} as the truth.", "",
               "| dataset | confirm | rows run | truth confirmed | worst \\|T(dt/10) − T(dt/20)\\| | right against dt / 20 "
-              "(of those right against dt / 10) |", "|---|---|---|---|---|---|"]
+              "| right against dt / 10 |", "|---|---|---|---|---|---|---|"]
     for name, v in done.items():
         conf = [e for e in v["per_row"] if "truth_confirmed" in e]
         if not conf:
-            lines.append(f"| {name} | {v['confirm']} | 0 (not run) | | | |")
+            lines.append(f"| {name} | {v['confirm']} | 0 ({'budget' if v.get('confirm_not_run') else 'none asked'}) | | | | |")
             continue
         errs = [x for e in conf for x in e["truth_error"].values() if x is not None]
-        agree = sum(e["right_against_confirm"] == e["right"] for e in conf)
         lines.append(f"| {name} | {v['confirm']} | {len(conf)} | {sum(e['truth_confirmed'] for e in conf)} | "
-                     f"{_fmt(max(errs) if errs else None, '.3g')} s | {sum(e['right_against_confirm'] for e in conf)} "
-                     f"({agree} of {len(conf)} the same call) |")
-    unconfirmed = [(name, e) for name, v in done.items() for e in v["per_row"] if e.get("truth_confirmed") is False]
-    for name, e in unconfirmed:
-        lines.append("")
-        lines.append(f"- {name} run {e['run_id']}: the truth is not confirmed (dt/10 {e['truth']}, dt/20 {e['confirm']}).")
+                     f"{_fmt(max(errs) if errs else None, '.3g')} s | {sum(e['right_against_confirm'] for e in conf)} | "
+                     f"{sum(e['right'] for e in conf)} |")
+    confirmed = [(name, e) for name, v in done.items() for e in v["per_row"] if "truth_confirmed" in e]
+    if confirmed:
+        lines += ["", "Each row run at both (the rows the truth calls wrong come first in the subset):", "",
+                  "| dataset | run id | right against dt / 10 | right against dt / 20 | truth confirmed | "
+                  "first violation dt/10 → dt/20 | divergence | convergence |", "|---|---|---|---|---|---|---|---|"]
+        for name, e in confirmed:
+            cells = []
+            for q in EVENT_TIMES:
+                t, c = e["truth"][q], e["confirm"][q]
+                ok_t, ok_c = e["truth"][EVENT_OF[q]], e["confirm"][EVENT_OF[q]]
+                cells.append("never" if not (ok_t or ok_c) else
+                             f"{_fmt_t(t if ok_t else None)} → {_fmt_t(c if ok_c else None)}")
+            lines.append(f"| {name} | {e['run_id']} | {'yes' if e['right'] else 'no'} | "
+                         f"{'yes' if e['right_against_confirm'] else 'no'} | {'yes' if e['truth_confirmed'] else '**no**'} | "
+                         + " | ".join(cells) + " |")
     lines += ["", "## Sampled strata", "", "| dataset | verified rows per stratum | sampled per stratum |", "|---|---|---|"]
     for name, v in done.items():
         got: dict[str, int] = {}
@@ -555,7 +623,7 @@ def markdown(doc: dict) -> str:
     if rest:
         lines += ["", "## Not in the table", ""]
         for name, v in rest.items():
-            lines.append(f"- **{name}**: {v.get('left_out') or v.get('not_run') or 'not finished'}")
+            lines.append(f"- **{name}**: {v.get('left_out') or v.get('truth_not_run') or 'not finished'}")
     lines += ["", "Per-row numbers (committed, truth, dt / 20, tolerances, relative errors): "
                   "`results/verified_precision.json`.", ""]
     return "\n".join(lines)
@@ -570,7 +638,7 @@ def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
         ok = i in set(job.sample["_run_id"].astype(int))
         if ok and e.get("truth"):
             job.truth[i] = e["truth"]
-        if ok and e.get("confirm") and i in job.confirm_ids:
+        if ok and e.get("confirm"):  # valid for any sampled row, whichever subset asks for it now
             job.confirm[i] = e["confirm"]
     job.wall_s = float(old.get("wall_s", 0.0))
 
@@ -615,7 +683,7 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
             continue
         _reuse(j, old.get("datasets", {}).get(j.name), seed)
         jobs.append(j)
-    plan = batches(jobs, "truth") + batches(jobs, "confirm")
+    plan = batches(jobs, "truth") + batches(jobs, "confirm", estimate=True)
     total = sum(b.estimate_s() for b in plan)
     log(f"{len(jobs)} datasets, {sum(len(j.sample) for j in jobs)} sampled verified rows; {len(plan)} driver calls "
         f"(datasets of the same truth settings share one):")
@@ -626,46 +694,51 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
         f"(STEP_COST_S; each finished call rescales the rest){f', budget {budget_s / 60:.0f} min' if budget_s else ''}")
     if dry_run:
         return None
-    doc = {"command": command, "machine": machine or machine_line(), "resumed": bool(old),
+    here = {j.name for j in jobs} | set(left_out)
+    kept = {k: v for k, v in old.get("datasets", {}).items() if k not in here}  # --resume of some datasets only
+    calls = list(old.get("calls", []))
+    doc = {"calls": calls, "machine": machine or machine_line(),
            "settings": {"sample": sample, "confirm": confirm, "seed": seed, "refine": REFINE,
                         "confirm_refine": CONFIRM_REFINE, "time_rtol": TIME_RTOL, "time_atol_steps": TIME_ATOL_STEPS,
                         "confirm_rtol": CONFIRM_RTOL, "floor": FLOOR},
-           "load_average": "", "wall_s": 0.0, "datasets": {}}
-    not_run: dict[str, str] = {}
+           "datasets": {}}
+    not_run: dict[tuple[str, str], str] = {}  # (dataset, level) → why
 
     def write() -> None:
-        doc["wall_s"] = round(time.perf_counter() - t0, 1)
-        doc["wall_s_total"] = round(doc["wall_s"] + float(old.get("wall_s_total", 0.0)), 1)
-        doc["load_average"] = " / ".join(f"{x:.1f}" for x in os.getloadavg()) + " (1 / 5 / 15 min, at the end)"
-        doc["datasets"] = {**{j.name: {**assess(j), "seed": seed, **({"not_run": not_run[j.name]} if j.name in not_run
-                                                                      else {})} for j in jobs},
-                           **{k: {"left_out": v} for k, v in left_out.items()}}
+        load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+        doc["calls"] = calls + [{"command": command, "wall_s": round(time.perf_counter() - t0, 1),
+                                 "machine": doc["machine"], "load_average_at_end": load}]
+        mine = {j.name: {**assess(j), "seed": seed,
+                         **{f"{lv}_not_run": not_run[(j.name, lv)] for lv in ("truth", "confirm") if (j.name, lv) in not_run}}
+                for j in jobs}
+        doc["datasets"] = dict(sorted({**kept, **mine, **{k: {"left_out": v} for k, v in left_out.items()}}.items()))
         write_text_atomic(json.dumps(doc, indent=1, sort_keys=False) + "\n", out_json)
         write_text_atomic(markdown(doc), out_md)
 
     scale, spent_est, spent = 1.0, 0.0, 0.0
-    for b in plan:
-        est = b.estimate_s() * scale
-        elapsed = time.perf_counter() - t0
-        if budget_s and elapsed + est > budget_s:
-            why = (f"not run: its {b.level} batch ({b.label()}) was estimated at {est / 60:.0f} min with "
-                   f"{max(budget_s - elapsed, 0) / 60:.0f} min of the {budget_s / 60:.0f} min budget left; "
-                   f"`{command.split(' --')[0]} --resume` continues")
-            for j, _ in b.parts:
-                not_run.setdefault(j.name, why)
-            log(f"{b.label()}: {why}")
-            continue
-        log(f"{b.level} {b.label()}: {b.n} runs at RK4 {b.cfg.dt * 1e3:g} ms, ≈ {est / 60:.1f} min")
-        t1 = time.perf_counter()
-        got = run_batch(b, log)
-        wall = time.perf_counter() - t1
-        for j, ids in b.parts:
-            (j.truth if b.level == "truth" else j.confirm).update(got[j.name])
-            j.wall_s += wall * len(ids) / b.n
-        spent_est, spent = spent_est + b.estimate_s(), spent + wall
-        scale = spent / spent_est
-        log(f"{b.level} {b.label()}: done in {wall / 60:.1f} min")
-        write()
+    for level in ("truth", "confirm"):  # the confirm subset needs the truths (confirm_subset)
+        for b in batches(jobs, level):
+            est = b.estimate_s() * scale
+            elapsed = time.perf_counter() - t0
+            if budget_s and elapsed + est > budget_s:
+                why = (f"not run: its {level} batch ({b.label()}) was estimated at {est / 60:.0f} min with "
+                       f"{max(budget_s - elapsed, 0) / 60:.0f} min of the {budget_s / 60:.0f} min budget left; "
+                       f"`{command.split(' --')[0]} --resume` continues")
+                for j, _ in b.parts:
+                    not_run[(j.name, level)] = why
+                log(f"{b.label()}: {why}")
+                continue
+            log(f"{level} {b.label()}: {b.n} runs at RK4 {b.cfg.dt * 1e3:g} ms, ≈ {est / 60:.1f} min")
+            t1 = time.perf_counter()
+            got = run_batch(b, log)
+            wall = time.perf_counter() - t1
+            for j, ids in b.parts:
+                (j.truth if level == "truth" else j.confirm).update(got[j.name])
+                j.wall_s += wall * len(ids) / b.n
+            spent_est, spent = spent_est + b.estimate_s(), spent + wall
+            scale = spent / spent_est
+            log(f"{level} {b.label()}: done in {wall / 60:.1f} min")
+            write()
     write()
     for j in jobs:
         a = assess(j)

@@ -256,6 +256,7 @@ def _precision(args) -> int:
         f"--{k} {getattr(args, k)}" for k in ("sample", "confirm", "seed") if getattr(args, k) != PRECISION[k]]
     opts += [f"--budget {args.budget:g}"] if args.budget != PRECISION_BUDGET_MIN else []
     opts += [f"--results {args.results}"] if args.results != "results" else []
+    opts += ["--resume"] if args.resume else []
     command = " ".join(["funnel-jax study precision", *[o for o in opts if o]])
     path = precision.run(root, args.datasets, sample=args.sample, confirm=args.confirm, seed=args.seed,
                          budget_s=args.budget * 60, resume=args.resume, dry_run=args.dry_run, command=command,
