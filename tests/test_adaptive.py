@@ -179,6 +179,7 @@ def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK.rtol, atol=20 * LOOK.rtol)
 
 
+@pytest.mark.slow  # a whole sweep in the error-controlled mode; the batch tests above stay quick
 def test_the_sweep_path_runs_the_error_controlled_mode_by_name():
     """driver.run (the sweep's path) dispatches stepsize="pi"; the pairs resolve by name in a fresh registry lookup."""
     import subprocess

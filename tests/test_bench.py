@@ -49,7 +49,7 @@ def test_numba_peer_agrees_with_funnel_jax_serial_and_prange():
         _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, "paper", ns, parallel=parallel), params, cfg)
 
 
-@pytest.mark.parametrize("controller", ["paper", "lookahead"])
+@pytest.mark.parametrize("controller", ["paper", pytest.param("lookahead", marks=pytest.mark.slow)])
 def test_numba_rk4_peer_agrees_with_funnel_jax_rk4(controller):
     """The peer's RK4 (controller re-evaluated at every stage) is funnel_jax's, including a diverging run."""
     peer_numba = pytest.importorskip("funnel_jax.bench.peer_numba")
@@ -99,6 +99,7 @@ def test_bench_cli_quick_writes_table_json_and_throughput(tmp_path, capsys):
     assert "## gradient of the tuning loss" in table
 
 
+@pytest.mark.slow  # the bench's gradient peer: 2n + 1 Numba batches and three compiled gradients
 def test_tuning_gradient_agrees_with_numba_central_differences():
     """Autodiff through the batch path (checkpointed, as tune) against an independent peer's differences.
 
