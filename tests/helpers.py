@@ -78,3 +78,17 @@ def in_simulation_a(derivative):
         return derivative(t, s, tau, p, environment(t, s, sc, layout), p_dot)
 
     return f
+
+
+def central_difference(loss, u, name, i, h=1e-5):
+    """Central difference of loss(u)[0] in the i-th entry of u[name] (a tuning loss over unconstrained u)."""
+    import numpy as np
+
+    def at(d):
+        v = dict(u)
+        e = np.zeros(np.shape(u[name]))
+        e[i] = d
+        v[name] = u[name] + e
+        return float(loss(v)[0])
+
+    return (at(h) - at(-h)) / (2 * h)

@@ -4,6 +4,7 @@ limits, and the spec errors."""
 import jax
 import numpy as np
 import pytest
+from helpers import central_difference
 
 import funnel_jax as fj
 from funnel_jax.model.actuators import ActuatorParams
@@ -52,15 +53,7 @@ values = [0, 1]
 """
 
 
-def _fd(loss, u, name, i, h=1e-5):
-    def at(d):
-        v = dict(u)
-        e = np.zeros(np.shape(u[name]))
-        e[i] = d
-        v[name] = u[name] + e
-        return float(loss(v)[0])
-
-    return (at(h) - at(-h)) / (2 * h)
+_fd = central_difference
 
 
 @pytest.mark.slow

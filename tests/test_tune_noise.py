@@ -3,6 +3,7 @@ with the noise realisations held fixed (the same seeds), issue 16 item 6."""
 import jax
 import numpy as np
 import pytest
+from helpers import central_difference
 
 from funnel_jax.sweep.tune import initial_u, make_loss, parse_tune_spec
 
@@ -34,15 +35,7 @@ values = [0, 1, 2]
 """
 
 
-def _fd(loss, u, name, i, h=1e-5):
-    def at(d):
-        v = dict(u)
-        e = np.zeros(np.shape(u[name]))
-        e[i] = d
-        v[name] = u[name] + e
-        return float(loss(v)[0])
-
-    return (at(h) - at(-h)) / (2 * h)
+_fd = central_difference
 
 
 @pytest.mark.slow

@@ -4,7 +4,7 @@
                                                      # → RESULTS/verified_precision.{md,json}
 
 A row's status *verified* (funnel_jax.sim.verify) rests on a check at dt / 2 and a chaos probe. This
-study measures how often that label is right (issue 25, item 4). For every dataset below RESULTS with
+study measures how often that label is right. For every dataset below RESULTS with
 verification columns it
 
 1. draws a stratified sample of the rows labelled verified (:func:`stratified_sample`; strata: the
@@ -45,7 +45,7 @@ from funnel_jax.analysis.probability import wilson
 HERE = pathlib.Path("results")  # the default results root, relative to the repository root
 REFINE = 10  # the truth: RK4 at dt_primary / 10
 CONFIRM_REFINE = 20  # the truth's own check: RK4 at dt_primary / 20
-TIME_RTOL = 0.05  # issue 25's floor: event times within 5 % of the truth's …
+TIME_RTOL = 0.05  # the floor's tolerance: event times within 5 % of the truth's …
 TIME_ATOL_STEPS = 2.0  # … or within 2 primary steps (events are detected at step times)
 CONFIRM_RTOL = 0.01  # the truth counts as confirmed where dt / 20 moves its times by ≤ 1 % (or 2 of its steps)
 FLOOR = 0.95  # ≥ 95 % of the rows labelled verified right, per dataset
@@ -526,8 +526,8 @@ def markdown(doc: dict) -> str:
              f"|T_truth|, {s['time_atol_steps']:g} primary steps) of the truth's. An event time is compared where its "
              "verdict holds in both (a run that never converged has no convergence time). The relative time error "
              f"is |T − T_truth| / max(|T_truth|, {s['time_atol_steps']:g} steps / {s['time_rtol']:.0%}), so ≤ "
-             f"{s['time_rtol']:.0%} exactly where a time passes. **Floor: ≥ {FLOOR:.0%} right per dataset** (issue 25, "
-             "item 4), judged on the fraction; the Wilson 95 % interval says how much a sample of this size "
+             f"{s['time_rtol']:.0%} exactly where a time passes. **Floor: ≥ {FLOOR:.0%} right per dataset**, "
+             "judged on the fraction; the Wilson 95 % interval says how much a sample of this size "
              "can tell (with all of n right its lower bound is n / (n + 3.84): 0.76 for 12, and ≥ 0.95 needs 73).", ""]
     ds = doc["datasets"]
     done = {k: v for k, v in ds.items() if v.get("complete") and v.get("sampled")}
@@ -542,7 +542,7 @@ def markdown(doc: dict) -> str:
         lines.append(f"| {name} | {v['integration']} | {v['truth']} | {v['rows']} | {v['verified']} | {v['sampled']} | "
                      f"{v['right']} | {v['fraction']:.1%} | [{v['wilson_low']:.2f}, {v['wilson_high']:.2f}] | "
                      f"{_fmt(v['worst_rel_time_err'], '.1%')} | {'met' if v['floor_met'] else '**not met**'} | {split} |")
-    lines += ["", f"*Floor* is judged against the truth at dt / {s['refine']}, as issue 25 asks. The last column says "
+    lines += ["", f"*Floor* is judged against the truth at dt / {s['refine']}, the floor's truth. The last column says "
                   f"how far that truth holds where it calls a row wrong: *confirmed* where RK4 at dt / {s['confirm_refine']} "
                   "gives the same verdicts and times within 1 %; *not confirmed* where it does not, so that the row's "
                   "event time is not settled by either step (the judgement of that row is then open, and the label "
