@@ -166,6 +166,7 @@ def test_the_batch_equals_the_runs_one_by_one():
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
 
 
+@pytest.mark.slow  # the same property as the test above, on the look-ahead law (four compiles)
 def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
     """As above, on the look-ahead law's fast transient (its steps' counts may differ by a few)."""
     k1 = np.array([6.0, 8.0, 10.0])

@@ -22,6 +22,9 @@ PLANTS = registry.plants.names()
 INTEGRATORS = registry.integrators.names()
 SCENARIOS = registry.scenarios.names()
 SHORT = dict(tf=0.2, log_interval=0.1, norm_times=(0.1,))
+# The golden variants' settings (below, and test_rollout's oracle test): runs that use them share one
+# compiled program with those tests, through the in-process and the persistent cache (conftest.py).
+GOLDEN_RUN = dict(dt=1e-3, tf=0.4, log_interval=0.1)
 
 
 def _all_param_classes():
@@ -71,7 +74,7 @@ def test_module_qualified_name_and_entry_point_find_a_factory(tmp_path, monkeypa
     monkeypatch.syspath_prepend(str(tmp_path))
     importlib.invalidate_caches()
     assert "ext-law" in registry.controllers.names()
-    cfg = fj.RunConfig(**SHORT)
+    cfg = fj.RunConfig(**GOLDEN_RUN)
     want = simulate(fj.Params(), cfg.replace(controller="lookahead")).final
     for name in ("extctl:law", "ext-law"):  # both run the look-ahead law, bit for bit
         got = simulate(fj.Params(), cfg.replace(controller=name)).final
@@ -99,7 +102,7 @@ def test_names_resolve_among_the_selected_components_and_unread_ones_are_errors(
 # ---- the contract, over every registered controller / plant / integrator ----------------------
 
 def _cfg(controller="paper", plant="vessel", integrator="euler"):
-    return fj.RunConfig(controller=controller, plant=plant, integrator=integrator, **SHORT)
+    return fj.RunConfig(controller=controller, plant=plant, integrator=integrator, **GOLDEN_RUN)
 
 
 def _first_array_field(cls):
@@ -214,7 +217,7 @@ def test_existing_variants_are_bit_identical_to_before_and_match_the_oracle(plan
     """Rollouts (one run and a batch of 3) equal those of commit af52789 (tests/data/golden_af52789.npz), bit for bit
     at Euler and to rounding at RK4, and those stored values agree with the independent NumPy oracle (tests/reference_numpy.py)."""
     # test_rollout's oracle test runs the Euler variants with this cfg too: one compile serves both
-    cfg = fj.RunConfig(plant=plant, controller=controller, integrator=integrator, dt=1e-3, tf=0.4, log_interval=0.1)
+    cfg = fj.RunConfig(plant=plant, controller=controller, integrator=integrator, **GOLDEN_RUN)
     for kind, res in (("one", fj.simulate(fj.Params(), cfg)), ("batch", fj.simulate_batch(_golden_batch(), cfg))):
         key = f"{plant}/{controller}/{integrator}/{kind}"
         f = res.final

@@ -53,7 +53,8 @@ def test_committed_dataset_hashes_are_unchanged():
     assert list(pset_hashes(spec, plan_table(spec))) == df._pset_hash.tolist()
 
 
-@pytest.mark.parametrize("batched", [False, True])
+# The batch path in the slow set: test_off_by_default_… runs the sampled loop batched in the quick one.
+@pytest.mark.parametrize("batched", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_control_period_dt_is_the_continuous_loop_bit_for_bit(batched):
     """T_c = dt (and T_c = 0, its default meaning), exact sensors, ideal actuators, Euler: the same numbers."""
     p = _batch() if batched else fj.Params()
