@@ -81,6 +81,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "→ RESULTS/verified.md (funnel_jax.analysis.verified).\n\nexample:\n  funnel-jax study verified")
     sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
 
+    sp = add("real-boat", _real_boat, "P(safe) against thruster saturation for candidate gain sets on a sampled loop",
+             "Per gain set of each dataset (a sweep of gain sets x noise seeds on a sampled loop with an actuator):\n"
+             "P(safe) with its Wilson 95 % interval, the time with a thruster saturated, the peak commanded thrust, the\n"
+             "IAE and whether the design goal is met (lower bound >= 0.95, saturated <= 10 %), with the Pareto front of\n"
+             "P(safe) against saturation → OUT/summary.{md,json}, OUT/pareto.png (funnel_jax.analysis.real_boat).\n\n"
+             "example:\n  funnel-jax sweep sweeps/asv_small_tuned.toml\n  funnel-jax study real-boat results/asv_small_tuned")
+    sp.add_argument("datasets", nargs="+", metavar="DATASET", help="sweep output directories")
+    sp.add_argument("--out", default="results/asv_small", help="output directory (default results/asv_small)")
+
     d = PRECISION
     sp = add("precision", _precision, 'how often a row labelled "verified" is right, against a 10x finer RK4 step',
              f"The precision of \"verified\" (funnel_jax.analysis.precision): for every dataset below RESULTS with\n"
@@ -213,6 +222,23 @@ def _comparison(args) -> int:
     _need_datasets(root / "comparison", comparison.LAWS, "study comparison")
     check_output_file(root / "comparison" / "summary.md", "--results")
     comparison.run(root)
+    return 0
+
+
+def _real_boat(args) -> int:
+    from funnel_jax.analysis import real_boat
+    from funnel_jax.sim.preflight import check_input_dir, check_output_file
+
+    for d in args.datasets:
+        check_input_dir(pathlib.Path(d), "DATASET")
+    _need_datasets(pathlib.Path("."), args.datasets, "study real-boat")
+    out = pathlib.Path(args.out)
+    for f in ("summary.md", "summary.json", "pareto.png"):
+        check_output_file(out / f, "--out")
+    try:
+        real_boat.run(args.datasets, out, log=_log)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     return 0
 
 
