@@ -42,3 +42,34 @@ def test_a_dataset_without_the_hardware_metrics_is_a_named_error():
         hardware_table(df, ["k1"], 10.0)
     with pytest.raises(ValueError, match="tf = 0"):
         hardware_table(_runs(1.0, 3, 0, np.zeros(3)), ["k1"], 0.0)
+
+
+@pytest.mark.slow  # a real (tiny) sampled sweep through the study's whole path
+def test_the_study_reads_a_real_sweep_and_writes_its_report(tmp_path):
+    import json
+
+    from funnel_jax.analysis import real_boat
+    from funnel_jax.sweep.execute import run_sweep
+    from funnel_jax.sweep.spec import parse_spec
+
+    spec = parse_spec("""
+name = "tiny_boat"
+chunk_size = 4
+[base]
+controller = "lookahead"
+profile = "asv-small"
+tf = 0.4
+[[axis]]
+names = ["k1[0]", "k1[1]"]
+values = [[0.25, 0.25], [8.0, 8.0]]
+[[axis]]
+name = "seed"
+values = [0.0, 1.0]
+""")
+    run_sweep(spec, tmp_path / "tiny_boat")
+    real_boat.run([tmp_path / "tiny_boat"], tmp_path / "out", log=lambda s: None)
+    rows = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [r["n"] for r in rows] == [2, 2] and {r["label"] for r in rows} == {"k1=0.25/0.25", "k1=8/8"}
+    assert all(0.0 <= r["sat_median"] <= 1.0 for r in rows)
+    assert (tmp_path / "out" / "pareto.png").stat().st_size > 0
+    assert "| k1=8/8 | 2 |" in (tmp_path / "out" / "summary.md").read_text()

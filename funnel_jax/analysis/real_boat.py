@@ -88,39 +88,52 @@ def pareto_front(p_safe: np.ndarray, saturated: np.ndarray) -> np.ndarray:
 
 
 def fig_pareto(table: pd.DataFrame, labels: Sequence[str], title: str = ""):
-    """P(safe) (Wilson interval as error bars) against the median saturated fraction, one point per set."""
+    """P(safe) (Wilson interval as error bars) against the median saturated fraction, one numbered point per set.
+
+    x: % of the horizon with a thruster saturated, log scale from 0.1 % (the bar reaches the 95th
+    percentile); the numbers are keyed to ``labels`` beside the axes.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    x = 100 * table["sat_median"].to_numpy()
+    fig, (ax, key) = plt.subplots(1, 2, figsize=(10, 4.8), gridspec_kw={"width_ratios": [3, 2]})
+    floor = 0.1  # % : the log axis starts here; smaller fractions are drawn on it
+    x = np.maximum(100 * table["sat_median"].to_numpy(), floor)
+    x95 = np.maximum(100 * table["sat_p95"].to_numpy(), x)
     y = table["p_safe"].to_numpy()
     err = np.stack([y - table["lo_safe"].to_numpy(), table["hi_safe"].to_numpy() - y])
-    xerr = np.stack([x - 100 * table["sat_median"].to_numpy(), 100 * table["sat_p95"].to_numpy() - x])
-    ax.errorbar(x, y, yerr=err, xerr=xerr, fmt="none", ecolor="0.6", lw=1)
+    ax.errorbar(x, y, yerr=err, xerr=np.stack([np.zeros_like(x), x95 - x]), fmt="none", ecolor="0.6", lw=1)
     on = table["pareto"].to_numpy()
     ax.scatter(x[~on], y[~on], c="0.4", zorder=3, label="dominated")
     ax.scatter(x[on], y[on], c="C3", zorder=4, label="Pareto front")
     order = np.argsort(x[on])
     ax.plot(x[on][order], y[on][order], c="C3", lw=1)
-    for xi, yi, lab in zip(x, y, labels):
-        ax.annotate(lab, (xi, yi), textcoords="offset points", xytext=(4, -10), fontsize=7)
-    ax.axvspan(0, 100 * MAX_SATURATED, color="C2", alpha=0.08, lw=0)
-    ax.axhline(LEVEL, color="C2", ls="--", lw=1, label=f"goal: P(safe) lower bound ≥ {LEVEL}, saturated ≤ {MAX_SATURATED:.0%}")
-    ax.set_xscale("symlog", linthresh=1.0)
-    ax.set_xlabel("time with a thruster saturated, % of the horizon (median; bar to the 95th percentile)")
-    ax.set_ylabel("P(safe) (Wilson 95 % interval)")
-    ax.set_ylim(-0.03, 1.03)
+    for i, (xi, yi) in enumerate(zip(x, y), 1):
+        ax.annotate(str(i), (xi, yi), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.axvspan(floor, 100 * MAX_SATURATED, color="C2", alpha=0.08, lw=0)
+    ax.axhline(LEVEL, color="C2", ls="--", lw=1, label=f"goal: lower bound ≥ {LEVEL}, saturated ≤ {MAX_SATURATED:.0%}")
+    ax.set_xscale("log")
+    ax.set_xlim(floor * 0.8, 130)
+    ax.set_ylim(max(0.0, float(table["lo_safe"].min()) - 0.05), 1.01)
+    ax.set_xlabel("time with a thruster saturated, % of the horizon\n(median; the bar reaches the 95th percentile)")
+    ax.set_ylabel("P(safe), Wilson 95 % interval")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
+    key.axis("off")
+    key.text(0, 1, "\n".join(f"{i}  {lab}" for i, lab in enumerate(labels, 1)), va="top", fontsize=7, family="monospace",
+             transform=key.transAxes)
     fig.tight_layout()
     return fig
 
 
 def _label(row: pd.Series, by: Sequence[str]) -> str:
-    return ", ".join(f"{c}={row[c]:.3g}" for c in by)
+    """"k1=0.25/0.25 k2=1/1": the two entries of a per-axis field (``name[0]``, ``name[1]``) together."""
+    parts: dict[str, list[str]] = {}
+    for c in by:
+        parts.setdefault(c.split("[")[0], []).append(f"{row[c]:.3g}")
+    return " ".join(f"{k}={'/'.join(v)}" for k, v in parts.items())
 
 
 def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Callable[[str], None] = print,
@@ -130,7 +143,7 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
     names: optional {tuple of gain values (rounded to 6 significant digits): label} for the sets.
     """
     from funnel_jax.sim.io import write_text_atomic
-    from funnel_jax.sweep.chunk import load_dataset
+    from funnel_jax.sweep.execute import load_dataset
     from funnel_jax.sweep.spec import parse_spec
 
     out = pathlib.Path(out)
@@ -156,15 +169,15 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
         log(f"real-boat: {path.name}: {len(t)} gain sets, {int(t['goal'].sum())} meet the goal")
     allt = pd.concat(tables, ignore_index=True)
     allt["pareto"] = pareto_front(allt["p_safe"].to_numpy(), allt["sat_median"].to_numpy())
-    fig = fig_pareto(allt, allt["label"].tolist(), "P(safe) against saturation, every gain set of: "
+    fig = fig_pareto(allt, allt["label"].tolist(), "P(safe) against thruster saturation: "
                      + ", ".join(pathlib.Path(p).name for p in datasets))
     fig.savefig(out / "pareto.png", dpi=130)
     best = allt[allt["pareto"]].sort_values("sat_median")
     md += ["## Pareto front (all datasets)", "", "| gain set | P(safe) [Wilson] | saturated median / p95 | goal |", "|---|---|---|---|"]
     md += [f"| {r.label} | {r.p_safe:.3f} [{r.lo_safe:.3f}, {r.hi_safe:.3f}] | {100 * r.sat_median:.1f} / "
            f"{100 * r.sat_p95:.1f} % | {'met' if r.goal else 'not met'} |" for r in best.itertuples()]
-    write_text_atomic(out / "summary.md", "\n".join(md) + "\n")
-    write_text_atomic(out / "summary.json", json.dumps(json.loads(allt.to_json(orient="records")), indent=1) + "\n")
+    write_text_atomic("\n".join(md) + "\n", out / "summary.md")
+    write_text_atomic(json.dumps(json.loads(allt.to_json(orient="records")), indent=1) + "\n", out / "summary.json")
     return out
 
 
