@@ -54,7 +54,7 @@ def test_the_study_reads_a_real_sweep_and_writes_its_report(tmp_path):
 
     spec = parse_spec("""
 name = "tiny_boat"
-chunk_size = 4
+chunk_size = 2
 [base]
 controller = "lookahead"
 profile = "asv-small"
@@ -73,3 +73,7 @@ values = [0.0, 1.0]
     assert all(0.0 <= r["sat_median"] <= 1.0 for r in rows)
     assert (tmp_path / "out" / "pareto.png").stat().st_size > 0
     assert "| k1=8/8 | 2 |" in (tmp_path / "out" / "summary.md").read_text()
+    # A sweep not finished (here: its second chunk gone) is refused, not counted with too few seeds.
+    (tmp_path / "tiny_boat" / "chunk-000001.parquet").unlink()
+    with pytest.raises((ValueError, Exception), match="of the spec's 4 runs|chunk"):
+        real_boat.run([tmp_path / "tiny_boat"], tmp_path / "out2", log=lambda s: None)

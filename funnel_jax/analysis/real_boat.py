@@ -158,6 +158,10 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
         path = pathlib.Path(path)
         spec = parse_spec((path / "_spec.toml").read_text())
         df = load_dataset(path)
+        n_runs = int(np.prod([len(ax.values) for ax in spec.axes]))
+        if len(df) != n_runs:  # a sweep still running, or stopped: P(safe) would count the wrong seeds
+            raise ValueError(f"{path}: {len(df)} of the spec's {n_runs} runs are written; finish the sweep first "
+                             f"(funnel-jax sweep {path / '_spec.toml'} --out {path} --resume)")
         by = [n for ax in spec.axes for n in ax.names if n != "seed"]
         tf = float(spec.cfg.tf)
         t = hardware_table(df, by, tf)
