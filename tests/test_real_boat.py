@@ -34,6 +34,8 @@ def test_the_pareto_front_keeps_exactly_the_undominated_points():
     s = np.array([0.5, 0.2, 0.1, 0.0, 0.1])
     # (1.0, 0.5) is dominated by (1.0, 0.2); (0.9, 0.1) by (0.95, 0.1)
     assert pareto_front(p, s).tolist() == [False, True, False, True, True]
+    # With IAE as a third objective (1.0, 0.5) is undominated again: it tracks best
+    assert pareto_front(p, s, np.array([1.0, 2.0, 2.0, 2.0, 2.0])).tolist() == [True, True, False, True, True]
 
 
 def test_a_dataset_without_the_hardware_metrics_is_a_named_error():

@@ -15,7 +15,8 @@ sampled loop with an actuator (e.g. ``sweeps/asv_small_tuned.toml``). Per gain s
 
 The design goal: the Wilson lower bound of P(safe) ≥ ``level`` (0.95: at least 73 seeds, all safe)
 *and* the 95th percentile of the saturated fraction ≤ ``max_saturated`` (0.10). A gain set is on the
-Pareto front when no other has both a higher P(safe) and a lower median saturated fraction.
+Pareto front when no other is at least as good on P(safe), the median saturated fraction and the median
+IAE, and better on one of them.
 """
 from __future__ import annotations
 
@@ -75,15 +76,19 @@ def hardware_table(df: pd.DataFrame, by: Sequence[str], tf: float, level: float 
         row["goal"] = bool(lo >= level and row["sat_p95"] <= max_saturated)
         rows.append(row)
     out = pd.DataFrame(rows)
-    out["pareto"] = pareto_front(out["p_safe"].to_numpy(), out["sat_median"].to_numpy())
+    out["pareto"] = pareto_front(out["p_safe"].to_numpy(), out["sat_median"].to_numpy(), out["iae_median"].to_numpy())
     return out
 
 
-def pareto_front(p_safe: np.ndarray, saturated: np.ndarray) -> np.ndarray:
-    """True where no other point has P(safe) ≥ and saturation ≤ with one of them strictly better."""
+def pareto_front(p_safe: np.ndarray, saturated: np.ndarray, iae: np.ndarray | None = None) -> np.ndarray:
+    """True where no other point has P(safe) ≥, saturation ≤ (and IAE ≤, when given), one of them strictly better."""
     p, s = np.asarray(p_safe, float), np.asarray(saturated, float)
     better_eq = (p[None, :] >= p[:, None]) & (s[None, :] <= s[:, None])
     strictly = (p[None, :] > p[:, None]) | (s[None, :] < s[:, None])
+    if iae is not None:
+        e = np.asarray(iae, float)
+        better_eq &= e[None, :] <= e[:, None]
+        strictly |= e[None, :] < e[:, None]
     return ~np.any(better_eq & strictly, axis=1)
 
 
@@ -168,18 +173,24 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
         t.insert(0, "dataset", path.name)
         t.insert(1, "label", [(names or {}).get(tuple(np.round(r[by].to_numpy(float), 6)), _label(r, by))
                               for _, r in t.iterrows()])
-        tables.append(t)
-        md += [f"## {path.name}", "", f"{spec.description or spec.name}; tf = {tf:g} s.", "", _markdown(t, by), ""]
+        tables.append((path, spec, tf, by, t))
         log(f"real-boat: {path.name}: {len(t)} gain sets, {int(t['goal'].sum())} meet the goal")
-    allt = pd.concat(tables, ignore_index=True)
-    allt["pareto"] = pareto_front(allt["p_safe"].to_numpy(), allt["sat_median"].to_numpy())
+    allt = pd.concat([t for *_, t in tables], ignore_index=True)
+    allt["pareto"] = pareto_front(allt["p_safe"].to_numpy(), allt["sat_median"].to_numpy(), allt["iae_median"].to_numpy())
+    start = 0
+    for path, spec, tf, by, t in tables:  # the Pareto column of each table is the front over all datasets
+        t["pareto"] = allt["pareto"].to_numpy()[start:start + len(t)]
+        start += len(t)
+        md += [f"## {path.name}", "", f"{spec.description or spec.name}; tf = {tf:g} s.", "", _markdown(t, by), ""]
     fig = fig_pareto(allt, allt["label"].tolist(), "P(safe) against thruster saturation: "
                      + ", ".join(pathlib.Path(p).name for p in datasets))
     fig.savefig(out / "pareto.png", dpi=130)
     best = allt[allt["pareto"]].sort_values("sat_median")
-    md += ["## Pareto front (all datasets)", "", "| gain set | P(safe) [Wilson] | saturated median / p95 | goal |", "|---|---|---|---|"]
+    md += ["## Pareto front (all datasets)", "",
+           "The gain sets that no other beats on P(safe), median saturation and median IAE at once (ties allowed).", "",
+           "| gain set | P(safe) [Wilson] | saturated median / p95 | IAE median (m s) | goal |", "|---|---|---|---|---|"]
     md += [f"| {r.label} | {r.p_safe:.3f} [{r.lo_safe:.3f}, {r.hi_safe:.3f}] | {100 * r.sat_median:.1f} / "
-           f"{100 * r.sat_p95:.1f} % | {'met' if r.goal else 'not met'} |" for r in best.itertuples()]
+           f"{100 * r.sat_p95:.1f} % | {r.iae_median:.3g} | {'met' if r.goal else 'not met'} |" for r in best.itertuples()]
     write_text_atomic("\n".join(md) + "\n", out / "summary.md")
     write_text_atomic(json.dumps(json.loads(allt.to_json(orient="records")), indent=1) + "\n", out / "summary.json")
     return out
