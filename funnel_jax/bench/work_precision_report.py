@@ -96,7 +96,7 @@ def _md(doc: dict) -> str:
          "Made by `funnel-jax bench --work-precision` (funnel_jax/bench/work_precision.py) on "
          f"{m['cpu']}, {m['cores']} cores, {m['simd_f64_lanes']} float64 SIMD lanes, JAX {m['jax']}"
          f"{', quick mode (a smoke test, not a result)' if doc['quick'] else ''}. "
-         f"The machine was shared with other work while it ran: wall times are noisy (±30 % between runs is usual).", ""]
+         f"Wall times vary between runs of this bench (±30 % was seen on a machine shared with other work).", ""]
     fams = doc["families"]
     L += ["## Sizes", "",
           "- Runs: " + ", ".join(f"{f} {v['n_runs']}" for f, v in fams.items()) + " (one batch and one curve per controller "
