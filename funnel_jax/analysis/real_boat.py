@@ -141,11 +141,12 @@ def _label(row: pd.Series, by: Sequence[str]) -> str:
     return " ".join(f"{k}={'/'.join(v)}" for k, v in parts.items())
 
 
-def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Callable[[str], None] = print,
-        names: dict | None = None) -> pathlib.Path:
+def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Callable[[str], None] = print) -> pathlib.Path:
     """Tables, a JSON and the Pareto figure of ``datasets`` → ``out``/summary.{md,json}, pareto.png.
 
-    names: optional {tuple of gain values (rounded to 6 significant digits): label} for the sets.
+    Raises:
+      FileNotFoundError: a dataset without its spec or chunks.
+      ValueError: a dataset not finished, or without the hardware metrics.
     """
     from funnel_jax.sim.io import write_text_atomic
     from funnel_jax.sweep.execute import load_dataset
@@ -171,8 +172,7 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
         tf = float(spec.cfg.tf)
         t = hardware_table(df, by, tf)
         t.insert(0, "dataset", path.name)
-        t.insert(1, "label", [(names or {}).get(tuple(np.round(r[by].to_numpy(float), 6)), _label(r, by))
-                              for _, r in t.iterrows()])
+        t.insert(1, "label", [_label(r, by) for _, r in t.iterrows()])
         tables.append((path, spec, tf, by, t))
         log(f"real-boat: {path.name}: {len(t)} gain sets, {int(t['goal'].sum())} meet the goal")
     allt = pd.concat([t for *_, t in tables], ignore_index=True)

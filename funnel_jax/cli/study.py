@@ -231,12 +231,13 @@ def _real_boat(args) -> int:
 
     for d in args.datasets:
         check_input_dir(pathlib.Path(d), "DATASET")
-    _need_datasets(pathlib.Path("."), args.datasets, "study real-boat")
     out = pathlib.Path(args.out)
     for f in ("summary.md", "summary.json", "pareto.png"):
         check_output_file(out / f, "--out")
     try:
         real_boat.run(args.datasets, out, log=_log)
+    except FileNotFoundError as e:  # a folder that is not a sweep's output (no _spec.toml, no chunks)
+        raise UsageError(f"study real-boat: {e}; run the dataset's sweep first (funnel-jax sweep SPEC --out DIR)") from None
     except ValueError as e:
         raise UsageError(str(e)) from None
     return 0
