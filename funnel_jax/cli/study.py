@@ -1,4 +1,4 @@
-"""Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison table, the verified fractions and their precision.
+"""Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison tables, the verified fractions and their precision.
 
 example:
   funnel-jax study convergence                       # every example sweep → results/convergence/convergence.{parquet,md,png}
@@ -6,6 +6,7 @@ example:
   funnel-jax study stiffness                         # → results/convergence/stiffness.{json,md}
   funnel-jax study otter --tf 300 --out /tmp/otter   # the Otter with its thrust limits → summary.{md,csv}
   funnel-jax study comparison                        # the tables of sweeps/comparison/*.toml → results/comparison/summary.md
+  funnel-jax study laws                              # every law at its own tuned gains on asv-small → results/comparison/asv_small.md
   funnel-jax study verified                          # the verified fraction of every dataset → results/verified.md
   funnel-jax study precision                         # how often "verified" is right → results/verified_precision.{md,json}
 """
@@ -18,7 +19,7 @@ import sys
 
 from funnel_jax.cli.common import UsageError
 
-HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, verified, precision)"
+HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, laws, verified, precision)"
 
 LADDER_MS = {"euler": "1,0.5,0.25,0.125", "rk4": "2,1,0.5,0.25"}  # analysis.convergence.LADDER, in ms
 SPECS = ("paper_gains", "lookahead", "model_mismatch", "funnel_shape", "initial_conditions",
@@ -75,6 +76,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "    funnel-jax sweep sweeps/comparison/$c.toml --out results/comparison/$c; done\n"
              "  funnel-jax study comparison")
     sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
+
+    sp = add("laws", _laws, "every law at its own tuned gains on the small ASV, on one verified grid of starts",
+             "Every law (pid, los, paper, lookahead) tuned with the same tuner and objective on the asv-small profile\n"
+             "(sweeps/laws_asv_small/<law>.toml → RESULTS/laws_asv_small/tune_<law>/), then run on one verified grid of\n"
+             "starts at the tuning's start and at the tuned gains (sweeps/laws_asv_small/eval_<law>_<gains>.toml →\n"
+             "RESULTS/laws_asv_small/eval_<law>_<gains>/): P(safe), saturation, peak thrust, IAE, effort\n"
+             "→ OUT/asv_small.{md,json,png}, OUT/asv_small_starts.png (funnel_jax.analysis.laws).\n\n"
+             "example:\n  for law in pid los paper lookahead; do\n"
+             "    funnel-jax tune sweeps/laws_asv_small/$law.toml --out results/laws_asv_small/tune_$law\n"
+             "    for g in start tuned; do funnel-jax sweep sweeps/laws_asv_small/eval_${law}_$g.toml \\\n"
+             "      --out results/laws_asv_small/eval_${law}_$g; done; done\n"
+             "  funnel-jax study laws")
+    sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
+    sp.add_argument("--out", default=None, metavar="DIR", help="output directory (default RESULTS/comparison)")
 
     sp = add("verified", _verified, "the verified fraction of every dataset with verification columns",
              "The verified fraction of every dataset below RESULTS that carries verification columns\n"
@@ -222,6 +237,26 @@ def _comparison(args) -> int:
     _need_datasets(root / "comparison", comparison.LAWS, "study comparison")
     check_output_file(root / "comparison" / "summary.md", "--results")
     comparison.run(root)
+    return 0
+
+
+def _laws(args) -> int:
+    from funnel_jax.analysis import laws
+    from funnel_jax.sim.preflight import check_input_dir, check_output_file
+
+    root = pathlib.Path(args.results)
+    check_input_dir(root, "--results")
+    gone = laws.missing(root)
+    if gone:
+        raise UsageError(f"study laws: {len(gone)} tuning(s) or grid(s) not written, first {gone[0][1]}; make it "
+                         f"first ({gone[0][0]})")
+    out = pathlib.Path(args.out) if args.out else root / "comparison"
+    for f in ("asv_small.md", "asv_small.json", "asv_small.png", "asv_small_starts.png"):
+        check_output_file(out / f, "--out")
+    try:
+        laws.run(root, out, log=_log)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     return 0
 
 
