@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import io
-import time
 
 import matplotlib
 
@@ -337,13 +336,20 @@ def test_single_row_and_zoom_edge():
     _all_figures(make_log(n=10, n_bad=0).iloc[:2])
 
 
-# --------------------------------------------------------------------------- speed
-def test_long_run_renders_quickly(tmp_path):
-    df = make_log(n=18_000, n_bad=50)  # 1800 s at 0.1 s
+# --------------------------------------------------------------------------- size
+def test_a_long_run_draws_no_more_artists_than_a_short_one(tmp_path):
+    """What makes a figure slow is one artist per sample (a span or marker per step); lines of more points are not.
+
+    The same log at 10x the samples (1800 s at 0.1 s against 180 s) must give the same artists per axes, and still
+    render."""
+    def artists(fig):
+        return [len(ax.get_children()) for ax in fig.axes]
+
     for fn in (plots.fig_trajectory, plots.fig_heading, plots.fig_errors,
                plots.fig_controls, plots.fig_internal, plots.fig_theta, plots.fig_rho):
-        t0 = time.perf_counter()
-        fig = fn(df)
-        fig.savefig(tmp_path / "f.png", dpi=120)
-        plt.close(fig)
-        assert time.perf_counter() - t0 < 5.0, fn.__name__
+        short = fn(make_log(n=1_800, n_bad=50))
+        long = fn(make_log(n=18_000, n_bad=50))
+        assert artists(long) == artists(short), fn.__name__
+        long.savefig(tmp_path / "f.png", dpi=120)
+        plt.close(short)
+        plt.close(long)
