@@ -155,3 +155,47 @@ def test_example_tune_specs_parse():
     for f in ("tune_paper.toml", "tune_lookahead.toml"):
         spec = parse_tune_spec(open(os.path.join(here, f)).read())
         assert spec.cfg.checkpoint and spec.cfg.n_steps % spec.cfg.steps_per_log == 0
+
+
+TRUNC_SPEC = """
+name = "t"
+[base]
+plant = "vessel"
+controller = "lookahead"
+tf = 10.0
+{base}
+[tune]
+params = ["k1", "k2", "beta"]
+block_steps = 1000
+[loss]
+safety = 0.0
+tracking = {tracking}
+convergence = 0.0
+effort = 0.0
+divergence = 0.0
+excess = {excess}
+"""
+
+
+@pytest.mark.parametrize("label, base, tracking, excess, tol", [
+    # the continuous loop, tracking: the error has converged by the second window, so the state's influence the
+    # truncation drops is small (measured 0.4 %; the last window's gradient alone is 100 % off)
+    ("continuous", "", 1.0, 0.0, 0.05),
+    # the sampled loop's hardware accumulators: the thrust beyond the thrusters, mostly at the start
+    # (measured 7 %; the last window's alone 97 % off)
+    ("sampled", 'profile = "asv-small"\n[base.params]\nk1 = [1.0, 1.0]\nk2 = [1.0, 1.0]\nbeta_theta = [1.0, 0.4]',
+     0.0, 1.0, 0.25),
+])
+def test_a_truncated_gradient_sums_every_window_not_the_last_alone(label, base, tracking, excess, tol):
+    """Truncated backpropagation cuts the closed-loop state every few blocks, never the loss integrals: over two
+    windows, with a loss made in the first (the start-up transient), it stays near the full gradient."""
+    spec = parse_tune_spec(TRUNC_SPEC.format(base=base, tracking=tracking, excess=excess))
+    u = initial_u(spec)
+
+    def grad(cfg):
+        g = jax.grad(lambda v: make_loss(dataclasses.replace(spec, cfg=cfg))(v)[0])(u)
+        return np.concatenate([np.ravel(g[n]) for n in spec.names])
+
+    full, trunc = grad(spec.cfg), grad(spec.cfg.replace(truncate_blocks=5))  # 10 blocks of 1 s: two windows
+    assert np.all(np.isfinite(trunc)) and np.linalg.norm(full) > 0
+    assert np.linalg.norm(trunc - full) <= tol * np.linalg.norm(full), label

@@ -357,7 +357,15 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_b
             row = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), row)
         if cfg.truncate_blocks:  # truncated backpropagation through time
             cut = (c.k // cfg.steps_per_log) % cfg.truncate_blocks == 0
-            c = jax.tree_util.tree_map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), c)
+
+            def sg(tree):
+                return jax.tree_util.tree_map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), tree)
+
+            # Only the closed-loop state is cut. The running loss integrals (acc, and the sampled loop's hardware
+            # accumulators) keep their gradient, so that the truncated gradient is the sum over windows of each
+            # window's gradient from its starting state held fixed, and not the last window's alone.
+            aux = None if c.aux is None else sg(c.aux)._replace(acc=c.aux.acc)
+            c = c._replace(x=sg(c.x), x_prev=sg(c.x_prev), aux=aux)
         return inner(c), row
 
     if axes is None:
