@@ -113,6 +113,22 @@ def test_a_sweep_reads_best_toml_as_params_file_if_plant_and_controller_agree(tm
         parse_spec(f'name = "n"\n[base]\ntf = 1.0\nparams_file = "{best}"\n')
 
 
+def test_a_finished_sweep_whose_params_file_changed_is_not_taken_for_done(tmp_path, monkeypatch, capsys):
+    """The spec text is the same, the numbers it reads are not: the finished dataset must not be reused silently."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "p.toml").write_text("[controller]\nk2 = [30.0, 30.0]\n")
+    (tmp_path / "s.toml").write_text(SPEC.replace("tf = 0.2\n", 'tf = 0.2\nparams_file = "p.toml"\n'))
+    assert run_cli(["sweep", "s.toml", "--out", "ds", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert run_cli(["sweep", "s.toml", "--out", "ds", "--no-progress"]) == 0  # the same numbers: left as it is
+    assert json.loads(capsys.readouterr().out)["chunks_skipped"] == 2
+    (tmp_path / "p.toml").write_text("[controller]\nk2 = [31.0, 30.0]\n")
+    for extra in ([], ["--resume"]):
+        assert run_cli(["sweep", "s.toml", "--out", "ds", "--no-progress", *extra]) == 2
+        err = capsys.readouterr().err
+        assert "other base parameters" in err and "params_file" in err, err
+
+
 # ---- a full disk ---------------------------------------------------------------------------------
 
 

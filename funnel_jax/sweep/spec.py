@@ -96,6 +96,18 @@ class SweepSpec:
         return hashlib.sha256(self.text.encode()).hexdigest()
 
     @property
+    def params_digest(self) -> str:
+        """sha256 of the base parameters' values: what a ``params_file`` brings in, which the text does not show."""
+        import jax
+
+        h = hashlib.sha256()
+        for leaf in jax.tree_util.tree_leaves(self.base):
+            a = np.ascontiguousarray(np.asarray(leaf, dtype=np.float64))
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+    @property
     def parsed_digest(self) -> str:
         """sha256 of the parsed spec (:func:`parsed_digest`): the same for texts that differ only in comments or layout."""
         return parsed_digest(self.text)
