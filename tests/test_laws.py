@@ -40,18 +40,21 @@ def test_the_grids_of_starts_are_one_grid_and_the_tuned_ones_read_the_tunings():
     from funnel_jax.sweep.spec import parse_spec
 
     ref = None
-    for law in laws.LAWS:
-        for g in laws.GAINS:
-            text = (SPECS / f"eval_{law}_{g}.toml").read_text()
-            d = tomllib.loads(text)
-            grid = (d["axis"], d["base"]["tf"], d["base"]["dt"], d["base"]["params"]["seed"], d["verify"])
-            assert ref is None or grid == ref, f"eval_{law}_{g}: not the same grid"
-            ref = grid
-            assert d["base"]["controller"] == law
-            if g == "tuned":
-                assert d["base"]["params_file"] == f"results/laws_asv_small/tune_{law}/best.toml"
-            else:
-                parse_spec(text)  # the start's spec is valid as it stands
+    specs = sorted(SPECS.glob("eval_*.toml"))
+    assert {f"eval_{law}_{g}.toml" for law in laws.LAWS for g in laws.GAINS} <= {p.name for p in specs}
+    for path in specs:
+        law, g = path.stem.split("_")[1:]
+        assert g in laws.GAINS + laws.EXTRA, path.name
+        text = path.read_text()
+        d = tomllib.loads(text)
+        grid = (d["axis"], d["base"]["tf"], d["base"]["dt"], d["base"]["params"]["seed"], d["verify"])
+        assert ref is None or grid == ref, f"{path.name}: not the same grid"
+        ref = grid
+        assert d["base"]["controller"] == law
+        if g == "tuned":
+            assert d["base"]["params_file"] == f"results/laws_asv_small/tune_{law}/best.toml"
+        else:
+            parse_spec(text)  # the start's spec is valid as it stands
     # the grid's noise seed is not one the tuning saw
     seeds = _doc("pid.toml")["robust"][0]["values"]
     assert ref[3] not in seeds

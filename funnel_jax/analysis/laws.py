@@ -28,6 +28,8 @@ from funnel_jax.analysis.real_boat import hardware_table
 
 LAWS = ("pid", "los", "paper", "lookahead")
 GAINS = ("start", "tuned")
+EXTRA = ("design",)  # gain sets shown where their grid exists (lookahead: the asv-small study's design)
+LABELS = {"start": "tuning start", "tuned": "tuned", "design": "asv-small design"}
 STUDY = "laws_asv_small"
 
 
@@ -71,8 +73,11 @@ def law_table(df: pd.DataFrame, tf: float) -> pd.DataFrame:
 
 
 def _tuning(path: pathlib.Path) -> dict:
+    import tomllib
+
     s = json.loads((path / "summary.json").read_text())
-    return dict(initial_loss=s["initial_loss"], best_loss=s["best_loss"], steps=s["steps"], wall_s=s["wall_s"],
+    tf = float(tomllib.loads((path / "best.toml").read_text())["run"]["tf"])
+    return dict(initial_loss=s["initial_loss"], best_loss=s["best_loss"], steps=s["steps"], wall_s=s["wall_s"], tf=tf,
                 best={k: (np.round(v, 4).tolist() if isinstance(v, list) else round(float(v), 4))
                       for k, v in s["best"].items()})
 
@@ -89,18 +94,22 @@ def fig_bars(t: pd.DataFrame, laws: Sequence[str], title: str):
     panels = [("p_safe", "P(safe), Wilson 95 %", False), ("sat_median", "time saturated, % (median)", True),
               ("iae_median", "IAE₁ + IAE₂, m s (median)", True), ("effort_median", "∫‖τ‖² dt (median)", True)]
     for ax, (col, label, log) in zip(axes, panels):
-        for j, (g, colour) in enumerate(zip(GAINS, ("0.6", "C0"))):
+        shown = [g for g in GAINS + EXTRA if (t.gains == g).any()]
+        w = 0.8 / len(shown)
+        for j, (g, colour) in enumerate(zip(shown, ("0.6", "C0", "C1"))):
             rows = [t[(t.law == law) & (t.gains == g)] for law in laws]
             y = np.array([float(r[col].iloc[0]) if len(r) else np.nan for r in rows])
-            if col == "sat_median":
+            if col == "sat_median":  # 0 drawn at the axis floor, and labelled
+                zero = y == 0
                 y = np.maximum(100 * y, 0.01)
+                for xi in (x + (j - (len(shown) - 1) / 2) * w)[zero]:
+                    ax.annotate("0", (xi, 0.01), ha="center", va="bottom", fontsize=7)
             yerr = None
             if col == "p_safe":
                 lo = np.array([float(r["lo_safe"].iloc[0]) if len(r) else np.nan for r in rows])
                 hi = np.array([float(r["hi_safe"].iloc[0]) if len(r) else np.nan for r in rows])
                 yerr = np.stack([y - lo, hi - y])
-            ax.bar(x + (j - 0.5) * 0.38, y, 0.38, yerr=yerr, color=colour, capsize=2,
-                   label="tuning's start" if g == "start" else "tuned")
+            ax.bar(x + (j - (len(shown) - 1) / 2) * w, y, w, yerr=yerr, color=colour, capsize=2, label=LABELS[g])
         ax.set_xticks(x, laws)
         ax.set_title(label, fontsize=9)
         if log:
@@ -108,7 +117,9 @@ def fig_bars(t: pd.DataFrame, laws: Sequence[str], title: str):
     axes[0].set_ylim(0, 1.05)
     axes[1].axhline(10, color="C2", ls="--", lw=1)
     axes[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(title, fontsize=9)
+    import textwrap
+
+    fig.suptitle(textwrap.fill(title, 160), fontsize=9)
     fig.tight_layout()
     return fig
 
@@ -160,7 +171,7 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
     frames, tf, spec = [], None, None
     tuned_frames = {}
     for law in laws:
-        for g in GAINS:
+        for g in GAINS + tuple(e for e in EXTRA if any(eval_dir(results, law, e).glob("chunk-*.parquet"))):
             path = eval_dir(results, law, g)
             spec = parse_spec((path / "_spec.toml").read_text())
             df = load_dataset(path)
@@ -174,6 +185,7 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
                 tuned_frames[law] = df
     t = law_table(pd.concat(frames, ignore_index=True), tf)
     tunings = {law: _tuning(tune_dir(results, law)) for law in laws}
+    horizons = " / ".join(sorted({f"{tu['tf']:g}" for tu in tunings.values()}))
     out.mkdir(parents=True, exist_ok=True)
     setting = (f"the asv-small profile (50 Hz sampled control, noisy sensors, 80 N / 24 N m thrusters), the vessel, "
                f"{len(frames[0])} starts (x0 × y0), tf = {tf:g} s of Simulation A, {spec.cfg.integrator} at "
@@ -185,18 +197,23 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
     md = ["# Every law at its own tuned gains on the small ASV", "",
           f"Made by `funnel-jax study laws` (funnel_jax/analysis/laws.py) from the tunings `sweeps/{STUDY}/<law>.toml` "
           f"and the grids `sweeps/{STUDY}/eval_<law>_<gains>.toml`: {setting}. Each law was tuned with the same tuner, "
-          "objective, horizon (300 s: the line, the switch to the arc at 200 s and 100 s of the arc) and robust batch "
+          f"objective, horizon ({horizons} s of Simulation A) and robust batch "
           "(two noise seeds × the grid's four corners); the grids use a noise seed the tuning did not see.", "",
           "## At the grid of starts", "",
           "| law | gains | starts | safe | P(safe) [Wilson 95 %] | verdicts verified | saturated median / p95 | "
           "peak τ_u cmd median / max (N) | IAE median (m s) | effort median (N² s) | converged | ‖ξ‖ at tf median (m) |",
           "|" + "---|" * 12]
     for r in t.itertuples():
-        md.append(f"| {r.law} | {'tuning start' if r.gains == 'start' else 'tuned'} | {r.n} | {r.k_safe} | "
+        md.append(f"| {r.law} | {LABELS[r.gains]} | {r.n} | {r.k_safe} | "
                   f"{r.p_safe:.3f} [{r.lo_safe:.3f}, {r.hi_safe:.3f}] | {r.n_verdicts_verified}/{r.n} | "
                   f"{100 * r.sat_median:.1f} / {100 * r.sat_p95:.1f} % | {r.tau_u_median:.3g} / {r.tau_u_max:.3g} | "
                   f"{r.iae_median:.3g} | {r.effort_median:.3g} | {r.converged_frac:.0%} | {r.err_final_median:.3g} |")
-    md += ["", "## The tunings", "", "| law | steps | loss start → best | tuned gains | wall (s) |", "|---|---|---|---|---|"]
+    md += ["", "*P(safe)* is over the starts (one noise realisation): neither left the funnel nor diverged in the "
+           "whole horizon; *verdicts verified* counts the starts whose verdicts survived the finer step and the probe. "
+           "*Saturated* is the time a commanded τ exceeds the thrusters' τ_sat. pid and los are told the limits "
+           "(`tau_max`) and clip their own command there, with anti-windup, so their saturated time is 0 by "
+           "construction and their peak command is the limit; the funnel laws have no such clip. *Effort* is "
+           "∫‖τ‖² dt of the commanded τ.", "", "## The tunings", "", "| law | steps | loss start → best | tuned gains | wall (s) |", "|---|---|---|---|---|"]
     for law, tu in tunings.items():
         gains = ", ".join(f"{k} = {v}" for k, v in tu["best"].items())
         md.append(f"| {law} | {tu['steps']} | {tu['initial_loss']:.4g} → {tu['best_loss']:.4g} | {gains} | "
