@@ -197,3 +197,17 @@ def test_an_error_controlled_primary_is_checked_at_a_tenth_of_its_tolerance():
     prim = _metrics(violated=[False])
     with pytest.raises(ValueError, match="fixed step"):
         compare(prim, prim, None, cfg, Verification(levels=3), finer=prim)
+
+
+def test_verified_progress_counts_every_run_by_its_steps():
+    """A verified sweep's progress covers the probe and the finer step too, not the primary alone (which is a
+    quarter of the work at refine = 2): fractions rise to 1 once, the primary ending at its share."""
+    from funnel_jax.sim.verify import Verification, run_verified
+
+    cfg = RunConfig(controller="lookahead", tf=0.2, log_interval=0.1)
+    seen = []
+    res, checks = run_verified(default_params(cfg), cfg, Verification(), on_segment=seen.append)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
+    # primary 1 (n steps), probe 1 (n), fine at dt/2: 2 → the primary's end is at 1/4, the probe's at 1/2
+    assert 0.25 in [pytest.approx(f) for f in seen] and 0.5 in [pytest.approx(f) for f in seen]
+    assert "verified" in checks and len(checks["verified"]) == 1  # the columns are still made

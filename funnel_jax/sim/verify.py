@@ -158,19 +158,31 @@ def perturbed(params: Params, chaos: float) -> Params:
 def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **run_kw):
     """Simulate ``params`` with verification: (primary RolloutResult, columns of :func:`compare`).
 
-    ``run`` is the rollout driver (funnel_jax.sim.driver.run by default); the primary run gets
-    ``run_kw``, the probe and the fine run the same without ``on_segment``. A single run (no
+    ``run`` is the rollout driver (funnel_jax.sim.driver.run by default); every run gets ``run_kw``.
+    An ``on_segment(fraction)`` in it sees the fraction of the whole verified work done: each run's
+    share is its number of steps (the fine run at dt / 2 counts twice the primary). A single run (no
     batch axis) gives columns of length 1.
     """
     if run is None:
         from funnel_jax.sim.driver import run
-    primary = run(params, cfg, **run_kw)
-    quiet = {k: a for k, a in run_kw.items() if k != "on_segment"}
-    # The probe has the primary's shapes and settings, so it reuses the compiled program; run apart
-    # (not stacked in one batch with the primary) its numbers cannot touch the primary's.
-    probe = run(perturbed(params, v.chaos), cfg, **quiet).metrics if v.chaos > 0 else None
-    fine = run(params, v.fine_config(cfg), **quiet).metrics
-    finer = run(params, v.finer_config(cfg), **quiet).metrics if v.levels == 3 else None
+    report = run_kw.pop("on_segment", None)
+    probe_p = perturbed(params, v.chaos) if v.chaos > 0 else None
+    plan = [("primary", params, cfg), ("probe", probe_p, cfg), ("fine", params, v.fine_config(cfg)),
+            ("finer", params, v.finer_config(cfg) if v.levels == 3 else None)]
+    plan = [(name, p, c) for name, p, c in plan if p is not None and c is not None]
+    cost = [float(getattr(c, "n_steps", 1) or 1) for _, _, c in plan]
+    total, done, out = sum(cost), 0.0, {}
+    for (name, p, c), w in zip(plan, cost):
+        kw = dict(run_kw)
+        if report is not None:
+            kw["on_segment"] = lambda f, d=done, w=w: report((d + f * w) / total)
+        # The probe has the primary's shapes and settings, so it reuses the compiled program; run apart
+        # (not stacked in one batch with the primary) its numbers cannot touch the primary's.
+        out[name] = run(p, c, **kw)
+        done += w
+    primary = out["primary"]
+    probe, fine = (out[k].metrics if k in out else None for k in ("probe", "fine"))
+    finer = out["finer"].metrics if "finer" in out else None
     rows = lambda m: None if m is None else {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
     return primary, compare(rows(primary.metrics), rows(fine), rows(probe), cfg, v, finer=rows(finer))
 
