@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from funnel_jax.analysis.real_boat import hardware_table
+from funnel_jax.analysis.real_boat import finished_dataset, hardware_table
 
 LAWS = ("pid", "los", "paper", "lookahead")
 GAINS = ("start", "tuned")
@@ -160,8 +160,6 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
       ValueError: a grid not finished.
     """
     from funnel_jax.sim.io import write_text_atomic
-    from funnel_jax.sweep.execute import load_dataset
-    from funnel_jax.sweep.spec import parse_spec
 
     results = pathlib.Path(results)
     out = pathlib.Path(out) if out is not None else results / "comparison"
@@ -172,13 +170,7 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
     tuned_frames = {}
     for law in laws:
         for g in GAINS + tuple(e for e in EXTRA if any(eval_dir(results, law, e).glob("chunk-*.parquet"))):
-            path = eval_dir(results, law, g)
-            spec = parse_spec((path / "_spec.toml").read_text())
-            df = load_dataset(path)
-            n_runs = int(np.prod([len(ax.values) for ax in spec.axes]))
-            if len(df) != n_runs:
-                raise ValueError(f"{path}: {len(df)} of the spec's {n_runs} runs are written; finish the sweep first "
-                                 f"(funnel-jax sweep {path / '_spec.toml'} --out {path} --resume)")
+            spec, df = finished_dataset(eval_dir(results, law, g))
             tf = float(spec.cfg.tf)
             frames.append(df.assign(law=law, gains=g))
             if g == "tuned":

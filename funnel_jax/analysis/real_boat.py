@@ -141,6 +141,26 @@ def _label(row: pd.Series, by: Sequence[str]) -> str:
     return " ".join(f"{k}={'/'.join(v)}" for k, v in parts.items())
 
 
+def finished_dataset(path: str | pathlib.Path):
+    """(SweepSpec, rows) of a sweep's output directory.
+
+    Raises:
+      FileNotFoundError: no _spec.toml or no chunks.
+      ValueError: fewer rows than the spec's runs (a sweep still running, or stopped): a statistic over it
+        would count the wrong runs.
+    """
+    from funnel_jax.sweep.execute import load_dataset
+    from funnel_jax.sweep.spec import parse_spec
+
+    path = pathlib.Path(path)
+    spec = parse_spec((path / "_spec.toml").read_text())
+    df = load_dataset(path)
+    if len(df) != spec.n_runs:
+        raise ValueError(f"{path}: {len(df)} of the spec's {spec.n_runs} runs are written; finish the sweep first "
+                         f"(funnel-jax sweep {path / '_spec.toml'} --out {path} --resume)")
+    return spec, df
+
+
 def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Callable[[str], None] = print) -> pathlib.Path:
     """Tables, a JSON and the Pareto figure of ``datasets`` → ``out``/summary.{md,json}, pareto.png.
 
@@ -149,8 +169,6 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
       ValueError: a dataset not finished, or without the hardware metrics.
     """
     from funnel_jax.sim.io import write_text_atomic
-    from funnel_jax.sweep.execute import load_dataset
-    from funnel_jax.sweep.spec import parse_spec
 
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -162,12 +180,7 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
                       f"IAE₁ + IAE₂. Goal: lower bound ≥ {LEVEL} and 95th percentile of saturation ≤ {MAX_SATURATED:.0%}.", ""]
     for path in datasets:
         path = pathlib.Path(path)
-        spec = parse_spec((path / "_spec.toml").read_text())
-        df = load_dataset(path)
-        n_runs = int(np.prod([len(ax.values) for ax in spec.axes]))
-        if len(df) != n_runs:  # a sweep still running, or stopped: P(safe) would count the wrong seeds
-            raise ValueError(f"{path}: {len(df)} of the spec's {n_runs} runs are written; finish the sweep first "
-                             f"(funnel-jax sweep {path / '_spec.toml'} --out {path} --resume)")
+        spec, df = finished_dataset(path)
         by = [n for ax in spec.axes for n in ax.names if n != "seed"]
         tf = float(spec.cfg.tf)
         t = hardware_table(df, by, tf)

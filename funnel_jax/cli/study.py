@@ -246,17 +246,13 @@ def _laws(args) -> int:
 
     root = pathlib.Path(args.results)
     check_input_dir(root, "--results")
-    gone = laws.missing(root)
-    if gone:
-        raise UsageError(f"study laws: {len(gone)} tuning(s) or grid(s) not written, first {gone[0][1]}; make it "
-                         f"first ({gone[0][0]})")
     out = pathlib.Path(args.out) if args.out else root / "comparison"
     for f in ("asv_small.md", "asv_small.json", "asv_small.png", "asv_small_starts.png"):
         check_output_file(out / f, "--out")
     try:
-        laws.run(root, out, log=_log)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+        laws.run(root, out, log=_log)  # checks every tuning and grid before it writes
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(f"study laws: {e}") from None
     return 0
 
 

@@ -166,23 +166,25 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
     if run is None:
         from funnel_jax.sim.driver import run
     report = run_kw.pop("on_segment", None)
-    probe_p = perturbed(params, v.chaos) if v.chaos > 0 else None
-    plan = [("primary", params, cfg), ("probe", probe_p, cfg), ("fine", params, v.fine_config(cfg)),
-            ("finer", params, v.finer_config(cfg) if v.levels == 3 else None)]
-    plan = [(name, p, c) for name, p, c in plan if p is not None and c is not None]
-    cost = [float(getattr(c, "n_steps", 1) or 1) for _, _, c in plan]
-    total, done, out = sum(cost), 0.0, {}
-    for (name, p, c), w in zip(plan, cost):
-        kw = dict(run_kw)
-        if report is not None:
-            kw["on_segment"] = lambda f, d=done, w=w: report((d + f * w) / total)
-        # The probe has the primary's shapes and settings, so it reuses the compiled program; run apart
-        # (not stacked in one batch with the primary) its numbers cannot touch the primary's.
-        out[name] = run(p, c, **kw)
-        done += w
+    # The probe has the primary's shapes and settings, so it reuses the compiled program; run apart
+    # (not stacked in one batch with the primary) its numbers cannot touch the primary's.
+    plan = {"primary": (params, cfg), "fine": (params, v.fine_config(cfg))}
+    if v.chaos > 0:
+        plan["probe"] = (perturbed(params, v.chaos), cfg)
+    if v.levels == 3:
+        plan["finer"] = (params, v.finer_config(cfg))
+    total, done, out = sum(c.n_steps for _, c in plan.values()), 0, {}
+    for name in ("primary", "probe", "fine", "finer"):  # the order they always ran in
+        if name in plan:
+            p, c = plan[name]
+            kw = dict(run_kw)
+            if report is not None:
+                kw["on_segment"] = lambda f, d=done, w=c.n_steps: report((d + f * w) / total)
+            out[name] = run(p, c, **kw)
+            done += c.n_steps
     primary = out["primary"]
-    probe, fine = (out[k].metrics if k in out else None for k in ("probe", "fine"))
-    finer = out["finer"].metrics if "finer" in out else None
+    fine = out["fine"].metrics
+    probe, finer = (out[k].metrics if k in out else None for k in ("probe", "finer"))
     rows = lambda m: None if m is None else {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
     return primary, compare(rows(primary.metrics), rows(fine), rows(probe), cfg, v, finer=rows(finer))
 
