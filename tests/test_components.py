@@ -228,7 +228,7 @@ def test_existing_variants_are_bit_identical_to_before_and_match_the_oracle(plan
         for name, a in got.items():
             if integrator == "euler":
                 assert np.array_equal(np.asarray(a), GOLDEN[f"{key}/{name}"], equal_nan=True), f"{key}/{name} changed"
-            else:  # RK4's later stages are materialised (rollout._stage_state): rounding-level changes, ≤ 1.5e-12 relative
+            else:  # RK4 materialises its stages (rollout._materialised): rounding-level changes
                 np.testing.assert_allclose(np.asarray(a), GOLDEN[f"{key}/{name}"], rtol=1e-11, atol=1e-12,
                                            equal_nan=True, err_msg=f"{key}/{name} changed")
     # The stored one-run state is the oracle's (to its tolerance): the golden values are not just the code's.

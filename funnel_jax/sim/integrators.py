@@ -4,7 +4,12 @@ An :class:`Integrator` gives the increment Δ of one step, x(t + dt) = x(t) + dt
 closed-loop field ``f(t, x, trig=None) -> (dx/dt, output)``, together with the output
 (controller τ, ξ, …) at the step's start. Stages after the first call ``f`` without
 ``trig`` (the heading's trig is only precomputed for x itself; funnel_jax.sim.rollout.increment
-then materialises the stage's state and computes its trig with fastmath.heading_trig).
+computes a later stage's trig with fastmath.heading_trig).
+
+``keep(k)`` (optional keyword; the identity when absent) is applied to every stage derivative
+that a later stage reads. It returns k unchanged; the rollout passes one that materialises k
+once, so that the compiler cannot recompute that stage inside every consumer of the next one
+(results/bench/NOTES.md, "RK stages"). A scheme that ignores it is correct, only slower.
 
   euler     Δ = k1                                  order 1 (the paper's MATLAB setup)
   heun      Δ = (k1 + k2) / 2, k2 = f(t + dt, x + dt k1)            order 2 (explicit trapezoid)
@@ -24,7 +29,7 @@ from funnel_jax import registry
 
 
 class Integrator(NamedTuple):
-    """A fixed-step scheme: ``increment(f, t, x, dt, trig) -> (Δ, output at (t, x))`` and its order."""
+    """A fixed-step scheme: ``increment(f, t, x, dt, trig[, keep]) -> (Δ, output at (t, x))`` and its order."""
 
     increment: Callable[..., tuple[Any, Any]]
     order: int
@@ -35,26 +40,35 @@ def axpy(a, dx, x):
     return jax.tree_util.tree_map(lambda xi, di: xi + a * di, x, dx)
 
 
-def _euler(f, t, x, dt, trig=None):
-    return f(t, x, trig)
+def _same(k):
+    return k
 
 
-def _heun(f, t, x, dt, trig=None):
+def _euler(f, t, x, dt, trig=None, keep=_same):
+    return f(t, x, trig)  # one stage, read once: nothing to keep
+
+
+def _heun(f, t, x, dt, trig=None, keep=_same):
     k1, out = f(t, x, trig)
+    k1 = keep(k1)
     k2, _ = f(t + dt, axpy(dt, k1, x))
     return jax.tree_util.tree_map(lambda a, b: (a + b) / 2.0, k1, k2), out
 
 
-def _midpoint(f, t, x, dt, trig=None):
+def _midpoint(f, t, x, dt, trig=None, keep=_same):
     k1, out = f(t, x, trig)
+    k1 = keep(k1)
     k2, _ = f(t + 0.5 * dt, axpy(0.5 * dt, k1, x))
     return k2, out
 
 
-def _rk4(f, t, x, dt, trig=None):
+def _rk4(f, t, x, dt, trig=None, keep=_same):
     k1, out = f(t, x, trig)
+    k1 = keep(k1)
     k2, _ = f(t + 0.5 * dt, axpy(0.5 * dt, k1, x))
+    k2 = keep(k2)
     k3, _ = f(t + 0.5 * dt, axpy(0.5 * dt, k2, x))
+    k3 = keep(k3)
     k4, _ = f(t + dt, axpy(dt, k3, x))
     return jax.tree_util.tree_map(lambda a, b, c, d: (a + 2.0 * b + 2.0 * c + d) / 6.0, k1, k2, k3, k4), out
 

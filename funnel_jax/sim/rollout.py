@@ -17,6 +17,7 @@ see :class:`Carry` for why the check is applied at the start of the next step.
 """
 from __future__ import annotations
 
+import inspect
 from typing import NamedTuple
 
 import jax
@@ -108,34 +109,50 @@ def increment(
     """The step's increment Δ (new state = x + dt Δ) and the controller output at (t, x).
 
     The scheme is the integrator ``cfg.integrator`` (funnel_jax.sim.integrators); trig:
-    (cos ψ, sin ψ) of x, as in closed_loop. The later stages of a multi-stage scheme
-    get their state materialised (:func:`_stage_state`) and their heading's trig from
-    heading_trig, as the first stage does.
+    (cos ψ, sin ψ) of x, as in closed_loop. The later stages of a multi-stage scheme get
+    their heading's trig from heading_trig, as the first stage does, and every stage
+    derivative a later stage reads is materialised (the integrator's ``keep``,
+    :func:`_materialised`). A scheme without ``keep`` gets its later stages' states
+    materialised instead (slower: results/bench/NOTES.md, "RK stages").
     """
+    integ = comps.integrator
+    with_keep = _accepts_keep(integ.increment)
+
     def f(tt, xx, tr=None):
         if tr is None:  # a later stage, at x + a dt k
-            xx = _stage_state(tt, xx)
+            if not with_keep:
+                xx = _materialised(tt, xx)
             tr = heading_trig(xx.plant.psi)
         return closed_loop(tt, xx, params, cfg, comps, tr)
 
-    return comps.integrator.increment(f, t, x, cfg.dt, trig)
+    if with_keep:
+        return integ.increment(f, t, x, cfg.dt, trig, keep=lambda k: _materialised(t, k))
+    return integ.increment(f, t, x, cfg.dt, trig)
 
 
-def _stage_state(t: Array, x: SimState) -> SimState:
-    """x itself, materialised once: the operand of a branch that XLA:CPU keeps.
+def _accepts_keep(fn) -> bool:
+    """Whether an integrator's increment takes the ``keep`` keyword (a plug-in's may not)."""
+    try:
+        return "keep" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
 
-    Without it XLA:CPU fuses a stage's state x + a dt k, and with it the whole previous
-    stage, into every consumer in the next stage, so that RK4's last fusions recompute
-    stages 2-4 per element, as scalar code (they hold libm calls): one RK4 step cost 18-57x
-    an Euler step instead of about 4x (results/bench/NOTES.md, "RK stages").
-    optimization_barrier does not help (XLA:CPU removes it before fusion), nor does a cond
-    with two identity branches (simplified away); this one's other branch (NaN, for a
-    non-finite time) differs, so it stays. It never runs: t is finite. The materialised
-    stage changes where the compiler contracts multiply-adds, so multi-stage results move
-    at rounding level (≤ 4e-11 relative over 20 s), Euler's not at all.
+
+def _materialised(t: Array, tree):
+    """``tree`` itself, materialised once: the operand of a branch that XLA:CPU keeps.
+
+    Without it XLA:CPU fuses a stage's derivative k (or its state x + a dt k), and with it the
+    whole stage, into every consumer in the next stage and in the step's final sum, so that
+    RK4's last fusions recompute stages 2-4 per element, as scalar code (they hold libm calls):
+    one RK4 step cost 18-57x an Euler step instead of about 4x (results/bench/NOTES.md, "RK
+    stages"). optimization_barrier does not help (XLA:CPU removes it before fusion), nor does a
+    cond with two identity branches (simplified away); this one's other branch (NaN, for a
+    non-finite time) differs, so it stays. It never runs: t is finite. Materialising changes
+    where the compiler contracts multiply-adds, so multi-stage results move at rounding level,
+    Euler's not at all (it has nothing to keep).
     """
     nan = lambda a: jax.tree_util.tree_map(lambda v: jnp.full_like(v, jnp.nan), a)  # noqa: E731
-    return jax.lax.cond(jnp.isfinite(t), lambda a: a, nan, x)
+    return jax.lax.cond(jnp.isfinite(t), lambda a: a, nan, tree)
 
 
 def _healthy(x: SimState, blowup: Array, batch_ndim: int = 0) -> Array:
