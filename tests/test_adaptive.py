@@ -168,14 +168,20 @@ def test_the_batch_equals_the_runs_one_by_one():
 
 @pytest.mark.slow  # the same property as the test above, on the look-ahead law (four compiles)
 def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
-    """As above, on the look-ahead law's fast transient (its steps' counts may differ by a few)."""
+    """As above, on the look-ahead law's fast transient.
+
+    Its steps' counts may differ by a few tenths of a percent: a last-bit difference moves an
+    accept/reject decision near ε = 1, and the run then takes a slightly different grid (1444 against
+    1438 steps, final states within 4e-6 m of each other at rtol 1e-5).
+    """
     k1 = np.array([6.0, 8.0, 10.0])
     batch = fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)),
                       scenario=fj.ScenarioParams(psi0=np.array([0.5, 0.0, -0.3])))
     rb = adaptive.run(batch, LOOK)
     for i in range(3):
         solo = adaptive.run(_one(batch, i), LOOK)
-        assert abs(int(rb.metrics["n_accepted"][i]) - int(solo.metrics["n_accepted"])) <= 3
+        n_solo = int(solo.metrics["n_accepted"])
+        assert abs(int(rb.metrics["n_accepted"][i]) - n_solo) <= max(3, 0.01 * n_solo)
         for a, b in zip(rb.final.plant, solo.final.plant):
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK.rtol, atol=20 * LOOK.rtol)
 

@@ -47,6 +47,7 @@ import numpy as np
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
+from funnel_jax.model.fastmath import heading_trig
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width
 from funnel_jax.sim import metrics as M
@@ -210,7 +211,9 @@ def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carr
     else:
         x0 = tree_map(lambda a: jnp.moveaxis(a, 0, -1), jax.vmap(lambda p: initial_state(p, comps), in_axes=(axes,))(params))
     bshape = np.shape(x0.plant.x)
-    f = lambda tt, xx, tr=None: closed_loop(tt, xx, hot, cfg, comps, tr)  # noqa: E731
+    def f(tt, xx, tr=None):  # a later stage gets its heading's trig vectorised, as the fixed-step rollout's do
+        return closed_loop(tt, xx, hot, cfg, comps, heading_trig(xx.plant.psi) if tr is None else tr)
+
     sc = comps.scenario
     switch = (jnp.zeros((0,) + bshape, dtype) if sc.switch_times is None
               else sc.switch_times(hot.scenario) + jnp.zeros(bshape, dtype))

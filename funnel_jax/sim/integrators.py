@@ -24,6 +24,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from funnel_jax import registry
 
@@ -38,6 +39,23 @@ class Integrator(NamedTuple):
 def axpy(a, dx, x):
     """x + a dx, leaf by leaf."""
     return jax.tree_util.tree_map(lambda xi, di: xi + a * di, x, dx)
+
+
+def materialise(t, tree):
+    """``tree`` itself, materialised once: the operand of a branch that XLA:CPU keeps.
+
+    Without it XLA:CPU fuses a stage's derivative k (or its state x + a dt k), and with it the
+    whole stage, into every consumer in the next stage and in the step's final sum, so that
+    RK4's last fusions recompute stages 2-4 per element, as scalar code (they hold libm calls):
+    one RK4 step cost 18-57x an Euler step instead of about 4x (results/bench/NOTES.md, "RK
+    stages"). optimization_barrier does not help (XLA:CPU removes it before fusion), nor does a
+    cond with two identity branches (simplified away); this one's other branch (NaN, for a
+    non-finite time) differs, so it stays. It never runs: t (a time, or each run's) is finite. Materialising changes
+    where the compiler contracts multiply-adds, so multi-stage results move at rounding level,
+    Euler's not at all (it has nothing to keep).
+    """
+    nan = lambda a: jax.tree_util.tree_map(lambda v: jnp.full_like(v, jnp.nan), a)  # noqa: E731
+    return jax.lax.cond(jnp.all(jnp.isfinite(t)), lambda a: a, nan, tree)
 
 
 def _same(k):

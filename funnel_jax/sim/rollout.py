@@ -30,7 +30,7 @@ from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
 from funnel_jax.sim.devices import jit
 from funnel_jax.model.fastmath import heading_trig, libm_sincos
-from funnel_jax.sim.integrators import axpy as _axpy
+from funnel_jax.sim.integrators import axpy as _axpy, materialise
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.sim.metrics import (
     MetricsAcc,
@@ -112,7 +112,7 @@ def increment(
     (cos ψ, sin ψ) of x, as in closed_loop. The later stages of a multi-stage scheme get
     their heading's trig from heading_trig, as the first stage does, and every stage
     derivative a later stage reads is materialised (the integrator's ``keep``,
-    :func:`_materialised`). A scheme without ``keep`` gets its later stages' states
+    funnel_jax.sim.integrators.materialise). A scheme without ``keep`` gets its later stages' states
     materialised instead (slower: results/bench/NOTES.md, "RK stages").
     """
     integ = comps.integrator
@@ -121,12 +121,12 @@ def increment(
     def f(tt, xx, tr=None):
         if tr is None:  # a later stage, at x + a dt k
             if not with_keep:
-                xx = _materialised(tt, xx)
+                xx = materialise(tt, xx)
             tr = heading_trig(xx.plant.psi)
         return closed_loop(tt, xx, params, cfg, comps, tr)
 
     if with_keep:
-        return integ.increment(f, t, x, cfg.dt, trig, keep=lambda k: _materialised(t, k))
+        return integ.increment(f, t, x, cfg.dt, trig, keep=lambda k: materialise(t, k))
     return integ.increment(f, t, x, cfg.dt, trig)
 
 
@@ -136,23 +136,6 @@ def _accepts_keep(fn) -> bool:
         return "keep" in inspect.signature(fn).parameters
     except (TypeError, ValueError):
         return False
-
-
-def _materialised(t: Array, tree):
-    """``tree`` itself, materialised once: the operand of a branch that XLA:CPU keeps.
-
-    Without it XLA:CPU fuses a stage's derivative k (or its state x + a dt k), and with it the
-    whole stage, into every consumer in the next stage and in the step's final sum, so that
-    RK4's last fusions recompute stages 2-4 per element, as scalar code (they hold libm calls):
-    one RK4 step cost 18-57x an Euler step instead of about 4x (results/bench/NOTES.md, "RK
-    stages"). optimization_barrier does not help (XLA:CPU removes it before fusion), nor does a
-    cond with two identity branches (simplified away); this one's other branch (NaN, for a
-    non-finite time) differs, so it stays. It never runs: t is finite. Materialising changes
-    where the compiler contracts multiply-adds, so multi-stage results move at rounding level,
-    Euler's not at all (it has nothing to keep).
-    """
-    nan = lambda a: jax.tree_util.tree_map(lambda v: jnp.full_like(v, jnp.nan), a)  # noqa: E731
-    return jax.lax.cond(jnp.isfinite(t), lambda a: a, nan, tree)
 
 
 def _healthy(x: SimState, blowup: Array, batch_ndim: int = 0) -> Array:
