@@ -39,6 +39,7 @@ MAP_TIME_RTOL = 0.01  # "the accuracy the maps need": verdicts all equal, event 
 DATASETS = {"paper": (("paper_gains", 32),), "lookahead": (("lookahead_verified", 16), ("initial_conditions_verified", 16))}
 TF = 5.0  # s, the default horizon (module doc of work_precision_report: what the full horizon would cost)
 REF_DT = 5e-5  # s
+RTOLS = (1e-3, 3e-4, 1e-4, 1e-6, 1e-8)  # every error-controlled method, the project's and diffrax's, at the same rtol
 MAX_STEPS = 100_000  # attempted steps per run of an error-controlled method (then it stops: status 2 / diffrax's 'max_steps_reached')
 
 
@@ -47,11 +48,11 @@ def methods(family: str, quick: bool = False) -> list[tuple[str, str, object]]:
     if quick:
         return [("fixed", "euler", 1e-3), ("fixed", "rk4", 1e-3)]
     m = [("fixed", "rk4", 1e-3), ("fixed", "euler", 1e-3)]
-    m += [("pi", "bosh3", r) for r in (1e-3, 1e-4, 1e-6, 1e-8)]
-    m += [("diffrax", "Tsit5", r) for r in (1e-3, 1e-4, 1e-6, 1e-8)]
+    m += [("pi", "bosh3", r) for r in RTOLS]
+    m += [("diffrax", "Tsit5", r) for r in RTOLS]
     m += [("fixed", "rk4", dt) for dt in (2e-3, 5e-4, 2.5e-4)] + [("fixed", "euler", dt) for dt in (2e-3, 5e-4, 2.5e-4)]
-    m += [("pi", "tsit5", r) for r in (1e-4, 1e-6, 1e-8)]
-    m += [("diffrax", "Dopri5", r) for r in (1e-3, 1e-4, 1e-6, 1e-8)]
+    m += [("pi", "tsit5", r) for r in RTOLS]
+    m += [("diffrax", "Dopri5", r) for r in RTOLS]
     if family == "paper":
         m += [("diffrax", "Kvaerno5", r) for r in (1e-3, 1e-5)]
     return m
@@ -168,7 +169,7 @@ def _measure(kind, name, setting, cfg, params, repeats: int, log) -> tuple[dict,
 
 
 def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool = False, tf: float | None = None,
-        ref_dt: float | None = None, repeats: int = 2, budget_s: float = 1500.0, families=("paper", "lookahead")):
+        ref_dt: float | None = None, repeats: int = 2, budget_s: float = 2400.0, families=("paper", "lookahead")):
     """Run the bench and write out_dir/work_precision.{json,md,png}; returns the md's path.
 
     quick: a few runs, a 0.1 s horizon, Euler and RK4 at 1 ms against RK4 at 0.5 ms (a smoke test).

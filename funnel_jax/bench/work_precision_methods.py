@@ -31,6 +31,7 @@ import numpy as np
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
+from funnel_jax.model.fastmath import sincos
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
 from funnel_jax.sim import adaptive
@@ -85,7 +86,8 @@ def _diffrax(cfg: RunConfig, solver_name: str, max_steps: int):
     grid = np.linspace(0.0, tf, int(round(tf / GRID_DT)) + 1)
 
     def one(p: Params, rtol, atol, jump_ts):
-        f = lambda t, y, args: closed_loop(t, y, p, cfg, comps)[0]  # noqa: E731
+        # The heading's trig vectorised (fastmath.sincos), as in the project's own stages: the same field on both sides.
+        f = lambda t, y, args: closed_loop(t, y, p, cfg, comps, sincos(y.plant.psi))[0]  # noqa: E731
         x0 = initial_state(p, comps)
         blow = p.metrics.blowup
         leaves = lambda y: jnp.max(jnp.stack([jnp.max(jnp.abs(a)) for a in jax.tree_util.tree_leaves(y)]))  # noqa: E731
