@@ -47,6 +47,9 @@ class MetricParams(NamedTuple):
       safety_margin: m of the smooth funnel penalty softplus(κ(|ξ_i|/ν - (1 - m)))/κ.
       safety_sharpness: κ of that penalty.
       band_softness: width of the smooth convergence-band indicator σ((|ξ_i| - ε)/(s ε)), as s.
+      near_margin: δ of the near-event times: the first t with |ξ_i| ≥ (1 - δ) ν and the last with
+        |ξ_i| ≥ (1 - δ) ε. How far these lie from the first violation and the convergence time says how
+        well those times are conditioned (funnel_jax.sim.verify); 0 < δ < 1.
     """
 
     rho_0: Array | float = 25.0
@@ -57,9 +60,11 @@ class MetricParams(NamedTuple):
     safety_margin: Array | float = 0.1
     safety_sharpness: Array | float = 20.0
     band_softness: Array | float = 0.1
+    near_margin: Array | float = 0.01
 
     DOMAINS = dict(rho_0=POS, rho_inf=POS, beta=NONNEG, conv_eps=NONNEG, blowup=POS,
-                   safety_margin=(0.0, 1.0, True, False), safety_sharpness=POS, band_softness=POS)
+                   safety_margin=(0.0, 1.0, True, False), safety_sharpness=POS, band_softness=POS,
+                   near_margin=(0.0, 1.0, True, True))
 
     @staticmethod
     def check(mp) -> str | None:

@@ -76,6 +76,26 @@ def test_events_are_located_inside_the_step_to_rtol_level(clock_run):
     assert 1e-6 < abs(float(fixed["first_violation_time_1"]) - exact_violation) < 1e-3
 
 
+@pytest.mark.parametrize("mode", ["adaptive", "fixed"])
+def test_near_event_times_are_where_xi_comes_within_delta_of_the_funnel_and_the_band(clock_run, mode):
+    """near_violation_time: first |ξ_i| = (1 − δ) ν; near_conv_time: last |ξ_i| = (1 − δ) ε (closed forms of the clock)."""
+    mp, p = fj.MetricParams(), ClockParams()
+    d = float(mp.near_margin)
+    near_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - (1 - d) * float(funnel_width(t, mp)), 0.0,
+                            np.pi / (2 * p.omega))
+    near_conv = np.log(p.b / ((1 - d) * 2 * mp.rho_inf)) / p.lam
+    if mode == "adaptive":  # located inside the step, as the events are
+        m, tol = clock_run.metrics, 1e-7
+    else:  # on the 1 ms grid: the step time at or after the crossing (violation), at or before it (band)
+        m, tol = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4")).metrics, 1e-3
+    tv, tc = float(m["near_violation_time_1"]), float(m["near_conv_time_2"])
+    assert (0 <= tv - near_violation < tol) if mode == "fixed" else abs(tv - near_violation) < tol, (tv, near_violation)
+    assert abs(tc - near_conv) < tol, (tc, near_conv)
+    assert float(m["near_violation_time"]) == tv  # the run's: the earlier axis (ξ_2 never comes near ν)
+    # δ > 0: the near events come before the violation and after the convergence crossing
+    assert tv < float(m["first_violation_time_1"]) and tc > float(m["conv_time_2"])
+
+
 def test_rows_and_norms_land_exactly_on_their_times_and_the_names_match_the_fixed_rollout(clock_run):
     log_t = np.asarray(clock_run.log.t)
     fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4"))

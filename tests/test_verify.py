@@ -44,6 +44,25 @@ def test_richardson_error_and_status_by_hand():
     assert Verification().error_factor(cfg.replace(integrator="rk4")) == pytest.approx(16 / 15)
 
 
+def test_a_time_whose_near_event_lies_beyond_its_tolerance_is_not_verified():
+    """Levels that agree do not make a grazing time verified: its δ-near event decides (module doc, "Conditioning")."""
+    cfg = RunConfig(dt=1e-3, tf=300.0, log_interval=300.0)
+    v = Verification(chaos=0.0)
+    # converged at 13.3 s; run 1 comes back to within δ of ε at 201 s, run 0 leaves the band for good at 13.5 s
+    prim = _metrics(converged=[True, True, True], conv_time=[13.3, 13.3, 13.3], near_conv_time=[13.5, 201.0, np.nan],
+                    violated=[True, True, False], first_violation_time=[120.0, 120.0, np.nan],
+                    near_violation_time=[119.0, 90.0, 40.0])
+    c = compare(prim, prim, None, cfg, v)  # the finer level agrees exactly
+    np.testing.assert_allclose(c["conv_time_near_gap"][:2], [0.2, 187.7])
+    np.testing.assert_allclose(c["first_violation_time_near_gap"][:2], [1.0, 30.0])
+    assert np.isnan(c["first_violation_time_near_gap"][2])  # it never left: no time to condition
+    assert list(c["time_conditioned"]) == [True, False, True]
+    assert list(c["verify_status"]) == ["verified", "time not converged", "verified"]
+    # Without the near columns (metrics of an older run) nothing changes.
+    old = {k: a for k, a in prim.items() if not k.startswith("near_")}
+    assert "time_conditioned" in compare(old, old, None, cfg, v) and list(compare(old, old, None, cfg, v)["verified"]) == [True] * 3
+
+
 def test_probe_that_moves_a_time_or_a_verdict_is_chaotic():
     cfg = RunConfig(dt=1e-3, tf=10.0, log_interval=10.0)
     prim = _metrics(violated=[True, True, True], first_violation_time=[5.0, 5.0, 5.0])

@@ -39,6 +39,8 @@ class MetricsAcc(NamedTuple):
     divergence_time: Array  # () s, NaN if never
     safety: Array  # () ∫ Σ_i softplus(κ(|ξ_i|/ν - 1 + m))/κ dt, smooth funnel penalty, s
     band_time: Array  # () ∫ Σ_i σ((|ξ_i| - ε)/(s ε)) dt, smooth time outside the ε band, s
+    first_near: Array  # (2,) first t with |ξ_i| ≥ (1 - δ) ν, NaN if never, s (δ = MetricParams.near_margin)
+    last_near: Array  # (2,) last t with |ξ_i| ≥ (1 - δ) ε, -inf if never, s
 
 
 def init_metrics(dtype, n_times: int) -> MetricsAcc:
@@ -62,6 +64,8 @@ def init_metrics(dtype, n_times: int) -> MetricsAcc:
         divergence_time=nan,
         safety=jnp.zeros((), dtype),
         band_time=jnp.zeros((), dtype),
+        first_near=jnp.full(2, jnp.nan, dtype),
+        last_near=jnp.full(2, -jnp.inf, dtype),
     )
 
 
@@ -132,6 +136,8 @@ def update_metrics(
         divergence_time=acc.divergence_time,
         safety=acc.safety + weight * _sum2(_softplus(kappa * (ratio - 1.0 + mp.safety_margin)) / kappa),
         band_time=acc.band_time + weight * _sum2(jax.nn.sigmoid((abs_xi - eps) / (mp.band_softness * eps))),
+        first_near=jnp.where((ratio >= 1.0 - mp.near_margin) & jnp.isnan(acc.first_near), t, acc.first_near),
+        last_near=jnp.where(abs_xi >= (1.0 - mp.near_margin) * eps, t, acc.last_near),
     )
     if all_live:
         return new
@@ -165,6 +171,8 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
         m["converged_" + a] = converged[i]
         m["iae_" + a] = acc.iae[i]
         m["ise_" + a] = acc.ise[i]
+        m["near_violation_time_" + a] = acc.first_near[i]
+        m["near_conv_time_" + a] = jnp.where(acc.diverged | ~converged[i], jnp.nan, jnp.maximum(acc.last_near[i], 0.0))
     m["max_ratio"] = jnp.max(acc.max_ratio)
     m["violated"] = jnp.any(acc.max_ratio >= 1.0)
     m["first_violation_time"] = first_any
@@ -182,6 +190,11 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
     m["divergence_time"] = acc.divergence_time
     m["safety_penalty"] = acc.safety
     m["band_time"] = acc.band_time
+    # The near-event times (δ = near_margin): where the first violation and the convergence time would be
+    # if |ξ| were δ larger. A wide gap to the event means a small error in ξ moves the event far.
+    m["near_violation_time"] = jnp.where(jnp.all(jnp.isnan(acc.first_near)), jnp.nan, jnp.nanmin(acc.first_near))
+    m["near_conv_time"] = jnp.where(acc.diverged | ~jnp.all(converged), jnp.nan,
+                                    jnp.max(jnp.maximum(acc.last_near, 0.0)))
     return m
 
 
@@ -215,22 +228,33 @@ def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp
     output, θ ∈ [0, 1]), xi1 = ξ(t0 + h). Where ``mask``: an axis not yet outside the funnel that
     is outside at the step's end gets first_violation = the located t of |ξ_i| = ν(t) (eq 10); an
     axis outside the ε band at t0 and inside it at the step's end gets last_exceed = the located t
-    of |ξ_i| = ε. Crossings that leave and re-enter within one step are not seen (neither are
-    they on the fixed-step grid).
+    of |ξ_i| = ε; the near-event times (first_near, last_near: margin δ = near_margin) are located
+    alike. Crossings that leave and re-enter within one step are not seen (neither are they on the
+    fixed-step grid).
     """
     t1 = t0 + h
     eps = convergence_band(mp)
+    near = 1.0 - mp.near_margin
     nu = lambda th: funnel_width(t0 + th * h, mp)  # noqa: E731  ν of eq (10)
-    enter = mask & jnp.isnan(acc.first_violation) & (jnp.abs(xi1) >= nu(1.0))
-    leave = mask & (acc.last_exceed == t0) & (jnp.abs(xi1) < eps)
+    end = jnp.abs(xi1)
+    enter = mask & jnp.isnan(acc.first_violation) & (end >= nu(1.0))
+    leave = mask & (acc.last_exceed == t0) & (end < eps)
+    enter_near = mask & jnp.isnan(acc.first_near) & (end >= near * nu(1.0))  # the near-event times alike
+    leave_near = mask & (acc.last_near == t0) & (end < near * eps)
 
     def refine(acc):
-        th_v = bisect(lambda th: jnp.abs(xi_at(th)) - nu(th), jnp.ones(jnp.shape(enter), bool))
-        th_c = bisect(lambda th: jnp.abs(xi_at(th)) - eps, jnp.zeros(jnp.shape(leave), bool))
-        return acc._replace(first_violation=jnp.where(enter, jnp.minimum(t0 + th_v * h, t1), acc.first_violation),
-                            last_exceed=jnp.where(leave, jnp.minimum(t0 + th_c * h, t1), acc.last_exceed))
+        up, down = jnp.ones(jnp.shape(enter), bool), jnp.zeros(jnp.shape(leave), bool)
+        th_v = bisect(lambda th: jnp.abs(xi_at(th)) - nu(th), up)
+        th_c = bisect(lambda th: jnp.abs(xi_at(th)) - eps, down)
+        th_vn = bisect(lambda th: jnp.abs(xi_at(th)) - near * nu(th), up)
+        th_cn = bisect(lambda th: jnp.abs(xi_at(th)) - near * eps, down)
+        at = lambda th: jnp.minimum(t0 + th * h, t1)  # noqa: E731
+        return acc._replace(first_violation=jnp.where(enter, at(th_v), acc.first_violation),
+                            last_exceed=jnp.where(leave, at(th_c), acc.last_exceed),
+                            first_near=jnp.where(enter_near, at(th_vn), acc.first_near),
+                            last_near=jnp.where(leave_near, at(th_cn), acc.last_near))
 
-    return jax.lax.cond(jnp.any(enter | leave), refine, lambda a: a, acc)
+    return jax.lax.cond(jnp.any(enter | leave | enter_near | leave_near), refine, lambda a: a, acc)
 
 
 def solver_metrics(status: Array, n_accepted: Array, n_rejected: Array) -> dict[str, Array]:

@@ -36,6 +36,15 @@ and a time passes only where both differences are within the resolution (time_at
 estimate is within the tolerance. Elsewhere the time is "time not converged", however small its
 two-level estimate: the error is not known. A verdict that differs at either finer level is
 "verdict changed".
+
+Conditioning. Agreement between levels does not make a time well defined: where |ξ| grazes ν or ε
+(it comes within a hair of ε long after the convergence crossing, or hovers just inside the funnel
+before it leaves) every integration, however fine, puts the time somewhere else (a convergence time
+13.3 s at 1 ms and at 0.05 ms, 201 s at 0.1 ms). The metrics keep the near-event times with a
+margin δ = ``MetricParams.near_margin`` (default 1 %): the first t with |ξ_i| ≥ (1 − δ) ν and the last
+with |ξ_i| ≥ (1 − δ) ε. Where one lies farther from its event than the time's tolerance, an error
+of δ in |ξ| would move the event by more than the tolerance: the time is "time not converged"
+(``time_conditioned`` False), whatever the levels say.
 """
 from __future__ import annotations
 
@@ -51,6 +60,7 @@ from funnel_jax.params import Params
 
 VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
+NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
 KEYS = {"refine", "integrator", "time_rtol", "time_atol_steps", "chaos", "levels", "order_tol"}
 
@@ -203,7 +213,11 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     primary's estimated error, s; NaN if the event happened in neither, inf if in one only) for
     the verdicts and event times; ``chaos_<time>_shift`` (|T_probe − T|, s) and ``chaotic`` when
     there is a probe; ``verdict_changed``, ``time_converged``, ``verify_status`` (STATUSES) and
-    ``verified``; ``fine_max_ratio`` when the metrics have max_ratio. With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
+    ``verified``; ``fine_max_ratio`` when the metrics have max_ratio. Where the metrics have the
+    near-event times (metrics.finalize: near_violation_time, near_conv_time), also
+    ``<time>_near_gap`` (|T − T_near|, s) for the first violation and the convergence time, and
+    ``time_conditioned``: every such gap within the time's tolerance (else the time is "time not
+    converged": a |ξ| larger by δ = near_margin would move it by more than the tolerance). With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
     ``finer_<time>`` and ``<time>_order`` (the observed order, NaN where it is not defined).
     """
     if v.levels == 3 and cfg.stepsize != "constant":
@@ -225,6 +239,7 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     if "max_ratio" in fine:
         out["fine_max_ratio"] = np.asarray(fine["max_ratio"], float)
     converged = np.ones_like(changed)
+    conditioned = np.ones_like(changed)
     chaotic = np.zeros_like(changed)
     for name in EVENT_TIMES:
         a, b = np.asarray(primary[name], float), np.asarray(fine[name], float)
@@ -240,6 +255,12 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
             ok = ~(np.nan_to_num(err, nan=0.0) > tol)
         out[name + "_err"] = err
         converged &= ok
+        if NEAR_TIMES.get(name) in primary:  # conditioning: does a δ larger |ξ| move the time beyond its tolerance?
+            gap = np.abs(a - np.asarray(primary[NEAR_TIMES[name]], float))
+            out[name + "_near_gap"] = gap
+            well = ~(np.nan_to_num(gap, nan=0.0) > tol)
+            conditioned &= well
+            converged &= well
         if probe is not None:
             c = np.asarray(probe[name], float)
             out[f"chaos_{name}_shift"] = np.where(np.isnan(a) & np.isnan(c), np.nan,
@@ -251,7 +272,8 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
         out["chaotic"] = chaotic
     status = np.where(changed, STATUSES[3], np.where(chaotic, STATUSES[2],
                                                      np.where(~converged, STATUSES[1], STATUSES[0])))
-    out.update(verdict_changed=changed, time_converged=converged, verify_status=status.astype(object),
+    out.update(verdict_changed=changed, time_converged=converged, time_conditioned=conditioned,
+               verify_status=status.astype(object),
                verified=status == STATUSES[0])
     return out
 
