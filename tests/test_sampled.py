@@ -51,6 +51,9 @@ def test_committed_dataset_hashes_are_unchanged():
     spec = parse_spec(text, "tuned_neighbourhood")
     df = pd.read_parquet("results/tuned_neighbourhood").sort_values("_run_id")
     assert list(pset_hashes(spec, plan_table(spec))) == df._pset_hash.tolist()
+    # A parameter added since (metrics.near_margin) counts once it leaves its default.
+    moved = parse_spec(text.replace("[[axis]]", "[base.params]\nnear_margin = 0.02\n\n[[axis]]", 1), "tuned_neighbourhood")
+    assert moved.base.metrics.near_margin == 0.02 and not set(pset_hashes(moved, plan_table(moved))) & set(df._pset_hash)
 
 
 # The batch path in the slow set: test_off_by_default_… runs the sampled loop batched in the quick one.
