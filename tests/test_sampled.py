@@ -54,6 +54,10 @@ def test_committed_dataset_hashes_are_unchanged():
     # A parameter added since (metrics.near_margin) counts once it leaves its default.
     moved = parse_spec(text.replace("[[axis]]", "[base.params]\nnear_margin = 0.02\n\n[[axis]]", 1), "tuned_neighbourhood")
     assert moved.base.metrics.near_margin == 0.02 and not set(pset_hashes(moved, plan_table(moved))) & set(df._pset_hash)
+    assert moved.params_digest != spec.params_digest
+    # The manifest's params digest of a dataset made before near_margin existed still matches its spec.
+    man = json.load(open("results/asv_small_tuned/_manifest.json"))
+    assert parse_spec(open("results/asv_small_tuned/_spec.toml").read(), "asv_small_tuned").params_digest == man["params_sha256"]
 
 
 # The batch path in the slow set: test_off_by_default_… runs the sampled loop batched in the quick one.

@@ -50,9 +50,9 @@ def materialise(t, tree):
     one RK4 step cost 18-57x an Euler step instead of about 4x (results/bench/NOTES.md, "RK
     stages"). optimization_barrier does not help (XLA:CPU removes it before fusion), nor does a
     cond with two identity branches (simplified away); this one's other branch (NaN, for a
-    non-finite time) differs, so it stays. It never runs: t (a time, or each run's) is finite. Materialising changes
-    where the compiler contracts multiply-adds, so multi-stage results move at rounding level,
-    Euler's not at all (it has nothing to keep).
+    non-finite time) differs, so it stays. It never runs: t (a time, or each run's) is finite.
+    Materialising changes where the compiler contracts multiply-adds, so multi-stage results move
+    at rounding level, Euler's not at all (it has nothing to keep).
     """
     nan = lambda a: jax.tree_util.tree_map(lambda v: jnp.full_like(v, jnp.nan), a)  # noqa: E731
     return jax.lax.cond(jnp.all(jnp.isfinite(t)), lambda a: a, nan, tree)

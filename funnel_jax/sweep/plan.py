@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from funnel_jax.params import Params, canonical_ndim
-from funnel_jax.sweep.spec import SpecError, SweepSpec, target
+from funnel_jax.sweep.spec import SpecError, SweepSpec, at_later_default, target
 from funnel_jax.sim.validate import ParamError, initially_inside, set_param, validate_params
 
 
@@ -82,10 +82,6 @@ def _hashed_settings(cfg) -> dict:
     return d
 
 
-# Parameters added after datasets were committed, with their defaults: left out of the hash while at them.
-LATER_FIELDS = {"metrics.near_margin": 0.01}
-
-
 def pset_hashes(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
     """Stable 16-hex-digit hash of each run's full parameter set and static settings."""
     params = batch_params(spec, plan)
@@ -96,8 +92,8 @@ def pset_hashes(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
             continue
         for field, leaf, nd in zip(sub._fields, sub, nd_sub):
             a = np.asarray(leaf, dtype=np.float64)
-            if f"{group}.{field}" in LATER_FIELDS and np.all(a == LATER_FIELDS[f"{group}.{field}"]):
-                continue  # a field added after datasets were committed, at its default: hashed as before it existed
+            if at_later_default(f"{group}.{field}", a):
+                continue  # added after datasets were committed, at its default: hashed as before it existed
             if a.ndim == nd:  # not swept: shared by every run
                 a = np.broadcast_to(a, (len(plan),) + a.shape)
             flat.append((f"{group}.{field}", a.reshape(len(plan), -1)))

@@ -60,6 +60,17 @@ class SpecError(ValueError):
     """A sweep spec that cannot be run; the message names the key and what is allowed."""
 
 
+# Parameters added after datasets were committed, with their defaults. While a run has the default they are
+# left out of its hashes (the run hash of sweep.plan, the manifest's params digest), so the hashes of datasets
+# made before the field existed stay valid.
+LATER_FIELDS = {"metrics.near_margin": 0.01}
+
+
+def at_later_default(name: str, a) -> bool:
+    """Whether parameter ``group.field`` is one of :data:`LATER_FIELDS` at its default (every run of ``a``)."""
+    return name in LATER_FIELDS and bool(np.all(np.asarray(a) == LATER_FIELDS[name]))
+
+
 @dataclasses.dataclass(frozen=True)
 class Target:
     """Where a swept column goes: Params group, field, and per-axis index (None = all)."""
@@ -98,13 +109,14 @@ class SweepSpec:
     @property
     def params_digest(self) -> str:
         """sha256 of the base parameters' values: what a ``params_file`` brings in, which the text does not show."""
-        import jax
-
         h = hashlib.sha256()
-        for leaf in jax.tree_util.tree_leaves(self.base):
-            a = np.ascontiguousarray(np.asarray(leaf, dtype=np.float64))
-            h.update(str(a.shape).encode())
-            h.update(a.tobytes())
+        for group, sub in zip(self.base._fields, self.base):
+            for field, leaf in zip(sub._fields, sub):
+                a = np.ascontiguousarray(np.asarray(leaf, dtype=np.float64))
+                if at_later_default(f"{group}.{field}", a):
+                    continue
+                h.update(str(a.shape).encode())
+                h.update(a.tobytes())
         return h.hexdigest()
 
     @property
