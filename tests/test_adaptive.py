@@ -96,6 +96,26 @@ def test_near_event_times_are_where_xi_comes_within_delta_of_the_funnel_and_the_
     assert tv < float(m["first_violation_time_1"]) and tc > float(m["conv_time_2"])
 
 
+@pytest.mark.parametrize("mode", ["adaptive", "fixed"])
+def test_far_event_times_are_where_xi_gets_delta_past_the_funnel_and_the_band(clock_run, mode):
+    """far_violation_time: first |ξ_i| = (1 + δ) ν; far_conv_time: last |ξ_i| = (1 + δ) ε (closed forms of the clock)."""
+    mp, p = fj.MetricParams(), ClockParams()
+    d = float(mp.near_margin)
+    far_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - (1 + d) * float(funnel_width(t, mp)), 0.0,
+                           np.pi / (2 * p.omega))
+    far_conv = np.log(p.b / ((1 + d) * 2 * mp.rho_inf)) / p.lam
+    if mode == "adaptive":
+        m, tol = clock_run.metrics, 1e-7
+    else:
+        m, tol = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4")).metrics, 1e-3
+    tv, tc = float(m["far_violation_time_1"]), float(m["far_conv_time_2"])
+    assert (0 <= tv - far_violation < tol) if mode == "fixed" else abs(tv - far_violation) < tol, (tv, far_violation)
+    assert abs(tc - far_conv) < tol, (tc, far_conv)
+    assert float(m["far_violation_time"]) == tv and np.isnan(float(m["far_violation_time_2"]))  # ξ_2 never leaves
+    # δ > 0: the far events come after the violation and before the convergence crossing
+    assert tv > float(m["first_violation_time_1"]) and tc < float(m["conv_time_2"])
+
+
 def test_rows_and_norms_land_exactly_on_their_times_and_the_names_match_the_fixed_rollout(clock_run):
     log_t = np.asarray(clock_run.log.t)
     fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4"))

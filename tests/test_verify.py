@@ -63,6 +63,25 @@ def test_a_time_whose_near_event_lies_beyond_its_tolerance_is_not_verified():
     assert "time_conditioned" in compare(old, old, None, cfg, v) and list(compare(old, old, None, cfg, v)["verified"]) == [True] * 3
 
 
+def test_a_time_decided_by_an_excursion_only_just_past_its_threshold_is_not_verified():
+    """The far side of conditioning: where a |ξ| smaller by δ moves the time beyond its tolerance, or removes the event."""
+    cfg = RunConfig(dt=1e-3, tf=300.0, log_interval=300.0)
+    v = Verification(chaos=0.0)
+    # run 0: left the band for good at 13.3 s and was δ past ε until 13.2 s; run 1: a graze just past ε at 205.5 s,
+    # δ past it last at 58 s; run 2: left the funnel by less than δ ν (no far time) and never diverged;
+    # run 3: δ past ν 0.5 s after the violation
+    prim = _metrics(converged=[True, True, False, False], conv_time=[13.3, 205.5, np.nan, np.nan],
+                    far_conv_time=[13.2, 58.0, np.nan, np.nan],
+                    violated=[False, False, True, True], first_violation_time=[np.nan, np.nan, 120.0, 120.0],
+                    far_violation_time=[np.nan, np.nan, np.nan, 120.5])
+    c = compare(prim, prim, None, cfg, v)
+    np.testing.assert_allclose(c["conv_time_far_gap"][:2], [0.1, 147.5])
+    assert np.isnan(c["conv_time_far_gap"][2:]).all() and np.isnan(c["first_violation_time_far_gap"][:2]).all()
+    assert c["first_violation_time_far_gap"][2] == np.inf and c["first_violation_time_far_gap"][3] == pytest.approx(0.5)
+    assert list(c["time_conditioned"]) == [True, False, False, True]
+    assert list(c["verify_status"]) == ["verified", "time not converged", "time not converged", "verified"]
+
+
 def test_probe_that_moves_a_time_or_a_verdict_is_chaotic():
     cfg = RunConfig(dt=1e-3, tf=10.0, log_interval=10.0)
     prim = _metrics(violated=[True, True, True], first_violation_time=[5.0, 5.0, 5.0])

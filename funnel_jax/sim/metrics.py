@@ -41,6 +41,8 @@ class MetricsAcc(NamedTuple):
     band_time: Array  # () ∫ Σ_i σ((|ξ_i| - ε)/(s ε)) dt, smooth time outside the ε band, s
     first_near: Array  # (2,) first t with |ξ_i| ≥ (1 - δ) ν, NaN if never, s (δ = MetricParams.near_margin)
     last_near: Array  # (2,) last t with |ξ_i| ≥ (1 - δ) ε, -inf if never, s
+    first_far: Array  # (2,) first t with |ξ_i| ≥ (1 + δ) ν, NaN if never, s
+    last_far: Array  # (2,) last t with |ξ_i| ≥ (1 + δ) ε, -inf if never, s
 
 
 def init_metrics(dtype, n_times: int) -> MetricsAcc:
@@ -66,6 +68,8 @@ def init_metrics(dtype, n_times: int) -> MetricsAcc:
         band_time=jnp.zeros((), dtype),
         first_near=jnp.full(2, jnp.nan, dtype),
         last_near=jnp.full(2, -jnp.inf, dtype),
+        first_far=jnp.full(2, jnp.nan, dtype),
+        last_far=jnp.full(2, -jnp.inf, dtype),
     )
 
 
@@ -138,6 +142,8 @@ def update_metrics(
         band_time=acc.band_time + weight * _sum2(jax.nn.sigmoid((abs_xi - eps) / (mp.band_softness * eps))),
         first_near=jnp.where((ratio >= 1.0 - mp.near_margin) & jnp.isnan(acc.first_near), t, acc.first_near),
         last_near=jnp.where(abs_xi >= (1.0 - mp.near_margin) * eps, t, acc.last_near),
+        first_far=jnp.where((ratio >= 1.0 + mp.near_margin) & jnp.isnan(acc.first_far), t, acc.first_far),
+        last_far=jnp.where(abs_xi >= (1.0 + mp.near_margin) * eps, t, acc.last_far),
     )
     if all_live:
         return new
@@ -173,6 +179,8 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
         m["ise_" + a] = acc.ise[i]
         m["near_violation_time_" + a] = acc.first_near[i]
         m["near_conv_time_" + a] = jnp.where(acc.diverged | ~converged[i], jnp.nan, jnp.maximum(acc.last_near[i], 0.0))
+        m["far_violation_time_" + a] = _far_violation(acc.first_far[i], acc.first_violation[i], acc)
+        m["far_conv_time_" + a] = jnp.where(acc.diverged | ~converged[i], jnp.nan, jnp.maximum(acc.last_far[i], 0.0))
     m["max_ratio"] = jnp.max(acc.max_ratio)
     m["violated"] = jnp.any(acc.max_ratio >= 1.0)
     m["first_violation_time"] = first_any
@@ -195,7 +203,24 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
     m["near_violation_time"] = jnp.where(jnp.all(jnp.isnan(acc.first_near)), jnp.nan, jnp.nanmin(acc.first_near))
     m["near_conv_time"] = jnp.where(acc.diverged | ~jnp.all(converged), jnp.nan,
                                     jnp.max(jnp.maximum(acc.last_near, 0.0)))
+    # The far-event times: where they would be if |ξ| were δ smaller. A wide gap means the event is decided
+    # by an excursion only just past ν or ε (a graze), which a small error in ξ removes.
+    far_any = jnp.where(jnp.all(jnp.isnan(acc.first_far)), jnp.nan, jnp.nanmin(acc.first_far))
+    m["far_violation_time"] = _far_violation(far_any, first_any, acc)
+    m["far_conv_time"] = jnp.where(acc.diverged | ~jnp.all(converged), jnp.nan,
+                                   jnp.max(jnp.maximum(acc.last_far, 0.0)))
     return m
+
+
+def _far_violation(first_far: Array, first_violation: Array, acc: MetricsAcc) -> Array:
+    """The first t with |ξ_i| ≥ (1 + δ) ν; a run that diverged before reaching it counts as reaching it there.
+
+    A run's state leaves every bound at its divergence (the metrics freeze the step before), so where
+    it left the funnel and diverged without a sample past (1 + δ) ν the far time is the divergence
+    time. NaN where the run never left the funnel.
+    """
+    far = jnp.where(jnp.isnan(first_far) & acc.diverged, acc.divergence_time, first_far)
+    return jnp.where(jnp.isnan(first_violation), jnp.nan, far)
 
 
 # ---- The error-controlled rollout's additions (funnel_jax.sim.adaptive); the fixed-step loop uses none. ----
@@ -228,19 +253,22 @@ def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp
     output, θ ∈ [0, 1]), xi1 = ξ(t0 + h). Where ``mask``: an axis not yet outside the funnel that
     is outside at the step's end gets first_violation = the located t of |ξ_i| = ν(t) (eq 10); an
     axis outside the ε band at t0 and inside it at the step's end gets last_exceed = the located t
-    of |ξ_i| = ε; the near-event times (first_near, last_near: margin δ = near_margin) are located
+    of |ξ_i| = ε; the near- and far-event times (first_near, last_near, first_far, last_far: margin
+    δ = near_margin, thresholds (1 ∓ δ) ν and (1 ∓ δ) ε) are located
     alike. Crossings that leave and re-enter within one step are not seen (neither are they on the
     fixed-step grid).
     """
     t1 = t0 + h
     eps = convergence_band(mp)
-    near = 1.0 - mp.near_margin
+    near, far = 1.0 - mp.near_margin, 1.0 + mp.near_margin
     nu = lambda th: funnel_width(t0 + th * h, mp)  # noqa: E731  ν of eq (10)
     end = jnp.abs(xi1)
     enter = mask & jnp.isnan(acc.first_violation) & (end >= nu(1.0))
     leave = mask & (acc.last_exceed == t0) & (end < eps)
     enter_near = mask & jnp.isnan(acc.first_near) & (end >= near * nu(1.0))  # the near-event times alike
     leave_near = mask & (acc.last_near == t0) & (end < near * eps)
+    enter_far = mask & jnp.isnan(acc.first_far) & (end >= far * nu(1.0))
+    leave_far = mask & (acc.last_far == t0) & (end < far * eps)
 
     def refine(acc):
         up, down = jnp.ones(jnp.shape(enter), bool), jnp.zeros(jnp.shape(leave), bool)
@@ -248,13 +276,18 @@ def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp
         th_c = bisect(lambda th: jnp.abs(xi_at(th)) - eps, down)
         th_vn = bisect(lambda th: jnp.abs(xi_at(th)) - near * nu(th), up)
         th_cn = bisect(lambda th: jnp.abs(xi_at(th)) - near * eps, down)
+        th_vf = bisect(lambda th: jnp.abs(xi_at(th)) - far * nu(th), up)
+        th_cf = bisect(lambda th: jnp.abs(xi_at(th)) - far * eps, down)
         at = lambda th: jnp.minimum(t0 + th * h, t1)  # noqa: E731
         return acc._replace(first_violation=jnp.where(enter, at(th_v), acc.first_violation),
                             last_exceed=jnp.where(leave, at(th_c), acc.last_exceed),
                             first_near=jnp.where(enter_near, at(th_vn), acc.first_near),
-                            last_near=jnp.where(leave_near, at(th_cn), acc.last_near))
+                            last_near=jnp.where(leave_near, at(th_cn), acc.last_near),
+                            first_far=jnp.where(enter_far, at(th_vf), acc.first_far),
+                            last_far=jnp.where(leave_far, at(th_cf), acc.last_far))
 
-    return jax.lax.cond(jnp.any(enter | leave | enter_near | leave_near), refine, lambda a: a, acc)
+    crossing = enter | leave | enter_near | leave_near | enter_far | leave_far
+    return jax.lax.cond(jnp.any(crossing), refine, lambda a: a, acc)
 
 
 def solver_metrics(status: Array, n_accepted: Array, n_rejected: Array) -> dict[str, Array]:

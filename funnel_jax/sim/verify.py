@@ -44,7 +44,11 @@ before it leaves) every integration, however fine, puts the time somewhere else 
 margin δ = ``MetricParams.near_margin`` (default 1 %): the first t with |ξ_i| ≥ (1 − δ) ν and the last
 with |ξ_i| ≥ (1 − δ) ε. Where one lies farther from its event than the time's tolerance, an error
 of δ in |ξ| would move the event by more than the tolerance: the time is "time not converged"
-(``time_conditioned`` False), whatever the levels say.
+(``time_conditioned`` False), whatever the levels say. The far-event times check the other side: the
+first t with |ξ_i| ≥ (1 + δ) ν and the last with |ξ_i| ≥ (1 + δ) ε. A convergence time set by an
+excursion only just past ε (205.5 s at 1 ms, where RK4 at a tenth and at a twentieth of the step both
+give 58 s) or a first violation by less than δ ν has its far time far away, or none (gap ∞), and is
+not verified either.
 """
 from __future__ import annotations
 
@@ -61,6 +65,7 @@ from funnel_jax.params import Params
 VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
+FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
 KEYS = {"refine", "integrator", "time_rtol", "time_atol_steps", "chaos", "levels", "order_tol"}
 
@@ -215,9 +220,11 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     there is a probe; ``verdict_changed``, ``time_converged``, ``verify_status`` (STATUSES) and
     ``verified``; ``fine_max_ratio`` when the metrics have max_ratio. Where the metrics have the
     near-event times (metrics.finalize: near_violation_time, near_conv_time), also
-    ``<time>_near_gap`` (|T − T_near|, s) for the first violation and the convergence time, and
-    ``time_conditioned``: every such gap within the time's tolerance (else the time is "time not
-    converged": a |ξ| larger by δ = near_margin would move it by more than the tolerance). With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
+    ``<time>_near_gap`` (|T − T_near|, s) for the first violation and the convergence time; where
+    they have the far-event times (far_violation_time, far_conv_time), ``<time>_far_gap`` (|T − T_far|,
+    s; ∞ where the event has no far time); and ``time_conditioned``: every such gap within the time's
+    tolerance (else the time is "time not converged": a |ξ| larger or smaller by δ = near_margin would
+    move it by more than the tolerance). With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
     ``finer_<time>`` and ``<time>_order`` (the observed order, NaN where it is not defined).
     """
     if v.levels == 3 and cfg.stepsize != "constant":
@@ -255,12 +262,18 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
             ok = ~(np.nan_to_num(err, nan=0.0) > tol)
         out[name + "_err"] = err
         converged &= ok
-        if NEAR_TIMES.get(name) in primary:  # conditioning: does a δ larger |ξ| move the time beyond its tolerance?
-            gap = np.abs(a - np.asarray(primary[NEAR_TIMES[name]], float))
-            out[name + "_near_gap"] = gap
-            well = ~(np.nan_to_num(gap, nan=0.0) > tol)
-            conditioned &= well
-            converged &= well
+        # Conditioning: does a δ larger |ξ| (near) or a δ smaller one (far) move the time beyond its tolerance?
+        for side, times in (("near", NEAR_TIMES), ("far", FAR_TIMES)):
+            if times.get(name) in primary:
+                other = np.asarray(primary[times[name]], float)
+                # An event with no far time (the excursion never got δ past its threshold) is a graze: gap ∞.
+                # (An event always has its near time: its threshold is lower.)
+                none = np.inf if side == "far" else np.nan
+                gap = np.where(np.isnan(a), np.nan, np.where(np.isnan(other), none, np.abs(a - other)))
+                out[f"{name}_{side}_gap"] = gap
+                well = ~(np.nan_to_num(gap, nan=0.0) > tol)
+                conditioned &= well
+                converged &= well
         if probe is not None:
             c = np.asarray(probe[name], float)
             out[f"chaos_{name}_shift"] = np.where(np.isnan(a) & np.isnan(c), np.nan,
