@@ -206,6 +206,20 @@ def test_the_batch_equals_the_runs_one_by_one():
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
 
 
+def test_a_batch_larger_than_a_block_is_cut_into_padded_blocks_with_the_same_runs():
+    """adaptive.BLOCK runs per while loop: 19 runs = two blocks of 16 (the last padded), 19 rows back, each its own run."""
+    n = adaptive.BLOCK + 3
+    omega = np.linspace(0.3, 0.9, n)
+    batch = CLOCK_PARAMS._replace(controller=ClockParams(omega=omega, q0=np.where(np.arange(n) == n - 1, 0.5, 0.0)))
+    rb = adaptive.run(batch, CLOCK)
+    assert np.shape(rb.metrics["n_accepted"]) == (n,) and np.shape(rb.final.plant.x) == (n,)
+    assert np.asarray(rb.metrics["diverged"]).tolist() == [False] * (n - 1) + [True]  # the padded copies are cut off
+    for i in (0, adaptive.BLOCK - 1, adaptive.BLOCK, n - 1):  # both ends of both blocks
+        solo = adaptive.run(_one(batch, i), CLOCK)
+        for a, b in zip(jax.tree_util.tree_leaves(rb.metrics), jax.tree_util.tree_leaves(solo.metrics)):
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
+
+
 @pytest.mark.slow  # the same property as the test above, on the look-ahead law (four compiles)
 def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
     """As above, on the look-ahead law's fast transient.

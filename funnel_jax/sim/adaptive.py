@@ -10,7 +10,9 @@ Structure: an outer scan over the log intervals emits one row per interval start
 while loop makes *attempts* until every run has reached the interval's end. A batch runs in
 lock-step attempts in the trailing layout (funnel_jax.model.layout), but each run keeps its own
 t and dt: a run whose attempt is rejected retries with a shorter step while the others go on,
-and runs that reached the interval's end, stopped or diverged idle (masked lanes).
+and runs that reached the interval's end, stopped or diverged idle (masked lanes). On a CPU a batch
+goes through in blocks of :data:`BLOCK` runs, each its own loop, so that a slow run holds up 15 others,
+not the whole batch.
 
 Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's switch times
 (``Scenario.switch_times``: Simulation A's T_c1, T_c2 of eqs (64)-(65)); a step landing on a
@@ -49,7 +51,7 @@ from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.fastmath import heading_trig
 from funnel_jax.model.layout import trailing_params
-from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width
+from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width, leaf_axes
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import Components, components
 from funnel_jax.sim.devices import jit
@@ -273,10 +275,34 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
     return RolloutResult(log, metrics, to_first(carry.x)), trace
 
 
+# Runs that attempt their steps in lock-step. A while loop runs until the slowest run of its batch is done,
+# and the runs of a map need from a few hundred to tens of thousands of attempts (the work-precision
+# bench's look-ahead runs: mean 2357, max 10377 over 5 s), so one loop over a whole batch idles most of
+# its lanes. Blocks of 16 bound that waste and still fill the SIMD lanes (4 or 8 float64) several times:
+# 32 runs of 5 s with tsit5 took 2.1 s as one block and 1.3 s in blocks of 16 (1.6 s in 8s, 1.9 s in 4s;
+# AMD EPYC, AVX2). A batch is padded with copies of its last run to a multiple of the block.
+BLOCK = 16
+
+
+def _padded(params: Params, n: int, m: int) -> Params:
+    """The batch of n runs padded to m with copies of its last run (batched leaves only)."""
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    pad = [a if ax is None else jnp.concatenate([a, jnp.repeat(a[-1:], m - n, axis=0)])
+           for a, ax in zip(leaves, leaf_axes(params))]
+    return jax.tree_util.tree_unflatten(treedef, pad)
+
+
 def _batched(params: Params, cfg: RunConfig, n_trace: int = 0):
-    if batch_size(params) is None:
+    n = batch_size(params)
+    if n is None:
         return _run(params, cfg, None, n_trace)
-    return in_blocks(lambda p: _run(p, cfg, batch_axes(p), n_trace), params)
+    block = BLOCK if jax.default_backend() == "cpu" else None  # accelerators: the whole batch, as the fixed step
+    if block is None or n <= block:
+        return _run(params, cfg, batch_axes(params), n_trace)
+    m = -(-n // block) * block
+    out = in_blocks(lambda p: _run(p, cfg, batch_axes(p), n_trace), _padded(params, n, m) if m > n else params,
+                    block=block)
+    return out if m == n else tree_map(lambda a: a[:n] if jnp.ndim(a) else a, out)
 
 
 _run_jit = jit(lambda params, cfg: _batched(params, cfg)[0], static_argnums=1)
