@@ -34,7 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny horizons and batches (seconds)")
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu", help="cpu: the peer bench; gpu: batch sweep")
     p.add_argument("--dry-run", action="store_true", help="with --device gpu: run the GPU script on the CPU, tiny")
-    p.add_argument("--budget", type=float, default=240.0, help="--device gpu: stop after this many seconds (default 240)")
+    p.add_argument("--budget", type=float, default=None, help="--device gpu: stop after this many seconds (default 240); "
+                   "--work-precision: start no method after this many seconds (default 2400)")
     g = p.add_argument_group("other benches (one at a time, instead of the peer bench)")
     g.add_argument("--verification", nargs="?", const="results/bench", metavar="OUT",
                    help="the cost of verified runs against plain ones, RK4 against Euler per step "
@@ -47,6 +48,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--work-precision", nargs="?", const="results/bench", metavar="OUT",
                    help="error against cost of each integrator (funnel_jax.bench.work_precision) → OUT "
                         "(default results/bench)")
+
+
+def _budget(value: float | None, default: float) -> float:
+    """--budget, checked (a finite number of seconds > 0), or the mode's default."""
+    if value is None:
+        return default
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"--budget {value}: must be a finite number > 0 seconds")
+    return value
 
 
 def _other(args) -> int | None:
@@ -85,6 +95,7 @@ def _other(args) -> int | None:
         print(path.read_text())
         return 0
     check_output_dir(args.work_precision, "--work-precision")
+    budget = _budget(args.budget, 2400.0)
     try:
         from funnel_jax.bench import work_precision
     except ModuleNotFoundError as e:
@@ -93,7 +104,7 @@ def _other(args) -> int | None:
                              "(pip install 'funnel-jax[peers]')") from None
         raise UsageError("--work-precision: this installation has no funnel_jax.bench.work_precision "
                          "(the work-precision bench); update funnel-jax") from None
-    result = work_precision.run(args.work_precision, log=log)
+    result = work_precision.run(args.work_precision, log=log, budget_s=budget)
     if isinstance(result, (str, pathlib.Path)) and pathlib.Path(result).is_file():
         print(pathlib.Path(result).read_text())
     return 0
@@ -147,8 +158,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--dry-run goes with --device gpu")
     if args.quick and args.device == "gpu":
         raise UsageError("--quick is for the CPU bench; the GPU one has --dry-run")
-    if not (math.isfinite(args.budget) and args.budget > 0):
-        raise UsageError(f"--budget {args.budget}: must be a finite number > 0 seconds")
+    args.budget = _budget(args.budget, 240.0)
     if args.out is None:
         args.out = "results/bench-quick" if args.quick else "results/bench"
     check_output_dir(args.out, "--out")
