@@ -145,8 +145,8 @@ def test_work_precision_runs_the_bench_module_or_says_it_is_missing(tmp_path, mo
 
     calls = []
 
-    def fake_run(out_dir, log=print):
-        calls.append(out_dir)
+    def fake_run(out_dir, log=print, budget_s=2400.0):
+        calls.append((out_dir, budget_s))
         p = pathlib.Path(out_dir) / "work_precision.md"
         p.write_text("# work precision\n")
         return p
@@ -157,7 +157,9 @@ def test_work_precision_runs_the_bench_module_or_says_it_is_missing(tmp_path, mo
     monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", fake)
     monkeypatch.setattr(bench_pkg, "work_precision", fake, raising=False)  # as if already imported
     assert run_cli(["bench", "--work-precision", str(tmp_path)]) == 0
-    assert calls == [str(tmp_path)] and "# work precision" in capsys.readouterr().out
+    assert calls == [(str(tmp_path), 2400.0)] and "# work precision" in capsys.readouterr().out
+    assert run_cli(["bench", "--work-precision", str(tmp_path), "--budget", "60"]) == 0  # --budget bounds it too
+    assert calls[-1] == (str(tmp_path), 60.0)
     monkeypatch.setitem(sys.modules, "funnel_jax.bench.work_precision", None)  # not installed
     monkeypatch.delattr(bench_pkg, "work_precision", raising=False)
     assert run_cli(["bench", "--work-precision", str(tmp_path / "w")]) == 2

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import shlex
 import sys
@@ -147,7 +148,6 @@ def _holds_full_bench(out: pathlib.Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
 
     from funnel_jax.sim.preflight import check_output_dir
 
