@@ -148,7 +148,6 @@ def _holds_full_bench(out: pathlib.Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-
     from funnel_jax.sim.preflight import check_output_dir
 
     other = _other(args)

@@ -297,9 +297,7 @@ def _batched(params: Params, cfg: RunConfig, n_trace: int = 0):
     if n is None:
         return _run(params, cfg, None, n_trace)
     block = BLOCK if jax.default_backend() == "cpu" else None  # accelerators: the whole batch, as the fixed step
-    if block is None or n <= block:
-        return _run(params, cfg, batch_axes(params), n_trace)
-    m = -(-n // block) * block
+    m = n if block is None or n <= block else -(-n // block) * block  # in_blocks runs a batch ≤ block whole
     out = in_blocks(lambda p: _run(p, cfg, batch_axes(p), n_trace), _padded(params, n, m) if m > n else params,
                     block=block)
     return out if m == n else tree_map(lambda a: a[:n] if jnp.ndim(a) else a, out)

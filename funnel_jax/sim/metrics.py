@@ -7,6 +7,8 @@ at t_N = tf. "Never happened" times are NaN.
 """
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import jax
@@ -260,33 +262,26 @@ def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp
     """
     t1 = t0 + h
     eps = convergence_band(mp)
-    near, far = 1.0 - mp.near_margin, 1.0 + mp.near_margin
     nu = lambda th: funnel_width(t0 + th * h, mp)  # noqa: E731  ν of eq (10)
     end = jnp.abs(xi1)
-    enter = mask & jnp.isnan(acc.first_violation) & (end >= nu(1.0))
-    leave = mask & (acc.last_exceed == t0) & (end < eps)
-    enter_near = mask & jnp.isnan(acc.first_near) & (end >= near * nu(1.0))  # the near-event times alike
-    leave_near = mask & (acc.last_near == t0) & (end < near * eps)
-    enter_far = mask & jnp.isnan(acc.first_far) & (end >= far * nu(1.0))
-    leave_far = mask & (acc.last_far == t0) & (end < far * eps)
+    # (first-crossing field, last-exceed field, threshold factor): the events, then their near and far twins
+    pairs = (("first_violation", "last_exceed", 1.0), ("first_near", "last_near", 1.0 - mp.near_margin),
+             ("first_far", "last_far", 1.0 + mp.near_margin))
+    enters = [mask & jnp.isnan(getattr(acc, first)) & (end >= c * nu(1.0)) for first, _, c in pairs]
+    leaves = [mask & (getattr(acc, last) == t0) & (end < c * eps) for _, last, c in pairs]
 
     def refine(acc):
-        up, down = jnp.ones(jnp.shape(enter), bool), jnp.zeros(jnp.shape(leave), bool)
-        th_v = bisect(lambda th: jnp.abs(xi_at(th)) - nu(th), up)
-        th_c = bisect(lambda th: jnp.abs(xi_at(th)) - eps, down)
-        th_vn = bisect(lambda th: jnp.abs(xi_at(th)) - near * nu(th), up)
-        th_cn = bisect(lambda th: jnp.abs(xi_at(th)) - near * eps, down)
-        th_vf = bisect(lambda th: jnp.abs(xi_at(th)) - far * nu(th), up)
-        th_cf = bisect(lambda th: jnp.abs(xi_at(th)) - far * eps, down)
+        up, down = jnp.ones(jnp.shape(end), bool), jnp.zeros(jnp.shape(end), bool)
         at = lambda th: jnp.minimum(t0 + th * h, t1)  # noqa: E731
-        return acc._replace(first_violation=jnp.where(enter, at(th_v), acc.first_violation),
-                            last_exceed=jnp.where(leave, at(th_c), acc.last_exceed),
-                            first_near=jnp.where(enter_near, at(th_vn), acc.first_near),
-                            last_near=jnp.where(leave_near, at(th_cn), acc.last_near),
-                            first_far=jnp.where(enter_far, at(th_vf), acc.first_far),
-                            last_far=jnp.where(leave_far, at(th_cf), acc.last_far))
+        new = {}
+        for (first, last, c), enter, leave in zip(pairs, enters, leaves):
+            th_v = bisect(lambda th, c=c: jnp.abs(xi_at(th)) - c * nu(th), up)
+            th_c = bisect(lambda th, c=c: jnp.abs(xi_at(th)) - c * eps, down)
+            new[first] = jnp.where(enter, at(th_v), getattr(acc, first))
+            new[last] = jnp.where(leave, at(th_c), getattr(acc, last))
+        return acc._replace(**new)
 
-    crossing = enter | leave | enter_near | leave_near | enter_far | leave_far
+    crossing = functools.reduce(jnp.logical_or, enters + leaves)
     return jax.lax.cond(jnp.any(crossing), refine, lambda a: a, acc)
 
 
