@@ -20,6 +20,7 @@ DTYPES = ("float64", "float32")
 CURRENT_LAYOUTS = ("sectors", "uniform", "none")
 CONTROLS = ("continuous", "sampled")
 STEPSIZES = ("constant", "pi")
+ACTUATOR_OUTPUTS = ("held", "stagewise")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +42,13 @@ class RunConfig:
       sensor: "exact" or "noisy", … (registry.sensors); only with control = "sampled".
       actuator: "ideal" or "lag" (saturation, rate limit, first-order lag), … (registry.actuators);
         only with control = "sampled".
+      actuator_output: what the plant sees of the actuator's output within one integration step
+        (control = "sampled"). "held" (the default): the output at the step's end, held over the
+        step, as every committed sampled-loop dataset was made; the plant then sees a staircase and
+        the loop converges at first order in dt whatever the integrator. "stagewise": each stage of
+        the integrator gets the output at its own time, from the actuator's closed form over the
+        step (the same values at the step ends), so an RK scheme keeps its order between control
+        samples. The same model as dt → 0; only the discretisation differs (funnel_jax.model.actuators).
       dt: integration step, s.
       tf: final time, s (a whole number of log intervals).
       dtype: "float64" (faithful reproduction) or "float32".
@@ -84,6 +92,7 @@ class RunConfig:
     control: str = "continuous"
     sensor: str = "exact"
     actuator: str = "ideal"
+    actuator_output: str = "held"
     stepsize: str = "constant"
     rtol: float = 1e-6
     atol: float = 1e-8
@@ -109,6 +118,7 @@ class RunConfig:
             ("current_layout", CURRENT_LAYOUTS),
             ("control", CONTROLS),
             ("stepsize", STEPSIZES),
+            ("actuator_output", ACTUATOR_OUTPUTS),
         ):
             value = getattr(self, name)
             if value not in allowed:
@@ -127,6 +137,9 @@ class RunConfig:
         if self.control == "continuous" and (self.sensor != "exact" or self.actuator != "ideal"):
             raise ValueError(f"sensor={self.sensor!r} / actuator={self.actuator!r} need control='sampled' "
                              "(the continuous path has exact sensors and ideal actuators)")
+        if self.control == "continuous" and self.actuator_output != "held":
+            raise ValueError(f"actuator_output={self.actuator_output!r} needs control='sampled' "
+                             "(the continuous path has no actuator)")
         if self.log_interval < self.dt:
             raise ValueError(f"log_interval={self.log_interval} must be ≥ dt={self.dt}")
         _whole("log_interval / dt", self.log_interval / self.dt)

@@ -230,6 +230,10 @@ row(6, "sweep-spec-not-utf8", S, ["not UTF-8"], files={"s.toml": SPEC.encode() +
 row(6, "sweep-spec-is-dir", ["sweep", "d", "--out", "out"], ["is a directory"], files={"d/keep": "x"})
 row(6, "sweep-spec-missing", ["sweep", "missing.toml"], ["cannot read spec", "No such file"])
 row(6, "sweep-spec-bad-toml", S, ["not valid TOML"], files={"s.toml": "name = \n"})
+row(6, "sweep-actuator-output-unknown", S, ["actuator_output='stage'", "held, stagewise"],
+    files={"s.toml": spec("tf = 0.2", 'tf = 0.2\ncontrol = "sampled"\nactuator = "lag"\nactuator_output = "stage"')})
+row(6, "sweep-actuator-output-continuous", S, ["actuator_output='stagewise'", "control='sampled'"],
+    files={"s.toml": spec("tf = 0.2", 'tf = 0.2\nactuator_output = "stagewise"')})
 row(6, "sweep-verify-refine-1", S, ["verify.refine=1", "[2, 64]"], files={"s.toml": SPEC + "[verify]\nrefine = 1\n"})
 row(6, "sweep-verify-unknown-key", S, ["unknown key 'refin'", "refine"], files={"s.toml": SPEC + "[verify]\nrefin = 2\n"})
 row(6, "sweep-verify-integrator", S, ["rk5"], files={"s.toml": SPEC + "[verify]\nintegrator = 'rk5'\n"})

@@ -1,10 +1,10 @@
-"""Actuator models (funnel_jax.model.actuators): lag step response, rate limit, saturation."""
+"""Actuator models (funnel_jax.model.actuators): lag step response, rate limit, saturation, the stagewise output."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import funnel_jax as fj
-from funnel_jax.model.actuators import ActuatorParams, lag_step
+from funnel_jax.model.actuators import ActuatorParams, lag_exact, lag_step
 from funnel_jax.model.sensors import SensorParams
 
 
@@ -44,3 +44,71 @@ def test_ideal_actuator_applies_the_command():
     res = fj.simulate(fj.Params(sensor=SensorParams(control_period=0.01)), cfg)
     assert np.array_equal(res.log.out.tau, res.log.out.signals["tau_cmd"])
     assert res.metrics["time_saturated"] == 0.0
+
+
+def _rate_limited_lag_numpy(tau0, target, t_a, rate, s_end, h=1e-5):
+    """τ̇ = clip((target - τ)/T_a, ±rate) by small RK4 steps, float64 (T_a = 0: steps of ±rate h, up to the target)."""
+    lagged = t_a > 0
+
+    def f(tau):
+        return np.clip((target - tau) / np.where(lagged, t_a, 1.0), -rate, rate)
+
+    tau, out = np.array(tau0, float), []
+    for _ in range(int(round(s_end / h))):
+        k1 = f(tau); k2 = f(tau + h / 2 * k1); k3 = f(tau + h / 2 * k2); k4 = f(tau + h * k3)
+        ramp = tau + np.clip(target - tau, -rate * h, rate * h)
+        tau = np.where(lagged, tau + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), ramp)
+        out.append(tau.copy())
+    return np.array(out)
+
+
+def test_lag_exact_solves_the_rate_limited_lag():
+    # four axes: ramp then exponential, exponential only, a pure rate limiter, no rate limit
+    target = np.array([80.0, 10.0, -30.0, 5.0])
+    tau0 = np.array([-20.0, 0.0, 10.0, 1.0])
+    t_a = np.array([0.1, 0.1, 0.0, 0.2])
+    rate = np.array([400.0, 400.0, 120.0, np.inf])
+    p = ActuatorParams(tau_sat=np.full(4, np.inf), rate_max=rate, t_a=t_a)
+    ref = _rate_limited_lag_numpy(tau0, target, t_a, rate, 0.6)
+    s = np.array([1e-3, 0.01, 0.1, 0.2, 0.25, 0.3333, 0.6])
+    got = np.array([np.asarray(lag_exact(jnp.asarray(target), jnp.asarray(tau0), p, si)) for si in s])
+    np.testing.assert_allclose(got, ref[np.round(s / 1e-5).astype(int) - 1], rtol=0, atol=1e-6)
+    # the ramp of axis 0 lasts (100 - 40) / 400 = 0.15 s: linear before, exponential after
+    assert abs(got[2, 0] - (-20.0 + 400.0 * 0.1)) < 1e-12
+    np.testing.assert_allclose(np.asarray(lag_exact(jnp.asarray(target), jnp.asarray(tau0), p, 0.0)), tau0)
+    # saturation first: the target is the clipped command
+    ps = p._replace(tau_sat=np.full(4, 6.0))
+    np.testing.assert_allclose(np.asarray(lag_exact(jnp.asarray(target), jnp.asarray(tau0), ps, 50.0)), [6.0, 6.0, -6.0, 5.0])
+
+
+def test_lag_exact_agrees_with_the_held_step_where_that_is_exact():
+    # the lag alone and the rate limit alone: the held model's step-end values are exact too
+    for p in (ActuatorParams(t_a=np.array([0.1, 0.3])),
+              ActuatorParams(rate_max=np.array([50.0, 5.0]))):
+        tau_h = tau_e = jnp.zeros(2)
+        for _ in range(300):
+            tau_h = lag_step(jnp.array([4.0, -1.0]), tau_h, p, 1e-3)
+            tau_e = lag_exact(jnp.array([4.0, -1.0]), tau_e, p, 1e-3)
+        np.testing.assert_allclose(np.asarray(tau_h), np.asarray(tau_e), rtol=1e-12, atol=1e-12)
+
+
+def _observed_order(output: str) -> float:
+    """log2 of the ratio of successive differences of the final plant state: the sampled loop with the
+    rate-limited lag (the asv-small values), T_c = 20 ms, RK4 at dt = 2, 1, 0.5 ms over 0.5 s."""
+    ap = ActuatorParams(tau_sat=np.array([80.0, 24.0]), rate_max=np.array([400.0, 120.0]), t_a=np.array([0.1, 0.1]))
+    p = fj.Params(sensor=SensorParams(control_period=0.02), actuator=ap)
+    finals = []
+    for dt in (2e-3, 1e-3, 5e-4):
+        cfg = fj.RunConfig(controller="lookahead", integrator="rk4", dt=dt, tf=0.5, log_interval=0.5, norm_times=(),
+                           control="sampled", actuator="lag", actuator_output=output, current_layout="uniform")
+        f = fj.simulate(p, cfg).final.plant
+        finals.append(np.array([f.x, f.y, f.psi, f.u, f.v, f.r], float))
+    d = [np.abs(finals[i] - finals[i + 1]).max() for i in range(2)]
+    return float(np.log2(d[0] / d[1]))
+
+
+def test_stagewise_output_keeps_rk4_order_and_held_output_is_first_order():
+    # Independent of the code: a scheme of order q shrinks successive differences by 2^q per halving
+    # (measured 1.00 and 3.99; the rate limit binds, so the held model's O(dt) switch is in play too).
+    assert 0.7 < _observed_order("held") < 1.5  # the staircase: first order
+    assert _observed_order("stagewise") > 3.3  # RK4 between the control samples

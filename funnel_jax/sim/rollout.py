@@ -312,7 +312,7 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_b
         t = c.k.astype(dtype) * dt
         trig = heading_trig(c.x.plant.psi)
         out, p_dot, hold, ctrl, sat = sampled.control(t, c.k, c.x, c.aux, hot, cfg, comps, trig)
-        incr = sampled.plant_increment(t, c.x, out.tau, hot, cfg, comps, p_dot, trig)
+        incr = sampled.plant_increment(t, c.x, out.tau, hot, cfg, comps, p_dot, trig, (hold.tau_cmd, c.aux.actuator))
         x_stepped = SimState(_axpy(dt, incr, c.x.plant), ctrl)
         out = out._replace(signals={})
 

@@ -10,7 +10,10 @@ instead of the continuous one. Per integration step k (t = k dt), with N = T_c /
    command, and the controller's own states are advanced by forward Euler over the period,
    x_c ← x_c + T_c ẋ_c (a discrete-time controller; eqs 11, 20, 21 integrated at T_c);
 3. the actuator turns the held command into the applied τ (:mod:`funnel_jax.model.actuators`);
-4. the plant is integrated over dt with that τ held (the integrator's stages all see it).
+4. the plant is integrated over dt: with ``actuator_output="held"`` (the default) every stage of
+   the integrator sees the actuator's output at the step's end; with ``"stagewise"`` each stage
+   sees the output at its own time (``Actuator.output``), so that RK4 keeps its order between
+   control samples (the held output is a staircase: first order in dt).
 
 The metrics measure the *true* error ξ at every step: the controller's tracking error evaluated
 on the true measurement (only ξ is used, the rest is dead code), and the applied τ. With T_c =
@@ -128,18 +131,35 @@ def control(t, k, x, hold: Hold, p, cfg, comps, trig):
         hs, cs = sample(hold, x.ctrl, k // n, t_c)
         hold2 = _select(due, hs, hold)
         ctrl = _select(due, cs, x.ctrl)
-    tau_a, act = comps.actuator.apply(hold2.tau_cmd, hold2.actuator, p.actuator, jnp.asarray(cfg.dt, dtype))
+    dt = jnp.asarray(cfg.dt, dtype)
+    if cfg.actuator_output == "stagewise":  # the output at t itself; the stages take theirs (plant_increment)
+        out_at = comps.actuator.output
+        if out_at is None:
+            raise ValueError(f"actuator_output='stagewise': actuator {cfg.actuator!r} has no output(tau_cmd, state, "
+                             "params, s); use actuator_output='held' or give the actuator one")
+        tau_a, _ = out_at(hold2.tau_cmd, hold2.actuator, p.actuator, jnp.zeros((), dtype))
+        _, act = out_at(hold2.tau_cmd, hold2.actuator, p.actuator, dt)  # the state at the step's end
+    else:
+        tau_a, act = comps.actuator.apply(hold2.tau_cmd, hold2.actuator, p.actuator, dt)
     sat = comps.actuator.saturated(hold2.tau_cmd, p.actuator)
     hold2 = hold2._replace(actuator=act)
     return true_out._replace(tau=tau_a), p_dot, hold2, ctrl, sat
 
 
-def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig):
-    """The plant's increment over dt with τ held (the integrator ``cfg.integrator``)."""
+def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
+    """The plant's increment over dt (the integrator ``cfg.integrator``).
+
+    tau: the applied τ, held over the step (actuator_output = "held"). drive: (τ_cmd, actuator
+    state at t) of the step, from which each stage takes the actuator's output at its own time
+    (actuator_output = "stagewise"; then tau is not used).
+    """
+    stagewise = cfg.actuator_output == "stagewise"
+
     def f(tt, s, tr=None):
         pd = p_dot if tr is not None else None  # the first stage is at (t, x): ṗ already measured
         env = comps.scenario.environment(tt, s.x, s.y, p.scenario, cfg.current_layout)
-        return comps.plant.derivative(tt, s, tau, p.vessel, env, pd), None
+        u = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)[0] if stagewise else tau
+        return comps.plant.derivative(tt, s, u, p.vessel, env, pd), None
 
     incr, _ = comps.integrator.increment(f, t, x.plant, cfg.dt, trig)
     return incr
