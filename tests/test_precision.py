@@ -257,3 +257,40 @@ def test_a_tiny_real_sweep_re_run_by_the_driver(tmp_path):
     d = json.loads((root / "verified_precision.json").read_text())["datasets"]["tiny"]
     assert d["complete"] and all(e["truth"] is not None for e in d["per_row"])
     assert sum(e["confirm"] is not None for e in d["per_row"]) == 1
+
+
+def test_the_truth_config_changes_only_the_integration_and_the_sampled_loops_thrusters():
+    import funnel_jax as fj
+
+    sampled = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=1.0, log_interval=1.0)
+    cont = fj.RunConfig(dt=1e-3, tf=1.0, log_interval=1.0)
+    assert precision.truth_config(sampled, 10) == sampled.replace(integrator="rk4", dt=1e-4)
+    assert precision.truth_config(sampled, 10, "stagewise") == sampled.replace(integrator="rk4", dt=1e-4,
+                                                                              actuator_output="stagewise")
+    assert precision.truth_config(cont, 10, "stagewise") == cont.replace(integrator="rk4", dt=1e-4)
+    with pytest.raises(ValueError, match="held, stagewise"):
+        precision.truth_config(sampled, 10, "exact")
+
+
+def test_a_stagewise_truth_writes_its_own_report_and_reuses_only_the_continuous_truths(results, monkeypatch):
+    from funnel_jax.sweep import parse_spec, run_sweep
+
+    sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001', 'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
+    run_sweep(parse_spec(sampled), results / "tiny_s", executor=FakeExecutor())
+    calls = []
+    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
+    precision.run(results, sample=3, confirm=0, log=lambda s: None)
+    held = (results / "verified_precision.json").read_text()
+    assert sorted(calls) == [("truth", 3), ("truth", 3)]
+    # the held report as the stagewise one's starting point: only the sampled dataset's truth is run again
+    (results / "verified_precision_stagewise.json").write_text(held)
+    calls.clear()
+    precision.run(results, sample=3, confirm=0, resume=True, truth_output="stagewise", log=lambda s: None)
+    assert calls == [("truth", 3)]
+    assert (results / "verified_precision.json").read_text() == held  # the held report stands
+    doc = json.loads((results / "verified_precision_stagewise.json").read_text())
+    assert doc["settings"]["truth_actuator_output"] == "stagewise"
+    assert doc["datasets"]["tiny_s"]["truth"] == "rk4 0.1 ms, stagewise thrusters"
+    assert doc["datasets"]["tiny"]["truth"] == "rk4 0.1 ms"
+    md = (results / "verified_precision_stagewise.md").read_text()
+    assert "| tiny_s | rk4 1 ms | rk4 0.1 ms, stagewise thrusters |" in md and "**stagewise**" in md

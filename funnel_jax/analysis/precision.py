@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 
 from funnel_jax.analysis.probability import wilson
+from funnel_jax.config import ACTUATOR_OUTPUTS
 
 HERE = pathlib.Path("results")  # the default results root, relative to the repository root
 REFINE = 10  # the truth: RK4 at dt_primary / 10
@@ -193,6 +194,7 @@ class Job:
     sample: pd.DataFrame  # the sampled verified rows (plan columns, committed metrics, ``stratum``)
     n_confirm: int  # rows also run at dt / CONFIRM_REFINE (:func:`confirm_subset`)
     seed: int
+    truth_output: str = "held"  # the truth's RunConfig.actuator_output (sampled-loop datasets; :func:`truth_config`)
     truth: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / REFINE
     confirm: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / CONFIRM_REFINE
     wall_s: float = 0.0  # this dataset's share of the batches' wall time
@@ -285,18 +287,26 @@ def select(root: pathlib.Path, names: Sequence[str] | None) -> list[pathlib.Path
     return [by_name[n.strip("/")] for n in dict.fromkeys(names)]
 
 
-def truth_config(cfg, refine: int):
+def truth_config(cfg, refine: int, output: str = "held"):
     """The dataset's own settings with RK4 at dt / refine: only the integrator and the step change.
+
+    output: the truth's ``actuator_output`` where the dataset is a sampled loop ("held": the dataset's
+    own, the default; "stagewise": each RK4 stage sees the thrusters' output at its own time, the same
+    model as dt → 0 integrated at RK4's order instead of first order; funnel_jax.model.actuators).
 
     Raises:
       ValueError: the settings do not allow it (an error-controlled primary, a step off a grid).
     """
     if cfg.stepsize != "constant":
         raise ValueError(f"an error-controlled primary (stepsize {cfg.stepsize!r}) has no fixed step to refine")
-    return cfg.replace(integrator="rk4", dt=cfg.dt / refine)
+    if output not in ACTUATOR_OUTPUTS:
+        raise ValueError(f"truth actuator_output {output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
+    sampled = {"actuator_output": output} if cfg.control == "sampled" else {}
+    return cfg.replace(integrator="rk4", dt=cfg.dt / refine, **sampled)
 
 
-def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed: int) -> Job | str:
+def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed: int,
+            truth_output: str = "held") -> Job | str:
     """The job of one dataset, or why it is left out (a string)."""
     from funnel_jax.sweep import load_dataset
     from funnel_jax.sweep.spec import SpecError, parse_spec
@@ -318,7 +328,7 @@ def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed
     names_, counts = np.unique(lab, return_counts=True)
     sha = json.loads((d / "_manifest.json").read_text(encoding="utf-8")).get("spec_sha256", "")
     return Job(name, spec, sha, len(df), len(verified), {k: int(c) for k, c in zip(names_, counts)}, rows,
-               confirm, seed)
+               confirm, seed, truth_output)
 
 
 def _kind(cfg) -> str:
@@ -370,7 +380,7 @@ def batches(jobs: Sequence[Job], level: str, estimate: bool = False) -> list[Bat
         ids = [i for i in ids if i not in have]
         if not ids:
             continue
-        cfg = truth_config(j.spec.cfg, refine)
+        cfg = truth_config(j.spec.cfg, refine, j.truth_output)
         groups.setdefault(cfg, Batch(level, cfg, [])).parts.append((j, ids))
     return sorted(groups.values(), key=lambda b: (b.estimate_s(), b.label()))
 
@@ -459,8 +469,8 @@ def assess(job: Job) -> dict:
             e["right_against_confirm"] = bool(judge({k: v[r:r + 1] for k, v in committed.items()}, c, job.dt)["right"][0])
         per_row.append(e)
     out = {"spec_sha256": job.spec_sha256, "integration": _integration(job.spec.cfg),
-           "truth": _integration(truth_config(job.spec.cfg, REFINE)),
-           "confirm": _integration(truth_config(job.spec.cfg, CONFIRM_REFINE)),
+           "truth": _integration(truth_config(job.spec.cfg, REFINE, job.truth_output)),
+           "confirm": _integration(truth_config(job.spec.cfg, CONFIRM_REFINE, job.truth_output)),
            "rows": job.n_rows, "verified": job.n_verified, "strata_verified": job.strata_verified,
            "sampled": len(ids), "sample_run_ids": ids, "confirm_run_ids": confirm_subset(job),
            "complete": bool(all(done)), "wall_s": round(job.wall_s, 1), "per_row": per_row}
@@ -472,7 +482,8 @@ def assess(job: Job) -> dict:
 
 
 def _integration(cfg) -> str:
-    return f"{cfg.integrator} {cfg.dt * 1e3:g} ms"
+    stagewise = ", stagewise thrusters" if cfg.actuator_output == "stagewise" else ""
+    return f"{cfg.integrator} {cfg.dt * 1e3:g} ms{stagewise}"
 
 
 def machine_line() -> str:
@@ -520,7 +531,13 @@ def markdown(doc: dict) -> str:
              f"own spec (plant, controller, scenario, tf, norm_times, parameters), only the integration changed: RK4 "
              f"at dt / {s['refine']} is the **truth**; up to {s['confirm']} rows per dataset are also run at dt / "
              f"{s['confirm_refine']} (first the rows the truth calls wrong, then a stratified draw), and the difference "
-             "is the truth's own error.", "",
+             "is the truth's own error." + (
+                 " On the sampled-loop datasets the truth's thrusters are **stagewise** (`actuator_output = "
+                 "\"stagewise\"`): each RK4 stage sees the thrusters' output at its own time, the rate-limited lag "
+                 "solved in closed form, where the datasets hold it over each step at its end value. The same model "
+                 "as dt → 0, integrated at RK4's order instead of the held output's first order; "
+                 "`verified_precision.md` has the truth with held thrusters."
+                 if s.get("truth_actuator_output", "held") == "stagewise" else ""), "",
              f"A row is **right** when its committed verdicts (violated, diverged, converged) equal the truth's and "
              f"each event time (first violation, divergence, convergence) is within max({s['time_rtol']:.0%} "
              f"|T_truth|, {s['time_atol_steps']:g} primary steps) of the truth's. An event time is compared where its "
@@ -625,14 +642,21 @@ def markdown(doc: dict) -> str:
         for name, v in rest.items():
             lines.append(f"- **{name}**: {v.get('left_out') or v.get('truth_not_run') or 'not finished'}")
     lines += ["", "Per-row numbers (committed, truth, dt / 20, tolerances, relative errors): "
-                  "`results/verified_precision.json`.", ""]
+                  f"`results/{report_stem(s.get('truth_actuator_output', 'held'))}.json`.", ""]
     return "\n".join(lines)
+
+
+def report_stem(truth_output: str = "held") -> str:
+    """The report's file name without suffix: verified_precision, or verified_precision_stagewise."""
+    return "verified_precision" + ("" if truth_output == "held" else f"_{truth_output}")
 
 
 def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
     """Take the truths of ``old`` (a dataset entry of an earlier JSON) where the same rows were run the same way."""
     if not old or old.get("spec_sha256") != job.spec_sha256 or old.get("seed", seed) != seed:
         return
+    if old.get("truth", "") != _integration(truth_config(job.spec.cfg, REFINE, job.truth_output)):
+        return  # another truth (e.g. held against stagewise thrusters)
     for e in old.get("per_row", []):
         i = int(e["run_id"])
         ok = i in set(job.sample["_run_id"].astype(int))
@@ -646,7 +670,7 @@ def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
 def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, *, sample: int = DEFAULT_SAMPLE,
         confirm: int = DEFAULT_CONFIRM, seed: int = DEFAULT_SEED, budget_s: float = 0.0, resume: bool = False,
         dry_run: bool = False, command: str = "funnel-jax study precision", machine: str | None = None,
-        log: Callable[[str], None] = print) -> pathlib.Path | None:
+        truth_output: str = "held", log: Callable[[str], None] = print) -> pathlib.Path | None:
     """Measure the precision of "verified" per dataset; write RESULTS/verified_precision.{md,json}; the md's path.
 
     Args:
@@ -661,6 +685,8 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
       dry_run: print the plan and its cost estimate, run nothing (returns None).
       command: the command line the report names.
       machine: the machine the report names (default :func:`machine_line`).
+      truth_output: the truth's thrusters on sampled-loop datasets (:func:`truth_config`); "stagewise"
+        writes RESULTS/verified_precision_stagewise.{md,json} (:func:`report_stem`), so that both stand.
     Raises:
       PrecisionError: a bad option or dataset name (before anything is run).
       FileNotFoundError: no dataset below RESULTS carries verification columns.
@@ -671,12 +697,12 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
     root = pathlib.Path(results)
     dirs = select(root, names)
     t0 = time.perf_counter()
-    out_json, out_md = root / "verified_precision.json", root / "verified_precision.md"
+    out_json, out_md = root / f"{report_stem(truth_output)}.json", root / f"{report_stem(truth_output)}.md"
     old = json.loads(out_json.read_text(encoding="utf-8")) if resume and out_json.exists() else {}
     jobs: list[Job] = []
     left_out: dict[str, str] = {}
     for d in dirs:
-        j = prepare(d, root, sample, confirm, seed)
+        j = prepare(d, root, sample, confirm, seed, truth_output)
         if isinstance(j, str):
             left_out[dataset_name(d, root)] = "left out: " + j
             log(f"{dataset_name(d, root)}: {left_out[dataset_name(d, root)]}")
@@ -700,7 +726,7 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
     doc = {"calls": calls, "machine": machine or machine_line(),
            "settings": {"sample": sample, "confirm": confirm, "seed": seed, "refine": REFINE,
                         "confirm_refine": CONFIRM_REFINE, "time_rtol": TIME_RTOL, "time_atol_steps": TIME_ATOL_STEPS,
-                        "confirm_rtol": CONFIRM_RTOL, "floor": FLOOR},
+                        "confirm_rtol": CONFIRM_RTOL, "floor": FLOOR, "truth_actuator_output": truth_output},
            "datasets": {}}
     not_run: dict[tuple[str, str], str] = {}  # (dataset, level) → why
 

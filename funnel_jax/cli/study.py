@@ -134,6 +134,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sp.add_argument("--resume", action="store_true",
                     help="reuse the truths in RESULTS/verified_precision.json (same spec, seed and rows)")
     sp.add_argument("--dry-run", action="store_true", help="print the plan and its cost estimate; run nothing")
+    sp.add_argument("--truth-actuator-output", choices=("held", "stagewise"), default="held",
+                    help="the truth's thrusters on sampled-loop datasets: held (as the datasets were made, the default) "
+                         "or stagewise (each RK4 stage sees the output at its own time: the same model at RK4's order; "
+                         "→ RESULTS/verified_precision_stagewise.{md,json})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -303,10 +307,11 @@ def _precision(args) -> int:
         raise UsageError(str(e)) from None
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
+    stem = precision.report_stem(args.truth_actuator_output)
     for suffix in (".md", ".json"):
-        check_output_file(root / f"verified_precision{suffix}", "--results")
-    if args.resume and not (root / "verified_precision.json").is_file():
-        _log(f"--resume: no {root / 'verified_precision.json'} yet; starting afresh")
+        check_output_file(root / f"{stem}{suffix}", "--results")
+    if args.resume and not (root / f"{stem}.json").is_file():
+        _log(f"--resume: no {root / f'{stem}.json'} yet; starting afresh")
     from funnel_jax.bench.timing import machine
 
     m = machine()
@@ -315,9 +320,11 @@ def _precision(args) -> int:
     opts += [f"--budget {args.budget:g}"] if args.budget != PRECISION_BUDGET_MIN else []
     opts += [f"--results {args.results}"] if args.results != "results" else []
     opts += ["--resume"] if args.resume else []
+    opts += [f"--truth-actuator-output {args.truth_actuator_output}"] if args.truth_actuator_output != "held" else []
     command = " ".join(["funnel-jax study precision", *[o for o in opts if o]])
     path = precision.run(root, args.datasets, sample=args.sample, confirm=args.confirm, seed=args.seed,
                          budget_s=args.budget * 60, resume=args.resume, dry_run=args.dry_run, command=command,
+                         truth_output=args.truth_actuator_output,
                          machine=f"{m['cpu']}, {m['cores']} cores, {m['simd_f64_lanes']} float64 SIMD lanes, "
                                  f"JAX {m['jax']}", log=_log)
     if path is not None:
