@@ -20,6 +20,7 @@ The controller is re-evaluated at every stage and its states are integrated with
 """
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -56,6 +57,14 @@ def materialise(t, tree):
     """
     nan = lambda a: jax.tree_util.tree_map(lambda v: jnp.full_like(v, jnp.nan), a)  # noqa: E731
     return jax.lax.cond(jnp.all(jnp.isfinite(t)), lambda a: a, nan, tree)
+
+
+def accepts_keep(fn) -> bool:
+    """Whether an integrator's increment takes the ``keep`` keyword (a plug-in's may not)."""
+    try:
+        return "keep" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def _same(k):

@@ -17,7 +17,6 @@ see :class:`Carry` for why the check is applied at the start of the next step.
 """
 from __future__ import annotations
 
-import inspect
 from typing import NamedTuple
 
 import jax
@@ -30,7 +29,7 @@ from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
 from funnel_jax.sim.devices import jit
 from funnel_jax.model.fastmath import heading_trig, libm_sincos
-from funnel_jax.sim.integrators import axpy as _axpy, materialise
+from funnel_jax.sim.integrators import accepts_keep as _accepts_keep, axpy as _axpy, materialise
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.sim.metrics import (
     MetricsAcc,
@@ -128,14 +127,6 @@ def increment(
     if with_keep:
         return integ.increment(f, t, x, cfg.dt, trig, keep=lambda k: materialise(t, k))
     return integ.increment(f, t, x, cfg.dt, trig)
-
-
-def _accepts_keep(fn) -> bool:
-    """Whether an integrator's increment takes the ``keep`` keyword (a plug-in's may not)."""
-    try:
-        return "keep" in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 def _healthy(x: SimState, blowup: Array, batch_ndim: int = 0) -> Array:

@@ -45,7 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
-from funnel_jax.sim.integrators import axpy
+from funnel_jax.sim.integrators import accepts_keep, axpy, materialise
+from funnel_jax.model.fastmath import heading_trig
 from funnel_jax.params import funnel_width
 from funnel_jax.model.sensors import steps_per_sample
 
@@ -153,15 +154,27 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
     state at t) of the step, from which each stage takes the actuator's output at its own time
     (actuator_output = "stagewise"; then tau is not used).
     """
-    stagewise = cfg.actuator_output == "stagewise"
+    if cfg.actuator_output != "stagewise":
+        def f(tt, s, tr=None):
+            pd = p_dot if tr is not None else None  # the first stage is at (t, x): ṗ already measured
+            env = comps.scenario.environment(tt, s.x, s.y, p.scenario, cfg.current_layout)
+            return comps.plant.derivative(tt, s, tau, p.vessel, env, pd), None
 
+        incr, _ = comps.integrator.increment(f, t, x.plant, cfg.dt, trig)
+        return incr
+
+    # Stagewise: the actuator's output at each stage's time. Its stages also take the vectorised heading
+    # trig and are materialised, as the continuous loop's are (funnel_jax.sim.rollout.increment): the
+    # held path keeps its libm trig and fusions, bit for bit as its datasets were made.
     def f(tt, s, tr=None):
-        pd = p_dot if tr is not None else None  # the first stage is at (t, x): ṗ already measured
         env = comps.scenario.environment(tt, s.x, s.y, p.scenario, cfg.current_layout)
-        u = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)[0] if stagewise else tau
+        pd = p_dot if tr is not None else comps.plant.earth_velocity(s, env, heading_trig(s.psi))
+        u, _ = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)
         return comps.plant.derivative(tt, s, u, p.vessel, env, pd), None
 
-    incr, _ = comps.integrator.increment(f, t, x.plant, cfg.dt, trig)
+    inc = comps.integrator.increment
+    keep = {"keep": lambda k: materialise(t, k)} if accepts_keep(inc) else {}
+    incr, _ = inc(f, t, x.plant, cfg.dt, trig, **keep)
     return incr
 
 
