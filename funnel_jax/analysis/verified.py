@@ -35,7 +35,8 @@ def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
     fine_safe = ~df.fine_violated.astype(bool) & ~df.fine_diverged.astype(bool)
     counts = df.verify_status.value_counts()
     return {"dataset": str(d.relative_to(root)), "runs": len(df),
-            "integration": f"{integ} {dt * 1e3:g} ms",
+            "integration": f"{integ} {dt * 1e3:g} ms"
+                           + (", stagewise thrusters" if base.get("actuator_output") == "stagewise" else ""),
             "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g} ms" + (", probe" if v.get("chaos", 1e-10) else ""),
             **{s: int(counts.get(s, 0)) for s in STATUSES},
             "verified fraction": f"{df.verified.mean():.1%}",
