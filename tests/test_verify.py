@@ -249,3 +249,23 @@ def test_verified_progress_counts_every_run_by_its_steps():
     # primary 1 (n steps), probe 1 (n), fine at dt/2: 2 → the primary's end is at 1/4, the probe's at 1/2
     assert 0.25 in [pytest.approx(f) for f in seen] and 0.5 in [pytest.approx(f) for f in seen]
     assert "verified" in checks and len(checks["verified"]) == 1  # the columns are still made
+
+
+def test_a_held_sampled_primary_can_be_checked_with_stagewise_thrusters():
+    import funnel_jax as fj
+
+    from funnel_jax.sim.verify import Verification, from_table
+
+    cfg = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=1.0, log_interval=1.0)
+    v = from_table({"refine": 2, "integrator": "rk4", "actuator_output": "stagewise"})
+    assert v.fine_config(cfg) == cfg.replace(dt=5e-4, integrator="rk4", actuator_output="stagewise")
+    assert Verification(refine=2).fine_config(cfg).actuator_output == "held"  # unset: the primary's
+    # another discretisation of the thrusters: no Richardson factor of the primary's order
+    assert Verification(refine=2, actuator_output="stagewise").error_factor(cfg) == 1.0
+    assert Verification(refine=2, actuator_output="held").error_factor(cfg) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="held, stagewise"):
+        Verification(actuator_output="exact")
+    with pytest.raises(ValueError, match="levels=3"):
+        Verification(levels=3, actuator_output="stagewise")
+    with pytest.raises(ValueError, match="control='sampled'"):  # a continuous loop has no thrusters to check
+        v.fine_config(fj.RunConfig(dt=1e-3, tf=1.0, log_interval=1.0))

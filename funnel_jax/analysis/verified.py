@@ -37,7 +37,9 @@ def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
     return {"dataset": str(d.relative_to(root)), "runs": len(df),
             "integration": f"{integ} {dt * 1e3:g} ms"
                            + (", stagewise thrusters" if base.get("actuator_output") == "stagewise" else ""),
-            "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g} ms" + (", probe" if v.get("chaos", 1e-10) else ""),
+            "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g} ms"
+                            + (", stagewise thrusters" if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
+                            + (", probe" if v.get("chaos", 1e-10) else ""),
             **{s: int(counts.get(s, 0)) for s in STATUSES},
             "verified fraction": f"{df.verified.mean():.1%}",
             "safe (all runs)": f"{safe.mean():.1%}",

@@ -59,7 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.config import RunConfig
+from funnel_jax.config import ACTUATOR_OUTPUTS, RunConfig
 from funnel_jax.params import Params
 
 VERDICTS = ("violated", "diverged", "converged")
@@ -67,7 +67,7 @@ EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
 FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
-KEYS = {"refine", "integrator", "time_rtol", "time_atol_steps", "chaos", "levels", "order_tol"}
+KEYS = {"refine", "integrator", "actuator_output", "time_rtol", "time_atol_steps", "chaos", "levels", "order_tol"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +77,10 @@ class Verification:
     Attributes:
       refine: the fine run's step is dt / refine (integer 2 … 64).
       integrator: the fine run's scheme (a registered integrator); None = the primary's.
+      actuator_output: the fine run's ``RunConfig.actuator_output`` (a sampled loop's thrusters:
+        "held" or "stagewise"); None = the primary's. A held primary checked stagewise is checked
+        against the same model integrated at the fine scheme's order, not against the held
+        output's first-order staircase (guide/verification.md).
       time_rtol: relative tolerance of an event time (0 < rtol ≤ 1); default 5 %.
       time_atol_steps: absolute tolerance of an event time in primary steps (≥ 0); default 2.
       chaos: relative perturbation of the probe's initial state (0 = no probe, ≤ 1e-3); default 1e-10.
@@ -87,6 +91,7 @@ class Verification:
 
     refine: int = 2
     integrator: str | None = None
+    actuator_output: str | None = None
     time_rtol: float = 0.05
     time_atol_steps: float = 2.0
     chaos: float = 1e-10
@@ -100,11 +105,13 @@ class Verification:
             if not isinstance(self.integrator, str):
                 raise ValueError(f"verify.integrator={self.integrator!r} must be an integrator name")
             registry.integrators.check(self.integrator)
+        if self.actuator_output is not None and self.actuator_output not in ACTUATOR_OUTPUTS:
+            raise ValueError(f"verify.actuator_output={self.actuator_output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
         if isinstance(self.levels, bool) or self.levels not in (2, 3):
             raise ValueError(f"verify.levels={self.levels!r} must be 2 or 3")
-        if self.levels == 3 and self.integrator is not None:
+        if self.levels == 3 and (self.integrator is not None or self.actuator_output is not None):
             raise ValueError(f"verify.levels=3 measures the primary scheme's observed order: leave verify.integrator "
-                             f"unset (got {self.integrator!r})")
+                             f"and verify.actuator_output unset (got {self.integrator!r}, {self.actuator_output!r})")
         for name, lo, hi, lo_open in (("time_rtol", 0.0, 1.0, True), ("time_atol_steps", 0.0, 1e6, False),
                                       ("chaos", 0.0, 1e-3, False), ("order_tol", 0.0, 10.0, True)):
             v = getattr(self, name)
@@ -119,10 +126,11 @@ class Verification:
         An error-controlled primary (stepsize "pi") is checked at rtol / 10 and atol / 10 instead
         (its first trial step dt / refine); its error is then |T − T_fine| (no order to trust).
         """
+        out = {"actuator_output": self.actuator_output} if self.actuator_output is not None else {}
         if cfg.stepsize != "constant":
             return cfg.replace(dt=cfg.dt / self.refine, rtol=cfg.rtol / 10, atol=cfg.atol / 10,
-                               integrator=self.integrator or cfg.integrator)
-        return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator)
+                               integrator=self.integrator or cfg.integrator, **out)
+        return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator, **out)
 
     def finer_config(self, cfg: RunConfig) -> RunConfig:
         """The third level's settings (levels = 3): dt / refine², the primary's scheme."""
@@ -136,7 +144,8 @@ class Verification:
 
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
-        if (self.integrator or cfg.integrator) != cfg.integrator or cfg.stepsize != "constant":
+        other_output = (self.actuator_output or cfg.actuator_output) != cfg.actuator_output
+        if (self.integrator or cfg.integrator) != cfg.integrator or cfg.stepsize != "constant" or other_output:
             return 1.0
         p = registry.integrators.get(cfg.integrator).order
         return self.refine**p / (self.refine**p - 1.0)
@@ -148,7 +157,7 @@ def _stages(integrator) -> int:
 
 
 def from_table(table) -> Verification:
-    """A [verify] table of a spec (keys: refine, integrator, time_rtol, time_atol_steps, chaos, levels, order_tol)."""
+    """A [verify] table of a spec (keys: :data:`KEYS`)."""
     if not isinstance(table, dict):
         raise ValueError("verify: expected a table [verify] (keys: " + ", ".join(sorted(KEYS)) + ")")
     unknown = sorted(set(table) - KEYS)
