@@ -21,6 +21,7 @@ CURRENT_LAYOUTS = ("sectors", "uniform", "none")
 CONTROLS = ("continuous", "sampled")
 STEPSIZES = ("constant", "pi")
 ACTUATOR_OUTPUTS = ("held", "stagewise")
+CURRENT_SWITCHES = ("stage", "located")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +50,13 @@ class RunConfig:
         the integrator gets the output at its own time, from the actuator's closed form over the
         step (the same values at the step ends), so an RK scheme keeps its order between control
         samples. The same model as dt → 0; only the discretisation differs (funnel_jax.model.actuators).
+      current_switch: where the sampled loop's integrator lets the water current change zone
+        (control = "sampled"). "stage" (the default): each stage takes the zone of its own position, so a
+        step across a zone boundary integrates a jump (first order in dt). "located": the zone of the
+        step's start is held for the whole step; where the step ends in another zone, the crossing is
+        located by bisection (40 halvings of the step, each an integrator step from the start) and the
+        step is redone in two parts, the second in the new zone. Needs a scenario whose current depends on
+        the position only through its zone (``Scenario.current_by_zone``).
       dt: integration step, s.
       tf: final time, s (a whole number of log intervals).
       dtype: "float64" (faithful reproduction) or "float32".
@@ -93,6 +101,7 @@ class RunConfig:
     sensor: str = "exact"
     actuator: str = "ideal"
     actuator_output: str = "held"
+    current_switch: str = "stage"
     stepsize: str = "constant"
     rtol: float = 1e-6
     atol: float = 1e-8
@@ -119,6 +128,7 @@ class RunConfig:
             ("control", CONTROLS),
             ("stepsize", STEPSIZES),
             ("actuator_output", ACTUATOR_OUTPUTS),
+            ("current_switch", CURRENT_SWITCHES),
         ):
             value = getattr(self, name)
             if value not in allowed:
@@ -137,6 +147,9 @@ class RunConfig:
         if self.control == "continuous" and (self.sensor != "exact" or self.actuator != "ideal"):
             raise ValueError(f"sensor={self.sensor!r} / actuator={self.actuator!r} need control='sampled' "
                              "(the continuous path has exact sensors and ideal actuators)")
+        if self.control == "continuous" and self.current_switch != "stage":
+            raise ValueError(f"current_switch={self.current_switch!r} needs control='sampled' (the continuous loop "
+                             "evaluates its controller at every stage, whose non-smooth terms it does not locate)")
         if self.control == "continuous" and self.actuator_output != "held":
             raise ValueError(f"actuator_output={self.actuator_output!r} needs control='sampled' "
                              "(the continuous path has no actuator)")

@@ -92,15 +92,18 @@ def test_lag_exact_agrees_with_the_held_step_where_that_is_exact():
         np.testing.assert_allclose(np.asarray(tau_h), np.asarray(tau_e), rtol=1e-12, atol=1e-12)
 
 
-def _observed_order(output: str) -> float:
+def _observed_order(output: str, layout: str = "uniform", switch: str = "stage", tf: float = 0.5, x0=None) -> float:
     """log2 of the ratio of successive differences of the final plant state: the sampled loop with the
-    rate-limited lag (the asv-small values), T_c = 20 ms, RK4 at dt = 2, 1, 0.5 ms over 0.5 s."""
+    rate-limited lag (the asv-small values), T_c = 20 ms, RK4 at dt = 2, 1, 0.5 ms over tf."""
     ap = ActuatorParams(tau_sat=np.array([80.0, 24.0]), rate_max=np.array([400.0, 120.0]), t_a=np.array([0.1, 0.1]))
     p = fj.Params(sensor=SensorParams(control_period=0.02), actuator=ap)
+    if x0 is not None:
+        p = p._replace(scenario=p.scenario._replace(x0=x0[0], y0=x0[1]))
     finals = []
     for dt in (2e-3, 1e-3, 5e-4):
-        cfg = fj.RunConfig(controller="lookahead", integrator="rk4", dt=dt, tf=0.5, log_interval=0.5, norm_times=(),
-                           control="sampled", actuator="lag", actuator_output=output, current_layout="uniform")
+        cfg = fj.RunConfig(controller="lookahead", integrator="rk4", dt=dt, tf=tf, log_interval=tf, norm_times=(),
+                           control="sampled", actuator="lag", actuator_output=output, current_layout=layout,
+                           current_switch=switch)
         f = fj.simulate(p, cfg).final.plant
         finals.append(np.array([f.x, f.y, f.psi, f.u, f.v, f.r], float))
     d = [np.abs(finals[i] - finals[i + 1]).max() for i in range(2)]
@@ -112,3 +115,29 @@ def test_stagewise_output_keeps_rk4_order_and_held_output_is_first_order():
     # (measured 1.00 and 3.99; the rate limit binds, so the held model's O(dt) switch is in play too).
     assert 0.7 < _observed_order("held") < 1.5  # the staircase: first order
     assert _observed_order("stagewise") > 3.3  # RK4 between the control samples
+
+
+def _differences(switch: str, start, tf: float) -> list[float]:
+    """Successive differences of the final plant state, RK4 at dt = 2, 1, 0.5 ms, stagewise thrusters, sectors."""
+    ap = ActuatorParams(tau_sat=np.array([80.0, 24.0]), rate_max=np.array([400.0, 120.0]), t_a=np.array([0.1, 0.1]))
+    p = fj.Params(sensor=SensorParams(control_period=0.02), actuator=ap)
+    p = p._replace(scenario=p.scenario._replace(x0=start[0], y0=start[1]))
+    finals = []
+    for dt in (2e-3, 1e-3, 5e-4):
+        cfg = fj.RunConfig(controller="lookahead", integrator="rk4", dt=dt, tf=tf, log_interval=tf, norm_times=(),
+                           control="sampled", actuator="lag", actuator_output="stagewise", current_switch=switch)
+        f = fj.simulate(p, cfg).final.plant
+        finals.append(np.array([f.x, f.y, f.psi, f.u, f.v, f.r], float))
+    return [float(np.abs(finals[i] - finals[i + 1]).max()) for i in range(2)]
+
+
+def test_a_located_zone_switch_removes_the_currents_jump_from_the_step():
+    # From (0, 3) m (zone Z2) the loop crosses the diagonal y = x into Z1 once, at 3.555 s, where the
+    # current jumps. Stage-wise zones integrate the jump inside a step: differences of 1e-5-1e-4 m that do
+    # not shrink with dt (measured 4.9e-5, 7.4e-5, 1.2e-5 over dt = 2 … 0.25 ms). A located switch redoes the
+    # step in two parts at the crossing: 9e-12, 5e-12 (the same floor as before the crossing, 1.5e-11 and
+    # 6.9e-12 at 3.5 s).
+    stage = _differences("stage", (0.0, 3.0), 4.0)
+    located = _differences("located", (0.0, 3.0), 4.0)
+    assert min(stage) > 1e-6
+    assert max(located) < 1e-9

@@ -15,14 +15,14 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from funnel_jax import registry
-from funnel_jax.config import ACTUATOR_OUTPUTS, CONTROLS, CURRENT_LAYOUTS, DTYPES, RunConfig
+from funnel_jax.config import ACTUATOR_OUTPUTS, CONTROLS, CURRENT_LAYOUTS, CURRENT_SWITCHES, DTYPES, RunConfig
 from funnel_jax.model.profiles import PROFILES
 
 if TYPE_CHECKING:
     from funnel_jax.params import Params
 
 RUN_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "log_interval", "current_layout",
-            "norm_times", "control", "sensor", "actuator", "actuator_output"}
+            "norm_times", "control", "sensor", "actuator", "actuator_output", "current_switch"}
 
 # The built-in component names, for --help without importing the components (which import JAX);
 # tests/test_cli_study.py checks them against the registries. Plug-ins show up through their entry points.
@@ -78,6 +78,9 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
     g.add_argument("--actuator-output", choices=ACTUATOR_OUTPUTS,
                    help="what the integrator's stages see of the actuator's output (sampled control): held (its value "
                         "at the step's end, the default: first order in dt) or stagewise (its value at each stage's time)")
+    g.add_argument("--current-switch", choices=CURRENT_SWITCHES,
+                   help="where the current changes zone inside a step (sampled control): stage (each stage's own "
+                        "zone, the default) or located (the crossing located and the step redone in two parts)")
     g.add_argument("--profile", metavar="NAME", help="vehicle profile (run settings and parameters; yours override "
                                                      "it): " + ", ".join(sorted(PROFILES)))
     g = p.add_argument_group("parameters")

@@ -154,7 +154,7 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
     state at t) of the step, from which each stage takes the actuator's output at its own time
     (actuator_output = "stagewise"; then tau is not used).
     """
-    if cfg.actuator_output != "stagewise":
+    if cfg.actuator_output != "stagewise" and cfg.current_switch == "stage":
         def f(tt, s, tr=None):
             pd = p_dot if tr is not None else None  # the first stage is at (t, x): ṗ already measured
             env = comps.scenario.environment(tt, s.x, s.y, p.scenario, cfg.current_layout)
@@ -163,19 +163,56 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
         incr, _ = comps.integrator.increment(f, t, x.plant, cfg.dt, trig)
         return incr
 
-    # Stagewise: the actuator's output at each stage's time. Its stages also take the vectorised heading
-    # trig and are materialised, as the continuous loop's are (funnel_jax.sim.rollout.increment): the
-    # held path keeps its libm trig and fusions, bit for bit as its datasets were made.
-    def f(tt, s, tr=None):
-        env = comps.scenario.environment(tt, s.x, s.y, p.scenario, cfg.current_layout)
-        pd = p_dot if tr is not None else comps.plant.earth_velocity(s, env, heading_trig(s.psi))
-        u, _ = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)
-        return comps.plant.derivative(tt, s, u, p.vessel, env, pd), None
-
+    # Stagewise thrusters and/or a located zone switch. The later stages take the vectorised heading trig
+    # and are materialised, as the continuous loop's are (funnel_jax.sim.rollout.increment): the held,
+    # stagewise-free path above keeps its libm trig and fusions, bit for bit as its datasets were made.
     inc = comps.integrator.increment
     keep = {"keep": lambda k: materialise(t, k)} if accepts_keep(inc) else {}
-    incr, _ = inc(f, t, x.plant, cfg.dt, trig, **keep)
-    return incr
+    dt = jnp.asarray(cfg.dt, jnp.result_type(t))
+
+    def advance(x0, s0, h, at=None):
+        """x0 (the plant at t + s0) advanced by h; ``at``: a position whose zone's current is held throughout."""
+        def f(tt, s, tr=None):
+            px, py = (s.x, s.y) if at is None else at
+            env = comps.scenario.environment(tt, px, py, p.scenario, cfg.current_layout)
+            tr = heading_trig(s.psi) if tr is None else tr
+            pd = comps.plant.earth_velocity(s, env, tr)
+            u = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)[0] if cfg.actuator_output == "stagewise" else tau
+            return comps.plant.derivative(tt, s, u, p.vessel, env, pd), None
+
+        incr, _ = inc(f, t + s0, x0, h, heading_trig(x0.psi), **keep)
+        return axpy(h, incr, x0)
+
+    if cfg.current_switch == "stage":
+        return jax.tree_util.tree_map(lambda a, b: (a - b) / dt, advance(x.plant, 0.0, dt), x.plant)
+    if not comps.scenario.current_by_zone:
+        raise ValueError(f"current_switch='located' needs a scenario whose current depends on the position only "
+                         f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
+    x0 = x.plant
+    zone = lambda s: comps.scenario.zone(s.x, s.y, cfg.current_layout)  # noqa: E731
+    z0, start = zone(x0), (x0.x, x0.y)
+    x1 = advance(x0, 0.0, dt, start)
+    crossed = zone(x1) != z0
+
+    def split(_):
+        lo, hi = jnp.zeros_like(x0.x), jnp.full_like(x0.x, dt)
+
+        def halve(_, bounds):  # the last time known in the start's zone, and the first known past it
+            lo, hi = bounds
+            mid = 0.5 * (lo + hi)
+            inside = zone(advance(x0, 0.0, mid, start)) == z0
+            return jnp.where(inside, mid, lo), jnp.where(inside, hi, mid)
+
+        lo, hi = jax.lax.fori_loop(0, LOCATE_HALVINGS, halve, (lo, hi))
+        xa = advance(x0, 0.0, lo, start)
+        xb = advance(xa, lo, dt - lo, (x1.x, x1.y))  # the rest of the step in the zone it ends in
+        return jax.tree_util.tree_map(lambda b, a: jnp.where(crossed, b, a), xb, x1)
+
+    x_end = jax.lax.cond(jnp.any(crossed), split, lambda _: x1, None)
+    return jax.tree_util.tree_map(lambda a, b: (a - b) / dt, x_end, x0)
+
+
+LOCATE_HALVINGS = 40  # a zone crossing located to dt / 2^40 (1e-15 s at 1 ms): an error J dt / 2^n would be first order
 
 
 def hw_scale(p, cfg, k) -> HwScale:

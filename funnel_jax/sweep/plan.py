@@ -66,7 +66,7 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
 
 # Run settings and parameter groups of the sampled loop: left out of the hash while
 # at their defaults / unread, so every earlier dataset's _pset_hash stays what it was.
-SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal", "actuator_output": "held"}
+SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal", "actuator_output": "held", "current_switch": "stage"}
 SAMPLED_GROUPS = ("sensor", "actuator")
 # The error-controlled mode's settings, likewise left out while at their defaults (a fixed step).
 STEP_SETTINGS = ("stepsize", "rtol", "atol", "dtmin", "dtmax", "max_steps", "safety", "factor_min", "factor_max",

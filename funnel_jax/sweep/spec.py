@@ -49,7 +49,7 @@ from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, gro
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
 BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
-             "params_file", "control", "sensor", "actuator", "actuator_output", "profile"}
+             "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile"}
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
 SAMPLER_KEYS = {"low", "high", "n", "seed"}

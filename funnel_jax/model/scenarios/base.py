@@ -40,6 +40,9 @@ class Scenario(NamedTuple):
       switch_times: ``switch_times(sc) -> (m,)`` the times at which the scenario's functions of t
         jump (a switch of the reference's pieces), s, or None (the default: none known). The
         error-controlled rollout (funnel_jax.sim.adaptive) ends a step exactly on each.
+      current_by_zone: True if ``current`` depends on the position only through ``zone`` (a current
+        constant in space within each zone): then the current at any point of a zone is that zone's,
+        which lets the sampled loop locate a zone crossing inside a step (RunConfig.current_switch).
     """
 
     params: Any
@@ -48,6 +51,7 @@ class Scenario(NamedTuple):
     disturbances: Callable[..., Disturbances]
     zone: Callable[..., Array]
     switch_times: Callable[..., Array] | None = None
+    current_by_zone: bool = False
 
     def environment(self, t: Array, x: Array, y: Array, sc, layout: str) -> Environment:
         """Current (body axes) and disturbances at time t and earth position (x, y), for the plant."""

@@ -164,7 +164,8 @@ def switch_times(sc: ScenarioParams) -> Array:
 
 def simulation_a() -> Scenario:
     """Simulation A: eqs (64)-(65), the zone currents and the sinusoidal disturbances of Section 5.1."""
-    return Scenario(ScenarioParams(), reference, current_body, disturbances, zone_label, switch_times)
+    return Scenario(ScenarioParams(), reference, current_body, disturbances, zone_label, switch_times,
+                    current_by_zone=True)  # current_body reads (x, y) only through zone_index
 
 
 registry.scenarios.register("simulation-a", simulation_a)
