@@ -18,6 +18,7 @@ import pathlib
 import sys
 
 from funnel_jax.cli.common import UsageError
+from funnel_jax.config import ACTUATOR_OUTPUTS
 
 HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, laws, verified, precision)"
 
@@ -134,7 +135,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sp.add_argument("--resume", action="store_true",
                     help="reuse the truths in RESULTS/verified_precision.json (same spec, seed and rows)")
     sp.add_argument("--dry-run", action="store_true", help="print the plan and its cost estimate; run nothing")
-    sp.add_argument("--truth-actuator-output", choices=("held", "stagewise"), default="held",
+    sp.add_argument("--truth-actuator-output", choices=ACTUATOR_OUTPUTS, default="held",
                     help="the truth's thrusters on sampled-loop datasets: held (as the datasets were made, the default) "
                          "or stagewise (each RK4 stage sees the output at its own time: the same model at RK4's order; "
                          "→ RESULTS/verified_precision_stagewise.{md,json})")

@@ -69,7 +69,7 @@ class Actuator(NamedTuple):
     init: Callable[[Any, Any], Any]
     apply: Callable[..., tuple[Array, Any]]
     saturated: Callable[[Array, Any], Array]
-    output: Callable[..., Array] | None = None
+    output: Callable[..., tuple[Array, Any]] | None = None
 
 
 def ideal() -> Actuator:
@@ -114,7 +114,7 @@ def lag() -> Actuator:
 
     def apply(tau_cmd, tau_a, p, dt):
         new = lag_step(tau_cmd, tau_a, p, dt)
-        return new, new  # applied over the step: the lag's output at its end (exact ZOH discretisation)
+        return new, new  # applied over the step: the lag's output at its end (the held model)
 
     def output(tau_cmd, tau_a, p, s):
         new = lag_exact(tau_cmd, tau_a, p, s)

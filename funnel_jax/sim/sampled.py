@@ -152,7 +152,8 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
 
     tau: the applied τ, held over the step (actuator_output = "held"). drive: (τ_cmd, actuator
     state at t) of the step, from which each stage takes the actuator's output at its own time
-    (actuator_output = "stagewise"; then tau is not used).
+    (actuator_output = "stagewise"; then tau is not used). With current_switch = "located" a step that
+    ends in another zone of the current is redone in two parts at the located crossing (RunConfig).
     """
     if cfg.actuator_output != "stagewise" and cfg.current_switch == "stage":
         def f(tt, s, tr=None):
