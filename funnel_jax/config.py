@@ -20,6 +20,9 @@ DTYPES = ("float64", "float32")
 CURRENT_LAYOUTS = ("sectors", "uniform", "none")
 CONTROLS = ("continuous", "sampled")
 STEPSIZES = ("constant", "pi")
+# The error-controlled mode's settings (RunConfig fields; spec keys of [base]).
+STEP_SETTINGS = ("stepsize", "rtol", "atol", "dtmin", "dtmax", "max_steps", "safety", "factor_min", "factor_max",
+                 "pi_beta1", "pi_beta2")
 ACTUATOR_OUTPUTS = ("held", "stagewise")
 CURRENT_SWITCHES = ("stage", "located")
 

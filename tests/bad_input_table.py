@@ -240,6 +240,12 @@ row(6, "sweep-verify-refine-1", S, ["verify.refine=1", "[2, 64]"], files={"s.tom
 row(6, "sweep-verify-unknown-key", S, ["unknown key 'refin'", "refine"], files={"s.toml": SPEC + "[verify]\nrefin = 2\n"})
 row(6, "sweep-verify-integrator", S, ["rk5"], files={"s.toml": SPEC + "[verify]\nintegrator = 'rk5'\n"})
 row(6, "sweep-verify-not-table", S, ["verify: expected a table"], files={"s.toml": SPEC.replace('name = "t"', 'name = "t"\nverify = 2')})
+row(6, "sweep-verify-chaos-time-late", S, ["verify.chaos_times", "0.5 s", "[0, 0.2) s"],
+    files={"s.toml": SPEC + "[verify]\nchaos_times = [0, 0.5]\n"})
+row(6, "sweep-verify-chaos-times-repeated", S, ["verify.chaos_times", "distinct times ≥ 0 s"],
+    files={"s.toml": SPEC + "[verify]\nchaos_times = [0.1, 0.1]\n"})
+row(6, "sweep-verify-chaos-times-adaptive", S, ["verify.chaos_times", "fixed steps"],
+    files={"s.toml": spec("tf = 0.2", 'tf = 0.2\nintegrator = "tsit5"\nstepsize = "pi"') + "[verify]\nchaos_times = [0, 0.1]\n"})
 row(6, "simulate-verify-refine-0", ["simulate", "--tf", "1", "--verify", "--verify-refine", "0"], ["--verify-refine=0", "[2, 64]"])
 row(6, "sweep-shard-out-of-range", S + ["--shard", "3/2"], ["--shard '3/2'"], files={"s.toml": SPEC})
 row(6, "sweep-shard-garbage", S + ["--shard", "x"], ["expected I/N"], files={"s.toml": SPEC})

@@ -1,6 +1,7 @@
 """Verification of verdicts against a finer integration and a chaos probe (funnel_jax.sim.verify)."""
 import math
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,7 +14,7 @@ from funnel_jax.sweep import parse_spec, run_sweep
 from funnel_jax.sweep.execute import load_dataset
 from funnel_jax.sweep.spec import SpecError
 from funnel_jax.sim.validate import apply_overrides
-from funnel_jax.sim.verify import STATUSES, Verification, compare, perturbed, run_verified
+from funnel_jax.sim.verify import STATUSES, Kick, Verification, compare, perturbed, run_verified
 
 
 def _metrics(**cols):
@@ -129,6 +130,67 @@ def test_chaos_probe_flags_a_perturbation_sensitive_event():
     assert c["chaotic"][0] and c["verify_status"][0] == "chaotic"
     _, c0 = run_verified(apply_overrides(default_params(cfg2), {"blowup": 1e6}), cfg2, Verification())
     assert not c0["chaotic"][0]
+
+
+def test_a_kick_moves_the_state_at_its_log_time_and_nothing_before():
+    cfg = RunConfig(controller="lookahead", tf=2.0, log_interval=0.1)
+    p = default_params(cfg)
+    a = run(p, cfg, segments=4)
+    # 0.95 s is applied at the first log time at or after it: 1.0 s (row 10)
+    b = run(p, cfg, segments=4, kick=(0.95, lambda x: x._replace(plant=x.plant._replace(x=x.plant.x + 5.0))))
+    dx = np.asarray(b.log.plant.x) - np.asarray(a.log.plant.x)
+    assert np.array_equal(np.asarray(b.log.plant.y)[:11], np.asarray(a.log.plant.y)[:11])
+    assert np.all(dx[:10] == 0.0) and dx[10] == pytest.approx(5.0, abs=1e-12) and np.abs(dx[11:]).max() > 0.1
+    # an identity kick splits the segments elsewhere and changes no number
+    c = run(p, cfg, segments=4, kick=(0.95, lambda x: x))
+    for u, w in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(c)):
+        assert np.array_equal(np.asarray(u), np.asarray(w), equal_nan=True)
+    with pytest.raises(ValueError, match=r"kick time 2.0 must be a number in \[0, tf\)"):
+        run(p, cfg, kick=(2.0, lambda x: x))
+
+
+@pytest.mark.slow
+def test_a_mid_run_probe_flags_what_the_probe_at_t0_leaves_alone():
+    # ε between the final |ξ| of the run and of the run kicked by 1e-3 at 1.9 s: the kick flips the
+    # converged verdict; the same perturbation at t = 0 is damped by 2 s and leaves it (checked).
+    cfg = RunConfig(controller="lookahead", tf=2.0, log_interval=0.1)
+    p = default_params(cfg)
+    final_xi = lambda r: float(np.abs(np.asarray(r.log.out.xi[-1])).max())  # noqa: E731
+    a, b, z = run(p, cfg), run(p, cfg, kick=(1.9, Kick(1e-3))), run(perturbed(p, 1e-3), cfg)
+    eps = (final_xi(a) + final_xi(b)) / 2
+    assert (final_xi(a) - eps) * (final_xi(z) - eps) > 0  # the t = 0 probe stays on the primary's side
+    q = apply_overrides(p, {"conv_eps": eps})
+    _, at0 = run_verified(q, cfg, Verification(chaos=1e-3))
+    assert not at0["chaotic"][0] and "chaotic_at" not in at0
+    _, both = run_verified(q, cfg, Verification(chaos=1e-3, chaos_times=[0, 1.9]))
+    assert both["chaotic"][0] and both["chaotic_at"][0] == 1.9 and np.isinf(both["chaos_conv_time_shift"][0])
+    _, early = run_verified(q, cfg, Verification(chaos=1e-3, chaos_times=[1.9, 1.0]))
+    assert early["chaotic_at"][0] == 1.0  # the earliest probe that flags the run
+
+
+def test_several_probes_take_the_largest_shift_and_the_earliest_flag():
+    cfg = RunConfig(dt=1e-3)
+    v = Verification(chaos_times=[0, 50, 100])
+    base = dict(violated=[True, True, False], diverged=[False] * 3, converged=[True, False, True],
+                first_violation_time=[10.0, 20.0, np.nan], divergence_time=[np.nan] * 3,
+                conv_time=[30.0, np.nan, 40.0])
+    arr = lambda d: {k: np.asarray(x) for k, x in d.items()}  # noqa: E731
+    p0 = arr(base)
+    p1 = arr({**base, "conv_time": [30.0005, np.nan, 90.0]})                    # run 2 moved far: flagged at 50 s
+    p2 = arr({**base, "conv_time": [30.001, np.nan, 40.0], "converged": [True, True, True]})  # run 1 flips at 100 s
+    c = compare(p0, p0, [p0, p1, p2], cfg, v)
+    np.testing.assert_array_equal(c["chaotic"], [False, True, True])
+    np.testing.assert_array_equal(c["chaotic_at"], [np.nan, 100.0, 50.0])
+    np.testing.assert_allclose(c["chaos_conv_time_shift"], [0.001, np.nan, 50.0])
+    with pytest.raises(ValueError, match="2 probes"):
+        compare(p0, p0, [p0, p1], cfg, v)
+
+
+@pytest.mark.parametrize("times, msg", [([], "non-empty list"), ([-1.0], "≥ 0 s"), ([0, 0], "distinct"),
+                                        (["a"], "distinct times")])
+def test_bad_chaos_times_are_refused(times, msg):
+    with pytest.raises(ValueError, match=f"verify.chaos_times=.*{msg}"):
+        Verification(chaos_times=times)
 
 
 SPEC = """

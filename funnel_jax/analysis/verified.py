@@ -39,12 +39,18 @@ def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
                            + (", stagewise thrusters" if base.get("actuator_output") == "stagewise" else ""),
             "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g} ms"
                             + (", stagewise thrusters" if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
-                            + (", probe" if v.get("chaos", 1e-10) else ""),
+                            + (_probes(v) if v.get("chaos", 1e-10) else ""),
             **{s: int(counts.get(s, 0)) for s in STATUSES},
             "verified fraction": f"{df.verified.mean():.1%}",
             "safe (all runs)": f"{safe.mean():.1%}",
             "safe (verified runs)": f"{safe[df.verified].sum()}/{int(df.verified.sum())}",
             "safe verdict same at the finer step": f"{(safe == fine_safe).mean():.1%}"}
+
+
+def _probes(v: dict) -> str:
+    """The chaos probes of a [verify] table, as the table's column names them."""
+    times = v.get("chaos_times", [0])
+    return ", probe" if list(times) in ([0], [0.0]) else f", probes at {', '.join(f'{t:g}' for t in times)} s"
 
 
 def outcomes(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:

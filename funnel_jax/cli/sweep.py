@@ -173,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
             if spec.verify:
                 v = spec.verify
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
-                      f"{f' and a chaos probe ({v.chaos:g})' if v.chaos else ''}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
+                      f"{_probes(v)}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
             comp, source = compile_estimate(cfg.integrator, cfg.control, spec.verify is not None)
             print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {_duration(comp + secs)} = compiling "
                   f"≈ {_duration(comp)} + computing ≈ {_duration(secs)}")
@@ -221,3 +221,12 @@ def run(args: argparse.Namespace) -> int:
 def _errors_only(log):
     """The sweep's log without its progress notes (--no-progress): warnings and damage reports stay."""
     return lambda s: None if s.startswith("compiling") else log(s)
+
+
+def _probes(v) -> str:
+    """How a Verification's chaos probes read in the estimate ('' when it has none)."""
+    if not v.chaos:
+        return ""
+    if v.chaos_times == (0.0,):
+        return f" and a chaos probe ({v.chaos:g})"
+    return f" and {len(v.chaos_times)} chaos probes ({v.chaos:g} at t = {', '.join(f'{t:g}' for t in v.chaos_times)} s)"

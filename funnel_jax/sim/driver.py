@@ -7,6 +7,7 @@ drives them from Python, with a tqdm progress bar when asked.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 
 import jax
@@ -28,6 +29,7 @@ from funnel_jax.sim.components import components
 from funnel_jax.sim.rollout import (
     Carry,
     RolloutResult,
+    SimState,
     advance,
     finish,
     in_blocks,
@@ -77,6 +79,25 @@ def _finish(carry: Carry, params: Params, cfg: RunConfig, batched: bool, m):
     return _spmd(lambda c, p: finish(c, p, cfg, comps, _axes(p, batched)), m, carry, params)
 
 
+def _kick_index(kick, cfg: RunConfig) -> int | None:
+    """The log index at which ``kick`` applies (checked before any compute)."""
+    if kick is None:
+        return None
+    if cfg.stepsize != "constant":
+        raise ValueError("kick: a mid-run perturbation needs fixed steps (stepsize = 'constant')")
+    t_kick = kick[0]
+    if isinstance(t_kick, bool) or not isinstance(t_kick, (int, float)) or not 0.0 <= t_kick < cfg.tf:
+        raise ValueError(f"kick time {t_kick!r} must be a number in [0, tf) = [0, {cfg.tf:g}) s")
+    return min(cfg.n_logs - 1, math.ceil(t_kick / cfg.log_interval - 1e-9))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _kicked(carry: Carry, fn) -> Carry:
+    """The carry with its state replaced by fn(state) (the settled state it came from too)."""
+    x = fn(carry.x)
+    return carry._replace(x=x, x_prev=fn(carry.x_prev))
+
+
 def run(
     params: Params,
     cfg: RunConfig,
@@ -86,6 +107,7 @@ def run(
     desc: str = "simulate",
     on_segment: Callable[[float], None] | None = None,
     stop_when_all_diverged: bool = False,
+    kick: tuple[float, Callable[[SimState], SimState]] | None = None,
 ) -> RolloutResult:
     """Simulate one run or a batch (any leaf with a leading batch axis), in segments.
 
@@ -99,6 +121,10 @@ def run(
       stop_when_all_diverged: skip the remaining segments once every run has diverged.
         The metrics are exactly those of the full horizon (a diverged run's metrics are
         frozen); the log then ends at the time of the stop. Sweeps use it.
+      kick: ``(t_kick, fn)``: the closed-loop state at the first log time ≥ t_kick (s, 0 ≤ t_kick
+        < tf) is replaced by ``fn(state)`` before the run goes on (the mid-run chaos probe of
+        funnel_jax.sim.verify). Up to that time the numbers are the unkicked run's, bit for bit;
+        the metrics are not touched by the kick itself. Fixed-step runs only.
     Returns:
       RolloutResult (leading batch axis on every leaf for a batch).
     """
@@ -113,6 +139,7 @@ def run(
         if on_segment is not None:
             on_segment(1.0)
         return res
+    k_kick = _kick_index(kick, cfg)
     n_real, m = None, None
     if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.sim.devices)
         params, n_real = pad_batch(params, len(jax.local_devices()))
@@ -127,6 +154,10 @@ def run(
         done = 0
         while done < n:
             n_seg = min(seg, n - done)
+            if k_kick is not None and done < k_kick < done + n_seg:  # a segment ends at the kick
+                n_seg = k_kick - done
+            if k_kick is not None and done == k_kick:
+                carry = _kicked(carry, kick[1])
             carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
             jax.block_until_ready(carry)
             pieces.append(rows)

@@ -7,10 +7,17 @@ three ways:
   primary  the run as configured (its numbers are never changed by verification);
   fine     the same run at dt / ``refine``, with the same or another (``integrator``) scheme;
   probe    the primary integration from an initial state moved by ``chaos`` (relative): x0, y0
-           by chaos · max(‖p0‖, 1 m), ψ0 by chaos · max(|ψ0|, 1 rad).
+           by chaos · max(‖p0‖, 1 m), ψ0 by chaos · max(|ψ0|, 1 rad); with ``chaos_times``,
+           one probe per time, each moving the state the run has at that time (t > 0: the
+           position and heading at the first logged time ≥ t, by the same rule).
 
-The probe has the primary's shapes and settings and so reuses its compiled program; the fine run
-is a second program. A verified batch costs 2 + refine × (fine stages / primary stages) plain ones. Per run, :func:`compare` gives the fine run's verdicts and event times, an
+A perturbation at t = 0 can be damped in the first seconds while one made later is amplified:
+convergence times that flip between an early crossing and an excursion at a later reference
+switch were left alone by probes at t = 0 of 1e-6 and 1e-4 and flagged by probes of 1e-8 at 90,
+150 or 180 s (guide/verification.md). Before a probe's time its run is the primary's, bit for bit.
+
+The probe at t = 0 has the primary's shapes and settings and so reuses its compiled program; the fine run
+is a second program. A verified batch costs 1 + (number of probes) + refine × (fine stages / primary stages) plain ones. Per run, :func:`compare` gives the fine run's verdicts and event times, an
 estimate of each primary event time's error, and a status:
 
   verdict changed     a verdict (violated, diverged, converged) differs at the finer integration;
@@ -67,7 +74,8 @@ EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
 FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
-KEYS = {"refine", "integrator", "actuator_output", "time_rtol", "time_atol_steps", "chaos", "levels", "order_tol"}
+KEYS = {"refine", "integrator", "actuator_output", "time_rtol", "time_atol_steps", "chaos", "chaos_times", "levels",
+        "order_tol"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +92,8 @@ class Verification:
       time_rtol: relative tolerance of an event time (0 < rtol ≤ 1); default 5 %.
       time_atol_steps: absolute tolerance of an event time in primary steps (≥ 0); default 2.
       chaos: relative perturbation of the probe's initial state (0 = no probe, ≤ 1e-3); default 1e-10.
+      chaos_times: when the probes perturb the state, s (distinct, ≥ 0, each < the run's tf; one
+        probe run each); default (0,), the initial state. A time > 0 needs fixed steps.
       levels: 2 (the run and one finer run) or 3 (a third run at dt / refine², for the observed
         order of each event time; module doc). A fine scheme other than the primary's needs 2.
       order_tol: with 3 levels, how far the observed order may be from the scheme's (> 0); default 1.
@@ -95,6 +105,7 @@ class Verification:
     time_rtol: float = 0.05
     time_atol_steps: float = 2.0
     chaos: float = 1e-10
+    chaos_times: tuple = (0.0,)
     levels: int = 2
     order_tol: float = 1.0
 
@@ -120,6 +131,30 @@ class Verification:
             if not ok:
                 raise ValueError(f"verify.{name}={v!r} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
 
+        times = self.chaos_times
+        if isinstance(times, list):
+            times = tuple(times)
+            object.__setattr__(self, "chaos_times", times)
+        ok = (isinstance(times, tuple) and len(times) > 0
+              and all(not isinstance(t, bool) and isinstance(t, (int, float)) and math.isfinite(t) and t >= 0
+                      for t in times) and len(set(times)) == len(times))
+        if not ok:
+            raise ValueError(f"verify.chaos_times={self.chaos_times!r} must be a non-empty list of distinct times ≥ 0 s")
+        object.__setattr__(self, "chaos_times", tuple(float(t) for t in times))
+
+    def check(self, cfg: RunConfig) -> None:
+        """Refuse, before any compute, settings that cannot be verified with ``cfg``."""
+        self.fine_config(cfg)
+        if self.chaos == 0:
+            return
+        late = [t for t in self.chaos_times if t >= cfg.tf]
+        if late:
+            raise ValueError(f"verify.chaos_times: {late[0]:g} s is not inside the run: each time must be in [0, tf) = "
+                             f"[0, {cfg.tf:g}) s")
+        if cfg.stepsize != "constant" and any(t > 0 for t in self.chaos_times):
+            raise ValueError("verify.chaos_times: a probe after t = 0 needs fixed steps (stepsize = 'constant'); "
+                             "an error-controlled run takes chaos_times = [0]")
+
     def fine_config(self, cfg: RunConfig) -> RunConfig:
         """The fine run's settings: dt / refine, the fine scheme, everything else as cfg.
 
@@ -140,7 +175,8 @@ class Verification:
         """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels)."""
         stages = lambda name: _stages(registry.integrators.get(name))  # noqa: E731
         fine = self.refine * stages(self.integrator or cfg.integrator) / stages(cfg.integrator)
-        return 1.0 + (self.chaos > 0) + fine + (self.refine**2 if self.levels == 3 else 0)
+        probes = len(self.chaos_times) if self.chaos > 0 else 0
+        return 1.0 + probes + fine + (self.refine**2 if self.levels == 3 else 0)
 
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
@@ -179,6 +215,24 @@ def perturbed(params: Params, chaos: float) -> Params:
     return params._replace(scenario=sc)
 
 
+@dataclasses.dataclass(frozen=True)
+class Kick:
+    """The mid-run probe's perturbation: a closed-loop state with its position and heading moved.
+
+    x, y by chaos · max(‖p‖, 1 m) and ψ by chaos · max(|ψ|, 1 rad) at the state's own p and ψ, the
+    rule :func:`perturbed` applies to the initial state. Hashable, so a driver can jit it statically.
+    """
+
+    chaos: float
+
+    def __call__(self, x):
+        s = x.plant
+        scale_p = jnp.maximum(jnp.hypot(s.x, s.y), 1.0)
+        scale_psi = jnp.maximum(jnp.abs(s.psi), 1.0)
+        c = self.chaos
+        return x._replace(plant=s._replace(x=s.x + c * scale_p, y=s.y + c * scale_p, psi=s.psi + c * scale_psi))
+
+
 def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **run_kw):
     """Simulate ``params`` with verification: (primary RolloutResult, columns of :func:`compare`).
 
@@ -189,28 +243,30 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
     """
     if run is None:
         from funnel_jax.sim.driver import run
+    v.check(cfg)
     report = run_kw.pop("on_segment", None)
-    # The probe has the primary's shapes and settings, so it reuses the compiled program; run apart
-    # (not stacked in one batch with the primary) its numbers cannot touch the primary's.
-    plan = {"primary": (params, cfg), "fine": (params, v.fine_config(cfg))}
-    if v.chaos > 0:
-        plan["probe"] = (perturbed(params, v.chaos), cfg)
+    # The probe at t = 0 has the primary's shapes and settings, so it reuses the compiled program; run
+    # apart (not stacked in one batch with the primary) its numbers cannot touch the primary's. A later
+    # probe is the primary's run kicked at its time (driver.run's ``kick``).
+    plan = {"primary": (params, cfg, {})}
+    probes = [f"probe@{t:g}" for t in v.chaos_times] if v.chaos > 0 else []
+    for t, name in zip(v.chaos_times, probes):
+        plan[name] = (perturbed(params, v.chaos), cfg, {}) if t == 0 else (params, cfg, {"kick": (t, Kick(v.chaos))})
+    plan["fine"] = (params, v.fine_config(cfg), {})
     if v.levels == 3:
-        plan["finer"] = (params, v.finer_config(cfg))
-    total, done, out = sum(c.n_steps for _, c in plan.values()), 0, {}
-    for name in ("primary", "probe", "fine", "finer"):  # the order they always ran in
-        if name in plan:
-            p, c = plan[name]
-            kw = dict(run_kw)
-            if report is not None:
-                kw["on_segment"] = lambda f, d=done, w=c.n_steps: report((d + f * w) / total)
-            out[name] = run(p, c, **kw)
-            done += c.n_steps
+        plan["finer"] = (params, v.finer_config(cfg), {})
+    total, done, out = sum(c.n_steps for _, c, _ in plan.values()), 0, {}
+    for name, (p, c, extra) in plan.items():  # primary, probes, fine, finer: the order they always ran in
+        kw = dict(run_kw, **extra)
+        if report is not None:
+            kw["on_segment"] = lambda f, d=done, w=c.n_steps: report((d + f * w) / total)
+        out[name] = run(p, c, **kw)
+        done += c.n_steps
     primary = out["primary"]
-    fine = out["fine"].metrics
-    probe, finer = (out[k].metrics if k in out else None for k in ("probe", "finer"))
-    rows = lambda m: None if m is None else {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
-    return primary, compare(rows(primary.metrics), rows(fine), rows(probe), cfg, v, finer=rows(finer))
+    rows = lambda m: {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
+    finer = rows(out["finer"].metrics) if "finer" in out else None
+    probe = [rows(out[name].metrics) for name in probes] or None
+    return primary, compare(rows(primary.metrics), rows(out["fine"].metrics), probe, cfg, v, finer=finer)
 
 
 def _times_differ(a: np.ndarray, b: np.ndarray, tol: np.ndarray) -> np.ndarray:
@@ -219,7 +275,7 @@ def _times_differ(a: np.ndarray, b: np.ndarray, tol: np.ndarray) -> np.ndarray:
     return one | (np.nan_to_num(np.abs(a - b), nan=0.0) > tol)
 
 
-def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Verification,
+def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: RunConfig, v: Verification,
             finer: dict | None = None) -> dict[str, np.ndarray]:
     """Verification columns of a batch from the runs' metrics (name → (n,) arrays).
 
@@ -242,6 +298,9 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
         raise ValueError(f"verify.levels={v.levels} needs {'no' if v.levels == 2 else 'a'} third-level run")
     factor = v.error_factor(cfg)
     atol = v.time_atol_steps * cfg.dt
+    probes = [probe] if isinstance(probe, dict) else probe
+    if probes is not None and len(probes) not in (1, len(v.chaos_times)):
+        raise ValueError(f"{len(probes)} probes for verify.chaos_times={v.chaos_times}")
     out: dict[str, np.ndarray] = {}
     changed = np.zeros(len(primary["violated"]), bool)
     for name in VERDICTS:
@@ -257,6 +316,7 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
     converged = np.ones_like(changed)
     conditioned = np.ones_like(changed)
     chaotic = np.zeros_like(changed)
+    flagged = [np.zeros_like(changed) for _ in probes or ()]  # per probe
     for name in EVENT_TIMES:
         a, b = np.asarray(primary[name], float), np.asarray(fine[name], float)
         out["fine_" + name] = b
@@ -283,15 +343,26 @@ def compare(primary: dict, fine: dict, probe: dict | None, cfg: RunConfig, v: Ve
                 well = ~(np.nan_to_num(gap, nan=0.0) > tol)
                 conditioned &= well
                 converged &= well
-        if probe is not None:
-            c = np.asarray(probe[name], float)
-            out[f"chaos_{name}_shift"] = np.where(np.isnan(a) & np.isnan(c), np.nan,
-                                                  np.where(np.isnan(a) != np.isnan(c), np.inf, np.abs(a - c)))
-            chaotic |= _times_differ(a, c, np.maximum(v.time_rtol * np.abs(a), atol))
-    if probe is not None:
-        for name in VERDICTS:
-            chaotic |= np.asarray(primary[name], bool) != np.asarray(probe[name], bool)
+        if probes is not None:
+            shifts = []
+            for j, pr in enumerate(probes):
+                c = np.asarray(pr[name], float)
+                shifts.append(np.where(np.isnan(a) & np.isnan(c), np.nan,
+                                       np.where(np.isnan(a) != np.isnan(c), np.inf, np.abs(a - c))))
+                flagged[j] |= _times_differ(a, c, np.maximum(v.time_rtol * np.abs(a), atol))
+            # the largest shift over the probes (NaN only where no probe has the event either)
+            out[f"chaos_{name}_shift"] = shifts[0] if len(shifts) == 1 else np.fmax.reduce(shifts)
+    if probes is not None:
+        for j, pr in enumerate(probes):
+            for name in VERDICTS:
+                flagged[j] |= np.asarray(primary[name], bool) != np.asarray(pr[name], bool)
+            chaotic |= flagged[j]
         out["chaotic"] = chaotic
+        if len(probes) > 1 or v.chaos_times != (0.0,):
+            at = np.full(len(chaotic), np.nan)
+            for t, f in sorted(zip(v.chaos_times, flagged), key=lambda tf: -tf[0]):  # earliest wins
+                at = np.where(f, t, at)
+            out["chaotic_at"] = at
     status = np.where(changed, STATUSES[3], np.where(chaotic, STATUSES[2],
                                                      np.where(~converged, STATUSES[1], STATUSES[0])))
     out.update(verdict_changed=changed, time_converged=converged, time_conditioned=conditioned,

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pandas as pd
 
+from funnel_jax.config import STEP_SETTINGS
 from funnel_jax.params import Params, canonical_ndim
 from funnel_jax.sweep.spec import SpecError, SweepSpec, at_later_default, target
 from funnel_jax.sim.validate import ParamError, initially_inside, set_param, validate_params
@@ -68,9 +69,7 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
 # at their defaults / unread, so every earlier dataset's _pset_hash stays what it was.
 SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal", "actuator_output": "held", "current_switch": "stage"}
 SAMPLED_GROUPS = ("sensor", "actuator")
-# The error-controlled mode's settings, likewise left out while at their defaults (a fixed step).
-STEP_SETTINGS = ("stepsize", "rtol", "atol", "dtmin", "dtmax", "max_steps", "safety", "factor_min", "factor_max",
-                 "pi_beta1", "pi_beta2")
+# The error-controlled mode's settings (config.STEP_SETTINGS) are likewise left out while at their defaults.
 
 
 def _hashed_settings(cfg) -> dict:

@@ -42,14 +42,15 @@ from typing import Any
 
 import numpy as np
 
-from funnel_jax.config import RunConfig
+from funnel_jax.config import STEP_SETTINGS, RunConfig
 from funnel_jax.params import Params
 from funnel_jax.sim.components import default_params
 from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, groups_of, read_fragment, resolve, validate_params
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
 BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
-             "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile"}
+             "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile",
+             *STEP_SETTINGS}  # the error-controlled mode: stepsize = "pi" and its controller's settings
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
 SAMPLER_KEYS = {"low", "high", "n", "seed"}
@@ -380,7 +381,7 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
 
         try:
             verify = from_table(doc["verify"])
-            verify.fine_config(cfg)
+            verify.check(cfg)
         except ValueError as e:
             raise SpecError(str(e)) from None
     return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify)
