@@ -246,6 +246,12 @@ row(6, "sweep-verify-chaos-times-repeated", S, ["verify.chaos_times", "distinct 
     files={"s.toml": SPEC + "[verify]\nchaos_times = [0.1, 0.1]\n"})
 row(6, "sweep-verify-chaos-times-adaptive", S, ["verify.chaos_times", "fixed steps"],
     files={"s.toml": spec("tf = 0.2", 'tf = 0.2\nintegrator = "tsit5"\nstepsize = "pi"') + "[verify]\nchaos_times = [0, 0.1]\n"})
+row(6, "sweep-verify-chaos-time-at-tf", S, ["verify.chaos_times: 0.195 s", "every 0.01 s", "≤ 0.19 s"],
+    files={"s.toml": SPEC + "[verify]\nchaos_times = [0, 0.195]\n"})
+row(6, "sweep-verify-chaos-times-one-log-time", S, ["0.101 s and 0.105 s both apply at 0.11 s", "keep one"],
+    files={"s.toml": SPEC + "[verify]\nchaos_times = [0.101, 0.105]\n"})
+row(6, "sweep-step-setting-without-pi", S, ["base.rtol is read only by the error-controlled mode", 'stepsize = "pi"'],
+    files={"s.toml": spec("tf = 0.2", "tf = 0.2\nrtol = 1e-4")})
 row(6, "simulate-verify-refine-0", ["simulate", "--tf", "1", "--verify", "--verify-refine", "0"], ["--verify-refine=0", "[2, 64]"])
 row(6, "sweep-shard-out-of-range", S + ["--shard", "3/2"], ["--shard '3/2'"], files={"s.toml": SPEC})
 row(6, "sweep-shard-garbage", S + ["--shard", "x"], ["expected I/N"], files={"s.toml": SPEC})

@@ -147,6 +147,10 @@ def test_a_kick_moves_the_state_at_its_log_time_and_nothing_before():
         assert np.array_equal(np.asarray(u), np.asarray(w), equal_nan=True)
     with pytest.raises(ValueError, match=r"kick time 2.0 must be a number in \[0, tf\)"):
         run(p, cfg, kick=(2.0, lambda x: x))
+    with pytest.raises(ValueError, match=r"kick time 1.95 s: the run logs every 0.1 s, so its first log time .* tf"):
+        run(p, cfg, kick=(1.95, lambda x: x))
+    with pytest.raises(ValueError, match="needs fixed steps"):  # refused, not ignored, by the error-controlled mode
+        run(p, cfg.replace(integrator="tsit5", stepsize="pi"), kick=(1.0, lambda x: x))
 
 
 @pytest.mark.slow

@@ -1,8 +1,9 @@
 """Run a rollout in jitted segments so that long runs show progress and can be stopped.
 
 :func:`run` gives the same numbers as :func:`funnel_jax.sim.rollout.rollout`; it only
-splits the outer log scan into segments (at most two compiled lengths) and
-drives them from Python, with a tqdm progress bar when asked.
+splits the outer log scan into segments (at most two compiled lengths; a kick, which
+ends a segment at its time, can add two more) and drives them from Python, with a tqdm
+progress bar when asked.
 """
 from __future__ import annotations
 
@@ -88,10 +89,20 @@ def _kick_index(kick, cfg: RunConfig) -> int | None:
     t_kick = kick[0]
     if isinstance(t_kick, bool) or not isinstance(t_kick, (int, float)) or not 0.0 <= t_kick < cfg.tf:
         raise ValueError(f"kick time {t_kick!r} must be a number in [0, tf) = [0, {cfg.tf:g}) s")
-    return min(cfg.n_logs - 1, math.ceil(t_kick / cfg.log_interval - 1e-9))
+    k = kick_log_index(t_kick, cfg)
+    if k >= cfg.n_logs:
+        raise ValueError(f"kick time {t_kick:g} s: the run logs every {cfg.log_interval:g} s, so its first log time at or "
+                         f"after it is tf = {cfg.tf:g} s, where nothing is left to kick; choose an earlier time or "
+                         "a shorter log_interval")
+    return k
 
 
-@functools.partial(jax.jit, static_argnums=1)
+def kick_log_index(t_kick: float, cfg: RunConfig) -> int:
+    """Index of the first log time ≥ t_kick (the log time k · log_interval at which a kick applies)."""
+    return math.ceil(t_kick / cfg.log_interval - 1e-9)
+
+
+@functools.partial(jit, static_argnums=1)
 def _kicked(carry: Carry, fn) -> Carry:
     """The carry with its state replaced by fn(state) (the settled state it came from too)."""
     x = fn(carry.x)
@@ -130,6 +141,7 @@ def run(
     """
     batched = batch_size(params) is not None
     cfg = specialise(cfg, params)
+    k_kick = _kick_index(kick, cfg)
     if cfg.stepsize != "constant":  # error-controlled steps (funnel_jax.sim.adaptive): one jitted call
         from funnel_jax.sim import adaptive
 
@@ -139,7 +151,6 @@ def run(
         if on_segment is not None:
             on_segment(1.0)
         return res
-    k_kick = _kick_index(kick, cfg)
     n_real, m = None, None
     if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.sim.devices)
         params, n_real = pad_batch(params, len(jax.local_devices()))

@@ -143,8 +143,13 @@ class Verification:
         object.__setattr__(self, "chaos_times", tuple(float(t) for t in times))
 
     def check(self, cfg: RunConfig) -> None:
-        """Refuse, before any compute, settings that cannot be verified with ``cfg``."""
+        """Refuse, before any compute, settings that cannot be verified with ``cfg`` (as the runs will use it)."""
+        from funnel_jax.sim.driver import kick_log_index
+
         self.fine_config(cfg)
+        if self.levels == 3 and cfg.stepsize != "constant":
+            raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no "
+                             "order to observe")
         if self.chaos == 0:
             return
         late = [t for t in self.chaos_times if t >= cfg.tf]
@@ -154,6 +159,18 @@ class Verification:
         if cfg.stepsize != "constant" and any(t > 0 for t in self.chaos_times):
             raise ValueError("verify.chaos_times: a probe after t = 0 needs fixed steps (stepsize = 'constant'); "
                              "an error-controlled run takes chaos_times = [0]")
+        # A probe after t = 0 applies at the first log time at or after its time: each needs one of its own before tf.
+        at = {}
+        for t in self.chaos_times:
+            k = 0 if t == 0 else kick_log_index(t, cfg)
+            if k >= cfg.n_logs:
+                raise ValueError(f"verify.chaos_times: {t:g} s: the runs log every {cfg.log_interval:g} s, so the first "
+                                 f"log time at or after it is tf = {cfg.tf:g} s; choose a time ≤ "
+                                 f"{cfg.tf - cfg.log_interval:g} s")
+            if k in at:
+                raise ValueError(f"verify.chaos_times: {at[k]:g} s and {t:g} s both apply at {k * cfg.log_interval:g} s "
+                                 f"(the runs log every {cfg.log_interval:g} s); keep one")
+            at[k] = t
 
     def fine_config(self, cfg: RunConfig) -> RunConfig:
         """The fine run's settings: dt / refine, the fine scheme, everything else as cfg.
@@ -249,7 +266,7 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
     # apart (not stacked in one batch with the primary) its numbers cannot touch the primary's. A later
     # probe is the primary's run kicked at its time (driver.run's ``kick``).
     plan = {"primary": (params, cfg, {})}
-    probes = [f"probe@{t:g}" for t in v.chaos_times] if v.chaos > 0 else []
+    probes = [f"probe{j}" for j in range(len(v.chaos_times))] if v.chaos > 0 else []
     for t, name in zip(v.chaos_times, probes):
         plan[name] = (perturbed(params, v.chaos), cfg, {}) if t == 0 else (params, cfg, {"kick": (t, Kick(v.chaos))})
     plan["fine"] = (params, v.fine_config(cfg), {})
@@ -299,8 +316,8 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
     factor = v.error_factor(cfg)
     atol = v.time_atol_steps * cfg.dt
     probes = [probe] if isinstance(probe, dict) else probe
-    if probes is not None and len(probes) not in (1, len(v.chaos_times)):
-        raise ValueError(f"{len(probes)} probes for verify.chaos_times={v.chaos_times}")
+    if probes is not None and len(probes) != len(v.chaos_times):
+        raise ValueError(f"{len(probes)} probes for verify.chaos_times={v.chaos_times}: one per time")
     out: dict[str, np.ndarray] = {}
     changed = np.zeros(len(primary["violated"]), bool)
     for name in VERDICTS:

@@ -15,7 +15,7 @@ import pandas as pd
 
 from funnel_jax.sim.driver import run as run_rollout
 from funnel_jax.sweep.plan import batch_params
-from funnel_jax.sweep.spec import SweepSpec
+from funnel_jax.sweep.spec import SweepSpec, segmented
 
 # (chunk index, runs of it simulated so far): partial progress reported by an executor.
 Progress = Callable[[int, float], None]
@@ -59,14 +59,8 @@ def process_info() -> dict:
 
 
 def _segments(spec: SweepSpec) -> tuple:
-    """RunConfig with ~20 log intervals (progress and early-stop granularity) when they divide the steps."""
-    cfg = spec.cfg
-    for k in (20, 10, 8, 5, 4, 2):
-        try:
-            return cfg.replace(log_interval=cfg.tf / k), k
-        except ValueError:
-            continue
-    return cfg, 1
+    """RunConfig with ~20 log intervals (progress and early-stop granularity) when they divide the steps (spec.segmented)."""
+    return segmented(spec.cfg)
 
 
 def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float], None] | None = None) -> pd.DataFrame:

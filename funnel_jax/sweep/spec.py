@@ -24,6 +24,7 @@ A spec is a base run plus axes::
     [verify]                            # optional: every run repeated at dt / refine (funnel_jax.sim.verify)
     refine = 2
     integrator = "rk4"                  # the fine run's scheme (default: the base's)
+    chaos_times = [0, 90]               # chaos probes: the state moved at t = 0 and at the log time ≥ 90 s
 
 Axis kinds: ``values`` (a list; a list of lists for zipped names), ``linspace`` /
 ``logspace`` ([start, stop, num]; logspace in decades), ``random`` (uniform),
@@ -269,6 +270,20 @@ def parse_axis(i: int, table: Any, params: Params | None = None) -> Axis:
 FILE_RUN_MUST_MATCH = ("plant", "controller")
 
 
+def segmented(cfg: RunConfig) -> tuple[RunConfig, int]:
+    """(cfg logging every tf / k, k) for the first k of 20, 10, 8, 5, 4, 2 that divides the steps; else (cfg, 1).
+
+    A sweep's chunks run with these settings: the log times are its progress and early-stop
+    granularity, and where the mid-run chaos probes apply (funnel_jax.sim.verify).
+    """
+    for k in (20, 10, 8, 5, 4, 2):
+        try:
+            return cfg.replace(log_interval=cfg.tf / k), k
+        except ValueError:
+            continue
+    return cfg, 1
+
+
 def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     """RunConfig and Params of a [base] table (run settings, params_file, [base.params])."""
     if not isinstance(table, dict):
@@ -288,6 +303,10 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
         cfg = RunConfig(**run)
     except (ValueError, TypeError) as e:
         raise SpecError(f"{where}: {e}") from None
+    unread = [k for k in STEP_SETTINGS[1:] if k in table] if cfg.stepsize == "constant" else []
+    if unread:  # a tolerance that changes nothing would still change the run's hash
+        raise SpecError(f"{where}.{unread[0]} is read only by the error-controlled mode: set stepsize = \"pi\" in "
+                        f"[{where}] or remove {unread[0]}")
     overrides = dict(prof.params) if prof is not None else {}
     if "params_file" in table:  # e.g. the best.toml written by `funnel-jax tune`
         file_overrides, file_run = _params_file(table["params_file"], where)
@@ -381,7 +400,7 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
 
         try:
             verify = from_table(doc["verify"])
-            verify.check(cfg)
+            verify.check(segmented(cfg)[0])  # the settings a chunk runs with (its log times place the probes)
         except ValueError as e:
             raise SpecError(str(e)) from None
     return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify)
