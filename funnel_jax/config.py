@@ -189,7 +189,7 @@ class RunConfig:
                              f"command is not supported with error-controlled steps yet), not {self.control!r}")
         if getattr(registry.integrators.get(self.integrator), "error_order", None) is None:
             raise ValueError(f"stepsize={self.stepsize!r} needs an integrator with an error estimate "
-                             f"(bosh3, tsit5), not integrator={self.integrator!r}")
+                             f"(bosh3, tsit5, ros23), not integrator={self.integrator!r}")
         if self.checkpoint or self.truncate_blocks:
             raise ValueError(f"stepsize={self.stepsize!r} runs forward only (a while loop has no reverse-mode "
                              "derivative): checkpoint and truncate_blocks must be off")

@@ -139,6 +139,6 @@ def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
 controllers = Registry("controller", ("funnel_jax.model.controllers",))
 plants = Registry("plant", ("funnel_jax.model.plants",))
 scenarios = Registry("scenario", ("funnel_jax.model.scenarios",))
-integrators = Registry("integrator", ("funnel_jax.sim.integrators", "funnel_jax.sim.solvers"))
+integrators = Registry("integrator", ("funnel_jax.sim.integrators", "funnel_jax.sim.solvers", "funnel_jax.sim.rosenbrock"))
 sensors = Registry("sensor", ("funnel_jax.model.sensors",))
 actuators = Registry("actuator", ("funnel_jax.model.actuators",))

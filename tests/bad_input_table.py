@@ -301,6 +301,9 @@ for args, words in [(["--device", "gpu", "--budget", "nan"], "--budget nan"), ([
                     (["--dry-run"], "--dry-run goes with --device gpu"), (["--quick", "--device", "gpu"], "--quick is for the CPU"),
                     (["--device", "tpu"], "invalid choice: 'tpu'")]:
     row(6, f"bench-{'-'.join(args)}", ["bench", *args, "--out", "b"], [words])
+row(6, "bench-work-precision-unknown-method", ["bench", "--work-precision", "wp", "--methods", "rk5"],
+    ["--work-precision: unknown method 'rk5'", "ros23"])
+row(6, "bench-methods-without-work-precision", ["bench", "--methods", "rk4"], ["--methods goes with --work-precision"])
 row(6, "bench-work-precision-budget-0", ["bench", "--work-precision", "wp", "--budget", "0"], ["--budget 0.0"])
 
 # ---- 7. committed (full) results are never replaced by a smaller run -------------------------------

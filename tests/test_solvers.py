@@ -119,3 +119,102 @@ def test_the_pairs_are_selectable_by_name_and_the_mode_is_validated():
                        (dict(stepsize="pi", integrator="tsit5", checkpoint=True), "checkpoint")):
         with pytest.raises(ValueError, match=field):
             fj.RunConfig(**bad)
+
+
+# ---- ros23: the linearly implicit Rosenbrock 2(3) (funnel_jax/sim/rosenbrock.py) ----
+
+from typing import NamedTuple  # noqa: E402
+
+from funnel_jax.sim.rosenbrock import ros23  # noqa: E402
+
+LAM = -1000.0  # a stiff eigenvalue: explicit RK4 needs h < 2.8 ms here, the steps below are up to 50 ms
+
+
+class _Plant(NamedTuple):
+    x: jax.Array
+
+
+class _State(NamedTuple):  # the closed loop's shape: .plant (scalars per run) and a controller state
+    plant: _Plant
+    ctrl: jax.Array
+
+
+def _stiff(t, s, trig=None):
+    """x' = λ (x − cos t) − sin t (exact x = cos t + (x0 − 1) e^{λt}), y' = −2 y + x: non-autonomous, stiff."""
+    x, y = s.plant.x, s.ctrl
+    return _State(_Plant(LAM * (x - jnp.cos(t)) - jnp.sin(t)), -2.0 * y + x), x
+
+
+def _stiff_exact(t, x0=1.5, y0=1.0):
+    """x and y of _stiff: y solves y' = -2y + cos t + (x0 - 1) e^{λt}."""
+    c = x0 - 1.0
+    yp = (2 * np.cos(t) + np.sin(t)) / 5 + c * np.exp(LAM * t) / (LAM + 2)  # a particular solution
+    y = yp + (y0 - (2 / 5 + c / (LAM + 2))) * np.exp(-2 * t)
+    return np.cos(t) + c * np.exp(LAM * t), y
+
+
+def _ros_run(h, T=1.0, x0=1.5):
+    sv = ros23()
+    step = jax.jit(lambda t, s, m, hh: sv.step(_stiff, t, s, hh, None, m))
+    s = _State(_Plant(jnp.asarray(x0)), jnp.asarray(1.0))
+    m = sv.init(_stiff, jnp.asarray(0.0), s)
+    for i in range(int(round(T / h))):
+        st = step(jnp.asarray(i * h), s, m, h)
+        s, m = st.x, st.state
+    return s
+
+
+def test_ros23_is_second_order_and_its_error_estimate_third_on_a_stiff_problem():
+    hs = np.array([0.05, 0.025, 0.0125, 0.00625])
+    glob = []
+    for h in hs:
+        s = _ros_run(h)
+        x, y = _stiff_exact(1.0)
+        glob.append(abs(float(s.plant.x) - x) + abs(float(s.ctrl) - y))
+    assert 1.7 < _slope(hs, glob) < 2.4, glob  # order 2 with h λ down to −50: no stability limit
+    # One step of the (non-stiff) forced oscillator: the local error of a second-order step and its
+    # estimate both go as h³ (with h |λ| ≫ 1 the stiff component is outside that regime: order reduction).
+    osc = lambda t, s, trig=None: (_State(_Plant(s.ctrl), -s.plant.x + jnp.cos(2.0 * t)), s.plant.x)  # noqa: E731
+    s0 = _State(_Plant(jnp.asarray(1.0)), jnp.asarray(0.0))
+    est, loc = [], []
+    for h in hs:
+        st = ros23().step(osc, jnp.asarray(0.0), s0, h)
+        ex = _exact(h)
+        est.append(abs(float(st.error.plant.x)) + abs(float(st.error.ctrl)))
+        loc.append(abs(float(st.x.plant.x) - ex[0]) + abs(float(st.x.ctrl) - ex[1]))
+    assert 2.7 < _slope(hs, est) < 3.3, est
+    assert 2.7 < _slope(hs, loc) < 3.3, loc
+
+
+def test_ros23_is_l_stable_where_an_explicit_step_explodes():
+    # x' = λ x with h λ = −10⁶: the step's amplification goes to 0 (ode23s is L-stable), RK4's is ~4 × 10²²
+    f = lambda t, s, trig=None: (_State(_Plant(-1e6 * s.plant.x), 0.0 * s.ctrl), s.plant.x)  # noqa: E731
+    s = _State(_Plant(jnp.asarray(1.0)), jnp.asarray(0.0))
+    st = ros23().step(f, jnp.asarray(0.0), s, 1.0)
+    assert abs(float(st.x.plant.x)) < 1e-5
+    rk4 = S.solver("rk4").step(f, jnp.asarray(0.0), s, 1.0)
+    assert abs(float(rk4.x.plant.x)) > 1e20
+
+
+def test_ros23_runs_the_error_controlled_closed_loop_batched_as_one_by_one():
+    """The paper law at k1 = 64, k2 = 400 (the stiffest corner) and Table 2's: batch against each run alone."""
+    cfg = fj.RunConfig(controller="paper", integrator="ros23", stepsize="pi", rtol=1e-3, atol=1e-5, tf=0.2,
+                       log_interval=0.1, norm_times=(0.1,))
+    k = np.array([[64.0, 64.0], [8.0, 8.0]]), np.array([[400.0, 400.0], [39.5, 39.5]])
+    batch = fj.Params(controller=fj.ControllerParams(k1=k[0], k2=k[1]))
+    from funnel_jax.sim import adaptive
+
+    rb = adaptive.run(batch, cfg)
+    assert np.all(np.asarray(rb.metrics["solver_status"]) == 0) and np.all(np.asarray(rb.metrics["n_accepted"]) > 10)
+    for i in range(2):
+        solo = adaptive.run(fj.Params(controller=fj.ControllerParams(k1=k[0][i], k2=k[1][i])), cfg)
+        assert abs(int(rb.metrics["n_accepted"][i]) - int(solo.metrics["n_accepted"])) <= 3
+        for a, b in zip(rb.final.plant, solo.final.plant):
+            # to the tolerance, as the pairs (test_adaptive: last bits of the layout move accept/reject decisions)
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=cfg.rtol, atol=cfg.rtol)
+    # and it converges to the trajectory tsit5 gives at a tight tolerance (a second opinion from an explicit pair)
+    ref = adaptive.run(batch, cfg.replace(integrator="tsit5", rtol=1e-8, atol=1e-10))
+    tight = adaptive.run(batch, cfg.replace(rtol=1e-6, atol=1e-8))
+    gap = lambda r: max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(r.final.plant, ref.final.plant))  # noqa: E731
+    # (the loop's non-smooth terms make the convergence in rtol slow and uneven for every low-order pair: bosh3 alike)
+    assert gap(rb) < 1e-2 and gap(tight) < 1e-3 and gap(tight) < gap(rb), (gap(rb), gap(tight))

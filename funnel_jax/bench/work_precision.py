@@ -53,9 +53,19 @@ def methods(family: str, quick: bool = False) -> list[tuple[str, str, object]]:
     m += [("fixed", "rk4", dt) for dt in (2e-3, 5e-4, 2.5e-4)] + [("fixed", "euler", dt) for dt in (2e-3, 5e-4, 2.5e-4)]
     m += [("pi", "tsit5", r) for r in RTOLS]
     m += [("diffrax", "Dopri5", r) for r in RTOLS]
-    if family == "paper":
+    if family == "paper":  # the stiff family: the project's linearly implicit pair, and diffrax's implicit one
+        m += [("pi", "ros23", r) for r in (1e-3, 1e-4)]
         m += [("diffrax", "Kvaerno5", r) for r in (1e-3, 1e-5)]
     return m
+
+
+def check_selection(families, only) -> None:
+    """Refuse an unknown family or method name (before any compute), naming the allowed ones."""
+    names = sorted({m[1] for f in DATASETS for m in methods(f)})
+    for what, given, allowed in (("family", families, list(DATASETS)), ("method", only or (), names)):
+        bad = [g for g in given if g not in allowed]
+        if bad:
+            raise ValueError(f"unknown {what} {bad[0]!r} (allowed: {', '.join(allowed)})")
 
 
 def label(kind: str, name: str, setting) -> str:
@@ -169,16 +179,19 @@ def _measure(kind, name, setting, cfg, params, repeats: int, log) -> tuple[dict,
 
 
 def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool = False, tf: float | None = None,
-        ref_dt: float | None = None, repeats: int = 2, budget_s: float = 2400.0, families=("paper", "lookahead")):
+        ref_dt: float | None = None, repeats: int = 2, budget_s: float = 2400.0, families=("paper", "lookahead"),
+        only: tuple[str, ...] | None = None):
     """Run the bench and write out_dir/work_precision.{json,md,png}; returns the md's path.
 
     quick: a few runs, a 0.1 s horizon, Euler and RK4 at 1 ms against RK4 at 0.5 ms (a smoke test).
     tf: the horizon, s (default :data:`TF`; quick 0.1). ref_dt: the reference's RK4 step (default
     :data:`REF_DT`; quick 5e-4). budget_s: after this many seconds no new method starts (the ones
-    left are listed as skipped).
+    left are listed as skipped). families: the controller families (keys of :data:`DATASETS`). only: the
+    methods to run, by name (euler, rk4, bosh3, tsit5, ros23, Tsit5, Dopri5, Kvaerno5; None = all).
     """
     from funnel_jax.bench import work_precision_report as report
 
+    check_selection(families, only)
     tf = tf if tf is not None else (0.1 if quick else TF)
     ref_dt = ref_dt if ref_dt is not None else (5e-4 if quick else REF_DT)
     start = time.perf_counter()
@@ -210,7 +223,7 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
         log(f"  reference outcomes {outcome}; against the coarser level: verdicts {conv['verdicts_equal']:.3f} equal, "
             f"worst time {conv['time_worst']:.2e}, position {conv['position_worst_m']}")
         state[fam] = (base, params, ref)
-    queue = [(i, fam, m) for fam in families for i, m in enumerate(methods(fam, quick))]
+    queue = [(i, fam, m) for fam in families for i, m in enumerate(methods(fam, quick)) if only is None or m[1] in only]
     for _, fam, (kind, name, setting) in sorted(queue, key=lambda q: q[0]):
         base, params, ref = state[fam]
         point = {"family": fam, "kind": kind, "method": name, "setting": setting, "label": label(kind, name, setting)}

@@ -49,6 +49,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--work-precision", nargs="?", const="results/bench", metavar="OUT",
                    help="error against cost of each integrator (funnel_jax.bench.work_precision) → OUT "
                         "(default results/bench)")
+    g.add_argument("--families", nargs="+", metavar="F", default=None,
+                   help="--work-precision: the controller families to run (paper, lookahead; default both)")
+    g.add_argument("--methods", nargs="+", metavar="M", default=None,
+                   help="--work-precision: only these methods (euler, rk4, bosh3, tsit5, ros23, Tsit5, Dopri5, "
+                        "Kvaerno5; default all)")
 
 
 def _budget(value: float | None, default: float) -> float:
@@ -64,6 +69,10 @@ def _other(args) -> int | None:
     """--verification, --ablation or --work-precision: run that bench; None when none is asked for."""
     chosen = [f for f, on in (("--verification", args.verification is not None), ("--ablation", args.ablation),
                               ("--work-precision", args.work_precision is not None)) if on]
+    if not chosen or chosen == ["--ablation"] or chosen == ["--verification"]:
+        for flag, v in (("--families", args.families), ("--methods", args.methods)):
+            if v is not None:
+                raise UsageError(f"{flag} goes with --work-precision")
     if not chosen:
         for flag, v, default in (("--batch", args.batch, 1024), ("--steps", args.steps, 2000)):
             if v != default:
@@ -105,7 +114,12 @@ def _other(args) -> int | None:
                              "(pip install 'funnel-jax[peers]')") from None
         raise UsageError("--work-precision: this installation has no funnel_jax.bench.work_precision "
                          "(the work-precision bench); update funnel-jax") from None
-    result = work_precision.run(args.work_precision, log=log, budget_s=budget)
+    kw = {k: tuple(v) for k, v in (("families", args.families), ("only", args.methods)) if v}
+    try:
+        work_precision.check_selection(kw.get("families", ()), kw.get("only"))
+    except ValueError as e:
+        raise UsageError(f"--work-precision: {e}") from None
+    result = work_precision.run(args.work_precision, log=log, budget_s=budget, **kw)
     if isinstance(result, (str, pathlib.Path)) and pathlib.Path(result).is_file():
         print(pathlib.Path(result).read_text())
     return 0
