@@ -197,7 +197,9 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
     start = time.perf_counter()
     doc = {"machine": machine(), "tf": tf, "ref_dt": ref_dt, "repeats": repeats, "grid_dt": GRID_DT,
            "t_floor": T_FLOOR, "map_time_rtol": MAP_TIME_RTOL, "quick": quick, "budget_s": budget_s,
-           "families": {}, "points": [], "skipped": []}
+           "families": {}, "points": [], "skipped": [],
+           "families_asked": list(families) if tuple(families) != tuple(DATASETS) else None,
+           "only": list(only) if only else None}
     state = {}
     for fam in families:  # the references first, then the methods in turn for every family (a budget cut hits all alike)
         base, params, table = family_runs(fam, 0.125 if quick else 1.0)

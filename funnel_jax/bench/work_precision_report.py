@@ -90,10 +90,20 @@ def headline(doc: dict, fam: str, strict: bool = False) -> dict:
     return h
 
 
+def _selection(doc: dict) -> str:
+    """The command's --families / --methods, when the bench ran a subset."""
+    out = ""
+    if doc.get("families_asked"):
+        out += " --families " + " ".join(doc["families_asked"])
+    if doc.get("only"):
+        out += " --methods " + " ".join(doc["only"])
+    return out
+
+
 def _md(doc: dict) -> str:
     m = doc["machine"]
     L = ["# Work–precision: error against the reference over warm wall time", "",
-         "Made by `funnel-jax bench --work-precision` (funnel_jax/bench/work_precision.py) on "
+         f"Made by `funnel-jax bench --work-precision{_selection(doc)}` (funnel_jax/bench/work_precision.py) on "
          f"{m['cpu']}, {m['cores']} cores, {m['simd_f64_lanes']} float64 SIMD lanes, JAX {m['jax']}"
          f"{', quick mode (a smoke test, not a result)' if doc['quick'] else ''}. "
          f"Wall times vary between runs of this bench (±30 % was seen on a machine shared with other work).", ""]

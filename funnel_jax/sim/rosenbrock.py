@@ -25,7 +25,9 @@ the error-controlled rollout locates its events on, as for the explicit pairs
 
 The cost of a step is three evaluations of f plus the Jacobian: n + 1 tangents of the field (n = 28
 states for the paper's law) and an LU of an n × n matrix per run. It pays only where the explicit
-step is held far below what accuracy needs; results/bench/work_precision.md measures where.
+step is held far below what accuracy needs. On the paper law's runs it does not: their explicit steps
+are set by accuracy, and ros23 takes more steps than bosh3 at 4.5× the cost of each
+(results/bench/amd-epyc/stiff/work_precision.md; docs/reference/numerics.md).
 """
 from __future__ import annotations
 

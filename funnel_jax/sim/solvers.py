@@ -26,6 +26,7 @@ Schemes (stages = f evaluations per step; FSAL pairs one fewer after the first):
   euler, heun, midpoint, rk4   the fixed-step integrators through this contract (no error, no dense output)
   bosh3   Bogacki & Shampine 3(2), 4 stages FSAL (Bogacki & Shampine 1989, Appl. Math. Lett. 2(4) 321-325)
   tsit5   Tsitouras 5(4), 7 stages FSAL (Tsitouras 2011, Comput. Math. Appl. 62(2) 770-775)
+  ros23   the linearly implicit Rosenbrock 2(3) of ode23s, with an exact Jacobian (funnel_jax.sim.rosenbrock)
 
 tsit5 is the fifth-order pair rather than Dormand & Prince (1980): the same cost, smaller
 principal error coefficients (Tsitouras 2011, Table 3), and it is diffrax's recommended solver, so the
