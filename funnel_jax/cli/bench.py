@@ -116,7 +116,8 @@ def _other(args) -> int | None:
                          "(the work-precision bench); update funnel-jax") from None
     kw = {k: tuple(v) for k, v in (("families", args.families), ("only", args.methods)) if v}
     try:
-        work_precision.check_selection(kw.get("families", ()), kw.get("only"))
+        if kw:
+            work_precision.check_selection(kw.get("families", ()), kw.get("only"))
     except ValueError as e:
         raise UsageError(f"--work-precision: {e}") from None
     result = work_precision.run(args.work_precision, log=log, budget_s=budget, **kw)

@@ -29,7 +29,7 @@ RUN_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype"
 BUILTIN_NAMES = {
     "plant": ("design-model", "otter", "vessel"),
     "controller": ("lookahead", "los", "no-funnel", "paper", "pid"),
-    "integrator": ("bosh3", "euler", "heun", "midpoint", "rk4", "tsit5"),
+    "integrator": ("bosh3", "euler", "heun", "midpoint", "rk4", "ros23", "tsit5"),
     "scenario": ("simulation-a",),
     "sensor": ("exact", "noisy"),
     "actuator": ("ideal", "lag"),
