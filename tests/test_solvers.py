@@ -196,6 +196,7 @@ def test_ros23_is_l_stable_where_an_explicit_step_explodes():
     assert abs(float(rk4.x.plant.x)) > 1e20
 
 
+@pytest.mark.slow  # four compiles of the closed loop's Jacobian inside the attempt loop; the solver tests above stay quick
 def test_ros23_runs_the_error_controlled_closed_loop_batched_as_one_by_one():
     """The paper law at k1 = 64, k2 = 400 (the stiffest corner) and Table 2's: batch against each run alone."""
     cfg = fj.RunConfig(controller="paper", integrator="ros23", stepsize="pi", rtol=1e-3, atol=1e-5, tf=0.2,
