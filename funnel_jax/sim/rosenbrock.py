@@ -75,8 +75,8 @@ def ros23() -> Solver:
     def init(f, t, x, trig=None):
         return FsalState(*f(t, x, trig))
 
-    def linear_parts(f, t, x, dt):
-        """(J as (batch…, n, n), T as (n,) + batch, ravel, unravel) at (t, x)."""
+    def linear_parts(f, t, x):
+        """(x raveled as (n,) + batch, its unravel, J as (batch…, n, n), T as (n,) + batch, batch ndim) at (t, x)."""
         bnd = _batch_ndim(x)
         flat, unravel = _ravel(x, bnd)
         n = flat.shape[0]
@@ -89,14 +89,14 @@ def ros23() -> Solver:
         cols = jax.vmap(column)(eye)  # (j, i, batch…) = ∂g_i/∂x_j
         jac = jnp.moveaxis(jnp.swapaxes(cols, 0, 1), (0, 1), (bnd, bnd + 1)) if bnd else cols.T
         tdot = jax.jvp(lambda tt: g(tt, flat), (t,), (jnp.ones_like(t),))[1]
-        return jac, tdot, unravel, bnd
+        return flat, unravel, jac, tdot, bnd
 
     def step(f, t, x, dt, trig=None, state=None, t_end=None):
         if state is None:
             state = init(f, t, x, trig)
         t_end = t + dt if t_end is None else t_end
-        jac, tdot, unravel, bnd = linear_parts(f, t, x, dt)
-        n = tdot.shape[0]
+        flat0, unravel, jac, tdot, bnd = linear_parts(f, t, x)
+        n = flat0.shape[0]
         h = jnp.asarray(dt)
         hd = h * D
         w = jnp.eye(n, dtype=jac.dtype) - jnp.reshape(hd, jnp.shape(hd) + (1, 1)) * jac  # (batch…, n, n)
@@ -106,7 +106,6 @@ def ros23() -> Solver:
             r = jnp.moveaxis(rhs, 0, -1)[..., None]
             return jnp.moveaxis(jax.scipy.linalg.lu_solve(lu, r)[..., 0], -1, 0)
 
-        flat0, _ = _ravel(x, bnd)
         rav = lambda tree: _ravel(tree, bnd)[0]  # noqa: E731
         f0 = rav(state.k)
         k1 = solve(f0 + hd * tdot)

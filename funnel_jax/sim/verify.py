@@ -131,11 +131,8 @@ class Verification:
             if not ok:
                 raise ValueError(f"verify.{name}={v!r} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
 
-        times = self.chaos_times
-        if isinstance(times, list):
-            times = tuple(times)
-            object.__setattr__(self, "chaos_times", times)
-        ok = (isinstance(times, tuple) and len(times) > 0
+        times = tuple(self.chaos_times) if isinstance(self.chaos_times, (list, tuple)) else ()
+        ok = (len(times) > 0
               and all(not isinstance(t, bool) and isinstance(t, (int, float)) and math.isfinite(t) and t >= 0
                       for t in times) and len(set(times)) == len(times))
         if not ok:
@@ -368,7 +365,7 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
                                        np.where(np.isnan(a) != np.isnan(c), np.inf, np.abs(a - c))))
                 flagged[j] |= _times_differ(a, c, np.maximum(v.time_rtol * np.abs(a), atol))
             # the largest shift over the probes (NaN only where no probe has the event either)
-            out[f"chaos_{name}_shift"] = shifts[0] if len(shifts) == 1 else np.fmax.reduce(shifts)
+            out[f"chaos_{name}_shift"] = np.fmax.reduce(shifts)
     if probes is not None:
         for j, pr in enumerate(probes):
             for name in VERDICTS:

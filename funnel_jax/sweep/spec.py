@@ -303,7 +303,7 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
         cfg = RunConfig(**run)
     except (ValueError, TypeError) as e:
         raise SpecError(f"{where}: {e}") from None
-    unread = [k for k in STEP_SETTINGS[1:] if k in table] if cfg.stepsize == "constant" else []
+    unread = [k for k in STEP_SETTINGS if k != "stepsize" and k in table] if cfg.stepsize == "constant" else []
     if unread:  # a tolerance that changes nothing would still change the run's hash
         raise SpecError(f"{where}.{unread[0]} is read only by the error-controlled mode: set stepsize = \"pi\" in "
                         f"[{where}] or remove {unread[0]}")
