@@ -25,13 +25,47 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def _run(n, tmp_path):
+def _run(n, tmp_path, script=SCRIPT):
     out = tmp_path / f"r{n}.npy"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    p = subprocess.run([sys.executable, "-c", SCRIPT, str(n), str(out)], capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run([sys.executable, "-c", script, str(n), str(out)], capture_output=True, text=True, env=env, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.split() == [str(n), str(n)]
     return np.load(out)
+
+
+ADAPTIVE = textwrap.dedent("""
+    import sys, numpy as np
+    from funnel_jax.sim.devices import use_cpu_devices
+    n = use_cpu_devices(int(sys.argv[1]))
+    import jax, funnel_jax as fj
+    from funnel_jax.sim.driver import run
+    k1 = np.stack([np.linspace(5, 11, 5)] * 2, -1)   # 5 runs: padded to a multiple of the devices
+    cfg = fj.RunConfig(tf=0.3, log_interval=0.1, integrator="bosh3", stepsize="pi", rtol=1e-4, atol=1e-6)
+    res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), cfg)
+    assert res.metrics["iae_1"].shape == (5,) and res.log.plant.x.shape == (5, 4)
+    from funnel_jax.sim import adaptive
+    assert adaptive._sharded_jit._cache_size() == (n > 1)  # the split program ran (and only with devices to split over)
+    np.save(sys.argv[2], np.concatenate([np.asarray(res.final.plant.x), np.asarray(res.metrics["iae_1"]),
+                                          np.asarray(res.metrics["n_accepted"], float), np.asarray(res.log.out.xi).ravel()]))
+    print(n, len(jax.local_devices()))
+""")
+
+
+def test_error_controlled_batch_split_over_two_host_devices_equals_one_device(tmp_path):
+    """The error-controlled mode splits its batch over the devices too; each run is the one-device run.
+
+    To the tolerance, not to the bit (as the batch against its runs one by one, tests/test_adaptive.py):
+    the lanes per loop (5 on one device, 3 on each of two) change the last bits of the closed loop, and
+    the error estimate magnifies them into step ends ~1e-8 s apart.
+    """
+    one, two = _run(1, tmp_path, ADAPTIVE), _run(2, tmp_path, ADAPTIVE)
+    assert one.shape == two.shape == (5 + 5 + 5 + 5 * 4 * 2,)
+    steps = slice(10, 15)
+    np.testing.assert_allclose(two[steps], one[steps], rtol=0.02)  # accepted steps
+    rest = np.r_[0:10, 15:one.size]
+    np.testing.assert_allclose(two[rest], one[rest], rtol=1e-6, atol=1e-8)
+    assert not np.array_equal(one[rest], 0.0 * one[rest])
 
 
 @pytest.mark.slow

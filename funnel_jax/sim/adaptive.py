@@ -10,9 +10,10 @@ Structure: an outer scan over the log intervals emits one row per interval start
 while loop makes *attempts* until every run has reached the interval's end. A batch runs in
 lock-step attempts in the trailing layout (funnel_jax.model.layout), but each run keeps its own
 t and dt: a run whose attempt is rejected retries with a shorter step while the others go on,
-and runs that reached the interval's end, stopped or diverged idle (masked lanes). On a CPU a batch
-goes through in blocks of :data:`BLOCK` runs, each its own loop, so that a slow run holds up 15 others,
-not the whole batch.
+and runs that reached the interval's end, stopped or diverged idle (masked lanes). A batch is split
+over the local devices, as the fixed-step driver splits it (funnel_jax.sim.devices: one host device
+per core on a CPU), and on a CPU each device's share goes through in blocks of :data:`BLOCK` runs, each
+its own loop, so that a slow run holds up 15 others, not the whole batch.
 
 Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's switch times
 (``Scenario.switch_times``: Simulation A's T_c1, T_c2 of eqs (64)-(65)); a step landing on a
@@ -54,7 +55,7 @@ from funnel_jax.model.layout import trailing_params
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width, leaf_axes
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import Components, components
-from funnel_jax.sim.devices import jit
+from funnel_jax.sim.devices import jit, mesh, on_each_device, pad_batch, param_specs, shard_batch
 from funnel_jax.sim.rollout import LogRecord, RolloutResult, SimState, closed_loop, in_blocks, initial_state
 from funnel_jax.sim.solvers import Solver, hermite, solver
 from funnel_jax.sim.stepsize import PIController, error_norm, factors, pi_controller
@@ -305,6 +306,25 @@ def _batched(params: Params, cfg: RunConfig, n_trace: int = 0):
 
 _run_jit = jit(lambda params, cfg: _batched(params, cfg)[0], static_argnums=1)
 _trace_jit = jit(lambda params, cfg, n: _batched(params, cfg, n)[1], static_argnums=(1, 2))
+# The batch split over the local devices (funnel_jax.sim.devices): each device runs its half in blocks, with no
+# communication. The params come padded to a multiple of the device count and placed (shard_batch).
+_sharded_jit = jit(lambda params, cfg: on_each_device(lambda p: _batched(p, cfg)[0], mesh(), (param_specs(params),))(params),
+                   static_argnums=1)
+
+
+def _concrete(params: Params) -> bool:
+    """Whether every leaf is a value (not a tracer of an enclosing jit, vmap or jvp)."""
+    return not any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(params))
+
+
+def _on_devices(params: Params, cfg: RunConfig) -> RolloutResult:
+    """The batch over every local device (as driver.run's fixed-step batches), or on one where that cannot help."""
+    n, devs = batch_size(params), jax.local_devices()
+    if n is None or len(devs) < 2 or n < len(devs) or not _concrete(params):
+        return _run_jit(params, cfg)
+    padded, _ = pad_batch(params, len(devs))
+    res = _sharded_jit(shard_batch(padded, mesh(devs)), cfg)
+    return tree_map(lambda a: jax.device_put(a[:n], devs[0]) if jnp.ndim(a) else a, res)
 
 
 def run(params: Params, cfg: RunConfig) -> RolloutResult:
@@ -317,7 +337,7 @@ def run(params: Params, cfg: RunConfig) -> RolloutResult:
       RolloutResult: log rows at t = 0, Δ, …, tf, the fixed-step rollout's metrics plus
       ``solver_status``, ``n_accepted``, ``n_rejected``, the final state.
     """
-    return _run_jit(params, specialise(cfg, params))
+    return _on_devices(params, specialise(cfg, params))
 
 
 def step_times(params: Params, cfg: RunConfig, n: int) -> Array:
