@@ -1,4 +1,4 @@
-"""The error surface of the command line, one row per bad input (issue 14).
+"""The error surface of the command line, one row per bad input.
 
 Each row: an id, the argv of ``funnel-jax``, the files to create first (name → text or bytes), the
 expected exit status, words the message must contain, and optionally environment variables and a

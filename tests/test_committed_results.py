@@ -1,4 +1,4 @@
-"""The committed results/ are what the shipped code computes (issue 14).
+"""The committed results/ are what the shipped code computes.
 
 `funnel-jax reproduce --tf 300` against results/paper/summary.csv (made with tf = 1800 s): a run's
 metrics up to 300 s do not depend on the horizon, and a diverged run's metrics freeze at its
@@ -11,7 +11,7 @@ Tolerance: the same Euler / float64 code; another CPU or XLA version may pick ot
 vector width) and change the last bits. Values not yet amplified by an instability (error norms at 10 s
 and 100 s, a stable run's convergence times and peaks) agree to 1e-6 relative. The paper's law on the
 vessel is unstable, and its divergence time is not reproducible beyond seconds: a change of ~1e-12
-relative in the error norm at 100 s (the fastmath polynomials of issue 7, nothing else) moved it from
+relative in the error norm at 100 s (the fastmath polynomials, nothing else) moved it from
 276.472 s to 274.633 s (and the no-funnel run's from 18.712 s to 18.637 s, now with |ξ| crossing ν one
 step before the state blows up). So event times of runs that diverge get 5 s, and the magnitudes they freeze at
 (blow-up effort, peaks) and a violation within those seconds of the blow-up are not compared; a change to the model, controller or a metric moves the

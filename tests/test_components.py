@@ -89,7 +89,7 @@ def test_names_resolve_among_the_selected_components_and_unread_ones_are_errors(
     with pytest.raises(ParamError, match="unknown parameter 'k1'"):  # the funnel law's gain is not the PID's
         apply_overrides(default_params(pid), {"k1": 2.0})
     # Read by the law or the task, or not: found from the traced rollout, not from a list.
-    dead = unread(fj.Params(), fj.RunConfig(controller="paper"))  # the sampled loop's groups are unread here (issue 16)
+    dead = unread(fj.Params(), fj.RunConfig(controller="paper"))  # the sampled loop's groups are unread here
     assert {n for n in dead if not n.startswith(("sensor.", "actuator."))} == {"controller.lookahead"}
     assert "controller.lookahead" not in unread(fj.Params(), fj.RunConfig(controller="lookahead"))
     none = fj.RunConfig(current_layout="none")

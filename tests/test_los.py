@@ -1,4 +1,4 @@
-"""The ``los`` baseline at path switches (issue 23 item 4): rate-limited heading command, anti-windup,
+"""The ``los`` baseline at path switches: rate-limited heading command, anti-windup,
 and the old law when they are off."""
 import math
 
@@ -15,11 +15,11 @@ from funnel_jax.sim.components import default_params
 
 INF = math.inf
 OFF = dict(psi_rate_max=INF, k_psi_filter=INF, e_psi_int_max=INF)  # the filter and the heading freeze off
-OLD_GAINS = dict(kp_psi=1.0, kd_psi=1.0, u_max=2.0)  # the defaults before issue 23
+OLD_GAINS = dict(kp_psi=1.0, kd_psi=1.0, u_max=2.0)  # the law's former defaults
 
 
 def old_los() -> Controller:
-    """The law as it was before issue 23, written out: ψ_d tracked directly, -k_dψ r, integrals always on."""
+    """The law as it was before its switch handling, written out: ψ_d tracked directly, -k_dψ r, integrals always on."""
 
     def init(p, dtype):
         return jnp.zeros(2, dtype)

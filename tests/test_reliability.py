@@ -1,4 +1,4 @@
-"""Recovery after damage or a crash (issue 14): resume recomputes bad chunks, writers cannot collide,
+"""Recovery after damage or a crash: resume recomputes bad chunks, writers cannot collide,
 internal errors leave a traceback file, tune saves and resumes its state, defaults never replace full results."""
 import json
 import os

@@ -1,4 +1,4 @@
-"""The tuning loss's hardware terms (issue 23 item 1): smooth time saturated, thrust beyond τ_sat,
+"""The tuning loss's hardware terms: smooth time saturated, thrust beyond τ_sat,
 actuator rate use; their gradient against finite differences with the noise held fixed, their
 limits, and the spec errors."""
 import jax

@@ -1,5 +1,5 @@
 """Tuning under sensor noise: the seed as a robust axis, the gradient against finite differences
-with the noise realisations held fixed (the same seeds), issue 16 item 6."""
+with the noise realisations held fixed (the same seeds)."""
 import jax
 import numpy as np
 import pytest
