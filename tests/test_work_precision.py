@@ -101,6 +101,24 @@ def test_headline_picks_the_fastest_at_map_accuracy():
     assert "not met" in report._md(_doc())  # 2× over diffrax is below the 3× floor
 
 
+def test_the_rk4_baseline_at_map_accuracy_is_the_cheapest_rk4_that_reaches_it():
+    """A cheaper RK4 with a wrong verdict is not the equal-accuracy baseline; the speed-ups over both are reported."""
+    doc = _doc()
+    wrong = wp.errors(_summary(converged=np.array([False, False, False, True])), _summary())
+    assert not wrong["map_accuracy"]
+    right = doc["points"][0]["errors"]
+    doc["points"][0].update(wall_s=0.25, errors=wrong)  # rk4 1 ms: fast, one verdict wrong
+    for dt, wall in ((2.5e-4, 2.0), (1.25e-4, 4.0)):
+        doc["points"].append({"family": "paper", "kind": "fixed", "method": "rk4", "setting": dt,
+                              "label": f"rk4 {dt * 1e3:g} ms", "wall_s": wall, "compile_s": 1.0, "steps_mean": 1,
+                              "steps_max": 1, "errors": right})
+    h = report.headline(doc, "paper")
+    assert h["rk4_at_accuracy"] == "rk4 0.25 ms" and h["speedup_over_rk4_at_accuracy"] == pytest.approx(4.0)
+    assert h["speedup_over_rk4_1ms"] == pytest.approx(0.5) and not h["rk4_1ms_at_map_accuracy"]
+    md = report._md(doc)
+    assert "≥ 3× over RK4 at 1 ms: **not met**" in md and "≥ 3× over RK4 at that accuracy: **met**" in md
+
+
 def test_a_failed_write_leaves_the_old_files(tmp_path, monkeypatch):
     report.write(_doc(), tmp_path, log=lambda s: None)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}

@@ -50,7 +50,7 @@ def methods(family: str, quick: bool = False) -> list[tuple[str, str, object]]:
     m = [("fixed", "rk4", 1e-3), ("fixed", "euler", 1e-3)]
     m += [("pi", "bosh3", r) for r in RTOLS]
     m += [("diffrax", "Tsit5", r) for r in RTOLS]
-    m += [("fixed", "rk4", dt) for dt in (2e-3, 5e-4, 2.5e-4)] + [("fixed", "euler", dt) for dt in (2e-3, 5e-4, 2.5e-4)]
+    m += [("fixed", "rk4", dt) for dt in (2e-3, 5e-4, 2.5e-4, 1.25e-4)] + [("fixed", "euler", dt) for dt in (2e-3, 5e-4, 2.5e-4)]
     m += [("pi", "tsit5", r) for r in RTOLS]
     m += [("diffrax", "Dopri5", r) for r in RTOLS]
     if family == "paper":  # the stiff family: the project's linearly implicit pair, and diffrax's implicit one

@@ -28,16 +28,17 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.fastmath import sincos
 from funnel_jax.model.layout import trailing_params
-from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
+from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width
 from funnel_jax.sim import adaptive
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import components
-from funnel_jax.sim.devices import jit
+from funnel_jax.sim.devices import jit, mesh, on_each_device, pad_batch, param_specs, shard_batch
 from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
 from funnel_jax.sim.solvers import hermite
 
@@ -161,17 +162,37 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
 _COMPILED: dict = {}  # the diffrax programs (its rtol and atol are arguments)
 
 
+def _split(params: Params):
+    """(params padded and placed over the local devices, their mesh or None, the number of real runs).
+
+    Every method runs on every local device, as the project's driver runs a batch
+    (funnel_jax.sim.devices): its own program per device on its half of the runs, no communication.
+    diffrax gets the same treatment (shard_map of its vmapped solve), so that all methods have the
+    same cores.
+    """
+    devs, n = jax.local_devices(), batch_size(params)
+    if len(devs) < 2 or n is None or n < len(devs):
+        return params, None, n
+    padded, n = pad_batch(params, len(devs))
+    m = mesh(devs)
+    return shard_batch(padded, m), m, n
+
+
 def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 100_000):
     """(run, compile_s) for one method: ``run()`` executes the compiled program and returns the summary.
 
     kind: "fixed" (cfg.integrator at cfg.dt), "pi" (cfg carries stepsize="pi", rtol, atol) or
     "diffrax" (setting = (solver name, rtol, atol)), at most max_steps steps per run (then
     diffrax's status max_steps_reached and the rest of the run counts as diverged). A diffrax
-    program is compiled once per solver and batch (compile_s repeats that one compile).
+    program is compiled once per solver and batch (compile_s repeats that one compile). The batch
+    is split over the local devices (:func:`_split`).
     """
     key = (cfg, setting and setting[0], max_steps, id(params))
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     cfg = specialise(cfg, params)
+    params, m, n = _split(params)
+    split = lambda fn, *rest: fn if m is None else on_each_device(fn, m, (param_specs(params),) + rest)  # noqa: E731
+    trim = lambda summary: {k: v[:n] for k, v in summary.items()} if m is not None else summary  # noqa: E731
     if kind == "diffrax":
         name, rtol, atol = setting
         if key not in _COMPILED:  # rtol, atol are traced: one program per solver and batch
@@ -183,7 +204,8 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
             jump = jnp.asarray(sw, jnp.dtype(cfg.dtype)) if sw.size else None
             tol = jnp.zeros((), cfg.dtype)
             t0 = time.perf_counter()
-            compiled = jit(lambda p, r, a: fn(p, r, a, jump)).lower(params, tol, tol).compile()
+            prog = split(lambda p, r, a: fn(p, r, a, jump), PartitionSpec(), PartitionSpec())
+            compiled = jit(prog).lower(params, tol, tol).compile()
             _COMPILED[key] = (compiled, post, time.perf_counter() - t0, params)
         compiled, post, compile_s, _ = _COMPILED[key]
         args = (params, jnp.asarray(rtol, cfg.dtype), jnp.asarray(atol, cfg.dtype))
@@ -191,17 +213,18 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
         def run():
             res = compiled(*args)
             jax.block_until_ready(res)
-            return post(res)
+            return trim(post(res))
 
         return run, compile_s
     if kind == "fixed":
         fn, post = _fixed(cfg)
         args = (params,)
-        lowered = lambda: jit(fn).lower(*args)  # noqa: E731
+        lowered = lambda: jit(split(fn)).lower(*args)  # noqa: E731
     else:
         _, post = _pi(cfg)
         args = (params,)
-        lowered = lambda: adaptive._run_jit.lower(params, cfg)  # noqa: E731  what adaptive.run calls
+        adaptive_jit = adaptive._run_jit if m is None else adaptive._sharded_jit  # what adaptive.run calls
+        lowered = lambda: adaptive_jit.lower(params, cfg)  # noqa: E731
     t0 = time.perf_counter()
     compiled = lowered().compile()
     compile_s = time.perf_counter() - t0
@@ -209,6 +232,6 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
     def run():
         res = compiled(*args)
         jax.block_until_ready(res)
-        return post(res)
+        return trim(post(res))
 
     return run, compile_s

@@ -82,10 +82,15 @@ def headline(doc: dict, fam: str, strict: bool = False) -> dict:
     own = min((p for p in ok if p["kind"] != "diffrax"), key=lambda p: p["wall_s"], default=None)
     dfx = min((p for p in ok if p["kind"] == "diffrax"), key=lambda p: p["wall_s"], default=None)
     rk4 = next((p for p in pts if p["kind"] == "fixed" and p["method"] == "rk4" and abs(p["setting"] - 1e-3) < 1e-12), None)
+    # RK4 at the same accuracy: the cheapest RK4 step of the grid that reaches it (fixed steps, events on the step grid,
+    # as the maps run today), so that the speed-up compares equal accuracy, not a faster but wrong RK4.
+    rk4_ok = min((p for p in ok if p["kind"] == "fixed" and p["method"] == "rk4"), key=lambda p: p["wall_s"], default=None)
     h = {"fastest_project": own and own["label"], "fastest_project_wall_s": own and own["wall_s"],
          "rk4_1ms_wall_s": rk4 and rk4["wall_s"], "rk4_1ms_at_map_accuracy": rk4 and rk4["errors"]["map_accuracy"],
+         "rk4_at_accuracy": rk4_ok and rk4_ok["label"], "rk4_at_accuracy_wall_s": rk4_ok and rk4_ok["wall_s"],
          "fastest_diffrax": dfx and dfx["label"], "fastest_diffrax_wall_s": dfx and dfx["wall_s"]}
     h["speedup_over_rk4_1ms"] = rk4["wall_s"] / own["wall_s"] if own and rk4 else None
+    h["speedup_over_rk4_at_accuracy"] = rk4_ok["wall_s"] / own["wall_s"] if own and rk4_ok else None
     h["speedup_over_diffrax"] = dfx["wall_s"] / own["wall_s"] if own and dfx else None
     return h
 
@@ -153,12 +158,16 @@ def _md(doc: dict) -> str:
              f"RK4 at 1 ms {_f(h['rk4_1ms_wall_s'], '{:.3g}')} s "
              f"({'at' if h['rk4_1ms_at_map_accuracy'] else 'not at'} map accuracy), speed-up "
              f"{_f(h['speedup_over_rk4_1ms'], '{:.2f}')}×; ")
+        s += (f"the cheapest RK4 at that accuracy **{h['rk4_at_accuracy']}** ({h['rk4_at_accuracy_wall_s']:.3g} s), "
+              f"speed-up {_f(h['speedup_over_rk4_at_accuracy'], '{:.2f}')}×; " if h["rk4_at_accuracy"] else
+              "no RK4 step of the grid reached it; ")
         s += (f"fastest diffrax configuration at that accuracy **{h['fastest_diffrax']}** "
               f"({h['fastest_diffrax_wall_s']:.3g} s), speed-up {_f(h['speedup_over_diffrax'], '{:.2f}')}×."
               if h["fastest_diffrax"] else "no diffrax configuration reached it.")
-        floor = [x for x in (h["speedup_over_rk4_1ms"], h["speedup_over_diffrax"]) if x is not None]
-        if floor and min(floor) < 3:
-            s += f" The floor of ≥ 3× is **not met** (smallest speed-up {min(floor):.2f}×)."
+        for base, x in (("RK4 at 1 ms", h["speedup_over_rk4_1ms"]), ("RK4 at that accuracy", h["speedup_over_rk4_at_accuracy"]),
+                        ("diffrax", h["speedup_over_diffrax"])):
+            if x is not None:
+                s += f" ≥ 3× over {base}: **{'met' if x >= 3 else 'not met'}**."
         L.append(s)
     L += [""]
     for f in fams:
