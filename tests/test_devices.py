@@ -68,6 +68,28 @@ def test_error_controlled_batch_split_over_two_host_devices_equals_one_device(tm
     assert not np.array_equal(one[rest], 0.0 * one[rest])
 
 
+ROS23 = textwrap.dedent("""
+    import sys, numpy as np
+    from funnel_jax.sim.devices import use_cpu_devices
+    n = use_cpu_devices(int(sys.argv[1]))
+    import jax, funnel_jax as fj
+    from funnel_jax.sim.driver import run
+    k1 = np.stack([np.linspace(5, 11, 32)] * 2, -1)   # 16 runs per device: split, this program never returned
+    res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), fj.RunConfig(tf=0.01, log_interval=0.01, integrator="ros23"))
+    np.save(sys.argv[2], np.asarray(res.final.plant.x))
+    print(n, len(jax.local_devices()))
+""")
+
+
+def test_ros23_batches_stay_on_one_device_and_return(tmp_path):
+    """ros23's LU inside the loop hung when its batch was split over two host devices (devices.splittable)."""
+    from funnel_jax.sim.devices import splittable
+
+    assert not splittable("ros23") and splittable("rk4") and splittable("tsit5")
+    x = _run(2, tmp_path, ROS23)
+    assert x.shape == (32,) and np.all(np.isfinite(x))
+
+
 @pytest.mark.slow
 def test_batch_sharded_over_three_host_devices_equals_one_device(tmp_path):
     one, three = _run(1, tmp_path), _run(3, tmp_path)

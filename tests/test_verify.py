@@ -241,6 +241,9 @@ def test_sweep_verification_adds_columns_and_keeps_the_primary_numbers(tmp_path)
     ("time_rtol = 0", r"verify.time_rtol=0 must be a number in \(0, 1\]"),
     ("chaos = -1e-10", r"verify.chaos=-1e-10 must be a number in \[0, 0.001\]"),
     ("refin = 2", "unknown key 'refin'"),
+    ("chaos_size = 'large'", "verify.chaos_size='large' is not one of fixed, error"),
+    ("chaos = 0\nchaos_size = 'error'", "sizes the chaos probes, and verify.chaos = 0 runs none"),
+    ("chaos = 1e-8\nchaos_size = 'error'", "sizes the probes after t = 0 .*: give chaos_times a time > 0"),
 ])
 def test_bad_verify_table_is_refused_before_compute(table, msg):
     with pytest.raises(SpecError, match=msg):
@@ -335,3 +338,46 @@ def test_a_held_sampled_primary_can_be_checked_with_stagewise_thrusters():
         Verification(levels=3, actuator_output="stagewise")
     with pytest.raises(ValueError, match="control='sampled'"):  # a continuous loop has no thrusters to check
         v.fine_config(fj.RunConfig(dt=1e-3, tf=1.0, log_interval=1.0))
+
+
+def test_error_sized_probes_move_each_run_by_its_own_distance_to_the_fine_run():
+    """chaos_size = "error": the kick at t is, per run, the primary's relative distance to the fine run there
+    (position to max(‖p‖, 1 m), heading to max(|ψ|, 1 rad)), computed here by hand from the two logs."""
+    import funnel_jax as fj
+
+    cfg = RunConfig(controller="lookahead", integrator="euler", dt=1e-3, tf=1.0, log_interval=0.25)
+    k1 = np.array([2.0, 6.0, 12.0])
+    p = fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)))
+    v = Verification(integrator="rk4", chaos=1e-12, chaos_times=(0.0, 0.5), chaos_size="error")
+    kicks = []
+
+    def spy(params, c, **kw):
+        if "kick" in kw:
+            kicks.append(kw["kick"])
+        return run(params, c, **kw)
+
+    primary, cols = run_verified(p, cfg, v, run=spy)
+    fine = run(p, v.fine_config(cfg))
+    (t, kick), = kicks
+    assert t == 0.5 and isinstance(kick.chaos, tuple) and len(kick.chaos) == 3
+    k = 2  # the log row at 0.5 s
+    P, F = primary.log.plant, fine.log.plant
+    for i in range(3):
+        px, py, psi = (float(np.asarray(a)[i, k]) for a in (P.x, P.y, P.psi))
+        fx, fy, fpsi = (float(np.asarray(a)[i, k]) for a in (F.x, F.y, F.psi))
+        want = max(math.hypot(px - fx, py - fy) / max(math.hypot(px, py), 1.0), abs(psi - fpsi) / max(abs(psi), 1.0))
+        assert kick.chaos[i] == pytest.approx(want, rel=1e-12) and want > 1e-6  # Euler 1 ms: far above rounding
+    assert len(set(kick.chaos)) == 3  # each run its own size
+    assert "chaotic_at" in cols and len(cols["verified"]) == 3
+    # the primary is the primary whatever the probes: sized or fixed, the same numbers
+    plain, _ = run_verified(p, cfg, Verification(integrator="rk4", chaos=1e-12, chaos_times=(0.0, 0.5)))
+    for a, b in zip(jax.tree_util.tree_leaves(plain.metrics), jax.tree_util.tree_leaves(primary.metrics)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_per_run_kick_repeats_the_last_size_over_a_padded_batch():
+    import jax.numpy as jnp
+
+    sizes = Kick((1e-6, 2e-6, 3e-6))._size(jnp.zeros(5))
+    np.testing.assert_array_equal(np.asarray(sizes), [1e-6, 2e-6, 3e-6, 3e-6, 3e-6])
+    assert float(Kick((4e-6,))._size(jnp.zeros(()))) == 4e-6 and Kick(1e-8)._size(jnp.zeros(3)) == 1e-8

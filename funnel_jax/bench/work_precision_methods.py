@@ -38,7 +38,7 @@ from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_w
 from funnel_jax.sim import adaptive
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import components
-from funnel_jax.sim.devices import jit, mesh, on_each_device, pad_batch, param_specs, shard_batch
+from funnel_jax.sim.devices import jit, mesh, on_each_device, pad_batch, param_specs, shard_batch, splittable
 from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
 from funnel_jax.sim.solvers import hermite
 
@@ -162,16 +162,20 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
 _COMPILED: dict = {}  # the diffrax programs (its rtol and atol are arguments)
 
 
-def _split(params: Params):
+SINGLE_DEVICE_DIFFRAX = frozenset({"Kvaerno5"})  # implicit: LU inside the loop, as ros23 (devices.SINGLE_DEVICE_INTEGRATORS)
+
+
+def _split(params: Params, splits: bool = True):
     """(params padded and placed over the local devices, their mesh or None, the number of real runs).
 
     Every method runs on every local device, as the project's driver runs a batch
     (funnel_jax.sim.devices): its own program per device on its half of the runs, no communication.
     diffrax gets the same treatment (shard_map of its vmapped solve), so that all methods have the
-    same cores.
+    same cores. The implicit schemes (ros23, Kvaerno5) run on one device (``splits`` False), as the
+    driver runs ros23 (funnel_jax.sim.devices.SINGLE_DEVICE_INTEGRATORS).
     """
     devs, n = jax.local_devices(), batch_size(params)
-    if len(devs) < 2 or n is None or n < len(devs):
+    if not splits or len(devs) < 2 or n is None or n < len(devs):
         return params, None, n
     padded, n = pad_batch(params, len(devs))
     m = mesh(devs)
@@ -190,7 +194,8 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
     key = (cfg, setting and setting[0], max_steps, id(params))
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     cfg = specialise(cfg, params)
-    params, m, n = _split(params)
+    splits = setting[0] not in SINGLE_DEVICE_DIFFRAX if kind == "diffrax" else splittable(cfg.integrator)
+    params, m, n = _split(params, splits)
     split = lambda fn, *rest: fn if m is None else on_each_device(fn, m, (param_specs(params),) + rest)  # noqa: E731
     trim = lambda summary: {k: v[:n] for k, v in summary.items()} if m is not None else summary  # noqa: E731
     if kind == "diffrax":

@@ -27,6 +27,18 @@ AXIS = "batch"
 CPU_COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 
 
+# Schemes whose batches stay on one device. ros23 factorises W = I - h d J with LAPACK (jax.scipy.linalg.lu_factor)
+# inside its loop; split over two host devices with 16 runs on each, that program never returns (both devices idle,
+# every time; 8 per device, or 32 on one device, run; JAX 0.10.2 on the CPU). Until the cause is known these run
+# on one device.
+SINGLE_DEVICE_INTEGRATORS = frozenset({"ros23"})
+
+
+def splittable(integrator: str) -> bool:
+    """Whether a batch integrated with ``integrator`` may be split over the local devices."""
+    return integrator not in SINGLE_DEVICE_INTEGRATORS
+
+
 def compiler_options(backend: str | None = None) -> dict | None:
     """The compiler options funnel_jax uses on ``backend`` (default: JAX's default backend)."""
     return dict(CPU_COMPILER_OPTIONS) if (backend or jax.default_backend()) == "cpu" else None

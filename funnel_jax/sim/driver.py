@@ -24,6 +24,7 @@ from funnel_jax.sim.devices import (
     pad_batch,
     param_specs,
     shard_batch,
+    splittable,
 )
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.sim.components import components
@@ -152,7 +153,7 @@ def run(
             on_segment(1.0)
         return res
     n_real, m = None, None
-    if batched and len(jax.local_devices()) > 1:  # split the batch over the devices (funnel_jax.sim.devices)
+    if batched and len(jax.local_devices()) > 1 and splittable(cfg.integrator):  # split over the devices (funnel_jax.sim.devices)
         params, n_real = pad_batch(params, len(jax.local_devices()))
         m = mesh()
         params = shard_batch(params, m)

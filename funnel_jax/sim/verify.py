@@ -11,6 +11,13 @@ three ways:
            one probe per time, each moving the state the run has at that time (t > 0: the
            position and heading at the first logged time ≥ t, by the same rule).
 
+The probe's size. ``chaos`` is relative to the state's scale. With ``chaos_size = "error"`` a probe after
+t = 0 is instead as large as the primary's own integration error at its time, per run: the relative
+distance between the primary's and the fine run's position and heading at that log time (at least
+``chaos``, at most 1e-3). A probe of rounding size asks whether the loop amplifies rounding; one of
+the error's size asks whether an error the primary already carries could move its events, which is
+what a verified time must survive (guide/verification.md, "Probes sized from the error").
+
 A perturbation at t = 0 can be damped in the first seconds while one made later is amplified:
 convergence times that flip between an early crossing and an excursion at a later reference
 switch were left alone by probes at t = 0 of 1e-6 and 1e-4 and flagged by probes of 1e-8 at 90,
@@ -67,15 +74,17 @@ import numpy as np
 
 from funnel_jax import registry
 from funnel_jax.config import ACTUATOR_OUTPUTS, RunConfig
-from funnel_jax.params import Params
+from funnel_jax.params import Params, batch_size
 
 VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
 FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
-KEYS = {"refine", "integrator", "actuator_output", "time_rtol", "time_atol_steps", "chaos", "chaos_times", "levels",
-        "order_tol"}
+KEYS = {"refine", "integrator", "actuator_output", "time_rtol", "time_atol_steps", "chaos", "chaos_times", "chaos_size",
+        "levels", "order_tol"}
+CHAOS_SIZES = ("fixed", "error")
+CHAOS_MAX = 1e-3  # the largest probe, relative: beyond it a probe is a different run, not a perturbation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +103,9 @@ class Verification:
       chaos: relative perturbation of the probe's initial state (0 = no probe, ≤ 1e-3); default 1e-10.
       chaos_times: when the probes perturb the state, s (distinct, ≥ 0, each < the run's tf; one
         probe run each); default (0,), the initial state. A time > 0 needs fixed steps.
+      chaos_size: "fixed" (every probe moves the state by ``chaos``) or "error" (a probe after t = 0
+        moves each run's state by the primary's relative difference to the fine run at that time, at
+        least ``chaos``; module doc); default "fixed".
       levels: 2 (the run and one finer run) or 3 (a third run at dt / refine², for the observed
         order of each event time; module doc). A fine scheme other than the primary's needs 2.
       order_tol: with 3 levels, how far the observed order may be from the scheme's (> 0); default 1.
@@ -106,6 +118,7 @@ class Verification:
     time_atol_steps: float = 2.0
     chaos: float = 1e-10
     chaos_times: tuple = (0.0,)
+    chaos_size: str = "fixed"
     levels: int = 2
     order_tol: float = 1.0
 
@@ -118,13 +131,15 @@ class Verification:
             registry.integrators.check(self.integrator)
         if self.actuator_output is not None and self.actuator_output not in ACTUATOR_OUTPUTS:
             raise ValueError(f"verify.actuator_output={self.actuator_output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
+        if self.chaos_size not in CHAOS_SIZES:
+            raise ValueError(f"verify.chaos_size={self.chaos_size!r} is not one of {', '.join(CHAOS_SIZES)}")
         if isinstance(self.levels, bool) or self.levels not in (2, 3):
             raise ValueError(f"verify.levels={self.levels!r} must be 2 or 3")
         if self.levels == 3 and (self.integrator is not None or self.actuator_output is not None):
             raise ValueError(f"verify.levels=3 measures the primary scheme's observed order: leave verify.integrator "
                              f"and verify.actuator_output unset (got {self.integrator!r}, {self.actuator_output!r})")
         for name, lo, hi, lo_open in (("time_rtol", 0.0, 1.0, True), ("time_atol_steps", 0.0, 1e6, False),
-                                      ("chaos", 0.0, 1e-3, False), ("order_tol", 0.0, 10.0, True)):
+                                      ("chaos", 0.0, CHAOS_MAX, False), ("order_tol", 0.0, 10.0, True)):
             v = getattr(self, name)
             ok = (not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
                   and (v > lo if lo_open else v >= lo) and v <= hi)
@@ -148,7 +163,13 @@ class Verification:
             raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no "
                              "order to observe")
         if self.chaos == 0:
+            if self.chaos_size != "fixed":
+                raise ValueError(f"verify.chaos_size={self.chaos_size!r} sizes the chaos probes, and verify.chaos = 0 "
+                                 "runs none: set chaos > 0 (the smallest probe) or leave chaos_size out")
             return
+        if self.chaos_size == "error" and not any(t > 0 for t in self.chaos_times):
+            raise ValueError("verify.chaos_size='error' sizes the probes after t = 0 (at t = 0 the primary and the fine "
+                             "run start from one state): give chaos_times a time > 0")
         late = [t for t in self.chaos_times if t >= cfg.tf]
         if late:
             raise ValueError(f"verify.chaos_times: {late[0]:g} s is not inside the run: each time must be in [0, tf) = "
@@ -237,14 +258,40 @@ class Kick:
     rule :func:`perturbed` applies to the initial state. Hashable, so a driver can jit it statically.
     """
 
-    chaos: float
+    chaos: float | tuple[float, ...]  # one relative size for all runs, or one per run of the batch (error-sized probes)
 
     def __call__(self, x):
         s = x.plant
         scale_p = jnp.maximum(jnp.hypot(s.x, s.y), 1.0)
         scale_psi = jnp.maximum(jnp.abs(s.psi), 1.0)
-        c = self.chaos
+        c = self._size(s.x)
         return x._replace(plant=s._replace(x=s.x + c * scale_p, y=s.y + c * scale_p, psi=s.psi + c * scale_psi))
+
+    def _size(self, like):
+        """The size per run, shaped as ``like`` (a batch padded for the devices repeats its last run's size)."""
+        if not isinstance(self.chaos, tuple):
+            return self.chaos
+        c = jnp.asarray(self.chaos, like.dtype)
+        if jnp.ndim(like) == 0:
+            return c[0]
+        pad = like.shape[-1] - c.shape[0]
+        return jnp.concatenate([c, jnp.repeat(c[-1:], pad)]) if pad > 0 else c
+
+
+def error_sizes(primary, fine, k: int, floor: float) -> tuple[float, ...]:
+    """Per run, the primary's relative distance to the fine run at log row k (position and heading); ≥ floor.
+
+    primary, fine: RolloutResults of the same runs logged at the same times. The position's distance
+    is relative to max(‖p‖, 1 m), the heading's to max(|ψ|, 1 rad), as :class:`Kick` scales; the size
+    is the larger of the two, at most :data:`CHAOS_MAX`. A run whose state is not finite there (it
+    diverged) gets the floor.
+    """
+    row = lambda r, f: np.atleast_2d(np.asarray(getattr(r.log.plant, f), float))[:, k]  # noqa: E731
+    x, y, psi = (row(primary, f) for f in ("x", "y", "psi"))
+    d_p = np.hypot(x - row(fine, "x"), y - row(fine, "y")) / np.maximum(np.hypot(x, y), 1.0)
+    d_psi = np.abs(psi - row(fine, "psi")) / np.maximum(np.abs(psi), 1.0)
+    d = np.fmax(d_p, d_psi)
+    return tuple(float(v) for v in np.clip(np.where(np.isfinite(d), d, floor), floor, CHAOS_MAX))
 
 
 def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **run_kw):
@@ -262,15 +309,25 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
     # The probe at t = 0 has the primary's shapes and settings, so it reuses the compiled program; run
     # apart (not stacked in one batch with the primary) its numbers cannot touch the primary's. A later
     # probe is the primary's run kicked at its time (driver.run's ``kick``).
+    # Error-sized probes read the fine run's state at their times, so they run after it.
+    from funnel_jax.sim.driver import kick_log_index
+
+    sized = v.chaos > 0 and v.chaos_size == "error"
     plan = {"primary": (params, cfg, {})}
     probes = [f"probe{j}" for j in range(len(v.chaos_times))] if v.chaos > 0 else []
+    if sized:
+        plan["fine"] = (params, v.fine_config(cfg), {})
     for t, name in zip(v.chaos_times, probes):
         plan[name] = (perturbed(params, v.chaos), cfg, {}) if t == 0 else (params, cfg, {"kick": (t, Kick(v.chaos))})
     plan["fine"] = (params, v.fine_config(cfg), {})
     if v.levels == 3:
         plan["finer"] = (params, v.finer_config(cfg), {})
     total, done, out = sum(c.n_steps for _, c, _ in plan.values()), 0, {}
-    for name, (p, c, extra) in plan.items():  # primary, probes, fine, finer: the order they always ran in
+    for name, (p, c, extra) in plan.items():  # primary, probes, fine, finer (fine first for sized probes)
+        if sized and "kick" in extra:
+            t = extra["kick"][0]
+            sizes = error_sizes(out["primary"], out["fine"], kick_log_index(t, cfg), v.chaos)
+            extra = {"kick": (t, Kick(sizes if batch_size(params) is not None else sizes[0]))}
         kw = dict(run_kw, **extra)
         if report is not None:
             kw["on_segment"] = lambda f, d=done, w=c.n_steps: report((d + f * w) / total)
