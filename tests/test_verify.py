@@ -345,10 +345,10 @@ def test_error_sized_probes_move_each_run_by_its_own_distance_to_the_fine_run():
     (position to max(‖p‖, 1 m), heading to max(|ψ|, 1 rad)), computed here by hand from the two logs."""
     import funnel_jax as fj
 
-    cfg = RunConfig(controller="lookahead", integrator="euler", dt=1e-3, tf=1.0, log_interval=0.25)
+    cfg = RunConfig(controller="lookahead", integrator="rk4", dt=2e-3, tf=1.0, log_interval=0.25)
     k1 = np.array([2.0, 6.0, 12.0])
     p = fj.Params(controller=fj.ControllerParams(k1=np.stack([k1, k1], -1)))
-    v = Verification(integrator="rk4", chaos=1e-12, chaos_times=(0.0, 0.5), chaos_size="error")
+    v = Verification(chaos=1e-14, chaos_times=(0.0, 0.5), chaos_size="error")
     kicks = []
 
     def spy(params, c, **kw):
@@ -366,13 +366,28 @@ def test_error_sized_probes_move_each_run_by_its_own_distance_to_the_fine_run():
         px, py, psi = (float(np.asarray(a)[i, k]) for a in (P.x, P.y, P.psi))
         fx, fy, fpsi = (float(np.asarray(a)[i, k]) for a in (F.x, F.y, F.psi))
         want = max(math.hypot(px - fx, py - fy) / max(math.hypot(px, py), 1.0), abs(psi - fpsi) / max(abs(psi), 1.0))
-        assert kick.chaos[i] == pytest.approx(want, rel=1e-12) and want > 1e-6  # Euler 1 ms: far above rounding
+        assert kick.chaos[i] == pytest.approx(want, rel=1e-12) and want > 100 * v.chaos  # RK4's error, not the floor
     assert len(set(kick.chaos)) == 3  # each run its own size
     assert "chaotic_at" in cols and len(cols["verified"]) == 3
     # the primary is the primary whatever the probes: sized or fixed, the same numbers
-    plain, _ = run_verified(p, cfg, Verification(integrator="rk4", chaos=1e-12, chaos_times=(0.0, 0.5)))
+    plain, _ = run_verified(p, cfg, Verification(chaos=1e-14, chaos_times=(0.0, 0.5)))
     for a, b in zip(jax.tree_util.tree_leaves(plain.metrics), jax.tree_util.tree_leaves(primary.metrics)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_error_sizes_are_floored_capped_and_the_floor_where_a_run_is_not_finite():
+    from types import SimpleNamespace as NS
+
+    from funnel_jax.sim.verify import CHAOS_MAX, error_sizes
+
+    log = lambda x, y, psi: NS(log=NS(plant=NS(x=np.array(x), y=np.array(y), psi=np.array(psi))))  # noqa: E731
+    a = log([[0.0, 10.0]] * 4, [[0.0, 0.0]] * 4, [[0.0, 2.0]] * 4)
+    b = log([[0.0, 10.0 + 1e-6], [0.0, 10.0], [0.0, 12.0], [0.0, np.nan]], [[0.0, 0.0]] * 4,
+            [[0.0, 2.0], [0.0, 2.0 + 4e-7], [0.0, 2.0], [0.0, 2.0]])
+    sizes = error_sizes(a, b, 1, 1e-9)
+    # position 1e-6 m on ‖p‖ = 10 m; heading 4e-7 rad on |ψ| = 2 rad; 2 m: capped; NaN (diverged): the floor
+    assert sizes == pytest.approx((1e-7, 2e-7, CHAOS_MAX, 1e-9), rel=1e-9)
+    assert error_sizes(a, a, 1, 1e-9) == (1e-9,) * 4  # no difference: the floor
 
 
 def test_a_per_run_kick_repeats_the_last_size_over_a_padded_batch():
