@@ -105,6 +105,16 @@ def _selection(doc: dict) -> str:
     return out
 
 
+def _devices_line(machine: dict) -> str:
+    devs = machine.get("jax_devices") or []
+    if len(devs) < 2:
+        return "- Devices: every method on one JAX device."
+    return (f"- Devices: {len(devs)} JAX devices ({', '.join(devs)}); every method's batch is split over them (its "
+            "program per device on its share of the runs, shard_map; diffrax's vmapped solve too), except ros23 and "
+            "diffrax's Kvaerno5, which run on one (funnel_jax.sim.devices.SINGLE_DEVICE_INTEGRATORS: an LU inside "
+            "the loop hung when split).")
+
+
 def _md(doc: dict) -> str:
     m = doc["machine"]
     L = ["# Work–precision: error against the reference over warm wall time", "",
@@ -123,6 +133,7 @@ def _md(doc: dict) -> str:
           f"- Timing: warm, best of {doc['repeats']} calls of the compiled program; compile time (ahead-of-time "
           f"`lower().compile()`) apart. Whole bench {doc['total_s']:.0f} s (budget {doc['budget_s']:g} s: no new "
           "method starts after it).",
+          _devices_line(m),
           "- Tolerances of the error-controlled methods: atol = 1e-2 · rtol; first trial step 1 ms; diffrax steps "
           "also land on the scenario's switch times inside the horizon (PIDController jump_ts).", ""]
     L += ["## Reference and horizon", ""]
