@@ -119,6 +119,16 @@ def test_the_rk4_baseline_at_map_accuracy_is_the_cheapest_rk4_that_reaches_it():
     assert "≥ 3× over RK4 at 1 ms: **not met**" in md and "≥ 3× over RK4 at that accuracy: **met**" in md
 
 
+def test_the_budget_estimate_is_the_methods_last_setting_in_the_family():
+    pts = [{"family": "paper", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-3, "wall_s": 237.0, "compile_s": 24.0},
+           {"family": "paper", "kind": "diffrax", "method": "Tsit5", "setting": 1e-3, "wall_s": 1.3, "compile_s": 11.0},
+           {"family": "lookahead", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-3, "wall_s": 9.0, "compile_s": 5.0},
+           {"family": "paper", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-4, "error": "failed"}]
+    assert wp.estimated_s(pts, "paper", "diffrax", "Kvaerno5", 2) == pytest.approx(24.0 + 2 * 237.0)
+    assert wp.estimated_s(pts, "lookahead", "diffrax", "Kvaerno5", 1) == pytest.approx(14.0)
+    assert wp.estimated_s(pts, "paper", "pi", "tsit5", 2) == 0.0  # nothing measured yet: it may start
+
+
 def test_a_failed_write_leaves_the_old_files(tmp_path, monkeypatch):
     report.write(_doc(), tmp_path, log=lambda s: None)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}

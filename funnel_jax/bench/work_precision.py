@@ -157,6 +157,16 @@ def errors(res: dict, ref: dict, t_floor: float = T_FLOOR) -> dict:
 
 # ---- the bench ----
 
+def estimated_s(points: list[dict], family: str, kind: str, name: str, repeats: int) -> float:
+    """Seconds the method's next setting will take: its last measured setting's compile + repeats × wall (0 if none).
+
+    The settings of a method run from the loosest to the tightest, so this is a lower bound (Kvaerno5 took
+    237 s a call at rtol 1e-3 and as long at 1e-5, both at max_steps).
+    """
+    done = [p for p in points if p["family"] == family and p["kind"] == kind and p["method"] == name and "wall_s" in p]
+    return done[-1]["compile_s"] + repeats * done[-1]["wall_s"] if done else 0.0
+
+
 def _config(base, tf: float, kind: str, name: str, setting):
     cfg = base.replace(tf=tf, log_interval=tf, norm_times=(), dt=1e-3, integrator="euler", stepsize="constant")
     if kind == "fixed":
@@ -185,8 +195,9 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
 
     quick: a few runs, a 0.1 s horizon, Euler and RK4 at 1 ms against RK4 at 0.5 ms (a smoke test).
     tf: the horizon, s (default :data:`TF`; quick 0.1). ref_dt: the reference's RK4 step (default
-    :data:`REF_DT`; quick 5e-4). budget_s: after this many seconds no new method starts (the ones
-    left are listed as skipped). families: the controller families (keys of :data:`DATASETS`). only: the
+    :data:`REF_DT`; quick 5e-4). budget_s: no method starts that would end after this many seconds,
+    judged by what its previous setting in the family took (:func:`estimated_s`; the ones left are
+    listed as skipped). families: the controller families (keys of :data:`DATASETS`). only: the
     methods to run, by name (euler, rk4, bosh3, tsit5, ros23, Tsit5, Dopri5, Kvaerno5; None = all).
     """
     from funnel_jax.bench import work_precision_report as report
@@ -229,9 +240,11 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
     for _, fam, (kind, name, setting) in sorted(queue, key=lambda q: q[0]):
         base, params, ref = state[fam]
         point = {"family": fam, "kind": kind, "method": name, "setting": setting, "label": label(kind, name, setting)}
-        if time.perf_counter() - start > budget_s:
+        elapsed, est = time.perf_counter() - start, estimated_s(doc["points"], fam, kind, name, repeats)
+        if elapsed + est > budget_s:
             doc["skipped"].append(point)
-            log(f"  {fam} {point['label']}: skipped (budget {budget_s:g} s spent)")
+            log(f"  {fam} {point['label']}: skipped (budget {budget_s:g} s: {elapsed:.0f} s spent"
+                + (f", its previous setting took {est:.0f} s)" if est else ")"))
             continue
         log(f"{fam}:")
         cfg = _config(base, tf, kind, name, setting)

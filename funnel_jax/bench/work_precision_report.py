@@ -131,8 +131,8 @@ def _md(doc: dict) -> str:
           f"- Horizon: tf = {doc['tf']:g} s of Simulation A from t = 0 (the datasets use 1800 s and 200 s; see below).",
           f"- Reference: RK4 at {doc['ref_dt'] * 1e3:g} ms, checked against RK4 at {2 * doc['ref_dt'] * 1e3:g} ms.",
           f"- Timing: warm, best of {doc['repeats']} calls of the compiled program; compile time (ahead-of-time "
-          f"`lower().compile()`) apart. Whole bench {doc['total_s']:.0f} s (budget {doc['budget_s']:g} s: no new "
-          "method starts after it).",
+          f"`lower().compile()`) apart. Whole bench {doc['total_s']:.0f} s (budget {doc['budget_s']:g} s: no "
+          "method starts that its previous setting's time says would end after it).",
           _devices_line(m),
           "- Tolerances of the error-controlled methods: atol = 1e-2 · rtol; first trial step 1 ms; diffrax steps "
           "also land on the scenario's switch times inside the horizon (PIDController jump_ts).", ""]

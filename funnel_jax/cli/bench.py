@@ -36,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu", help="cpu: the peer bench; gpu: batch sweep")
     p.add_argument("--dry-run", action="store_true", help="with --device gpu: run the GPU script on the CPU, tiny")
     p.add_argument("--budget", type=float, default=None, help="--device gpu: stop after this many seconds (default 240); "
-                   "--work-precision: start no method after this many seconds (default 2400)")
+                   "--work-precision: start no method that would end after this many seconds, judged by its "
+                   "previous setting's time (default 2400)")
     g = p.add_argument_group("other benches (one at a time, instead of the peer bench)")
     g.add_argument("--verification", nargs="?", const="results/bench", metavar="OUT",
                    help="the cost of verified runs against plain ones, RK4 against Euler per step "
