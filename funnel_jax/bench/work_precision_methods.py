@@ -34,11 +34,11 @@ from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.fastmath import sincos
 from funnel_jax.model.layout import trailing_params
-from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width
+from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
 from funnel_jax.sim import adaptive
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import components
-from funnel_jax.sim.devices import jit, mesh, on_each_device, pad_batch, param_specs, shard_batch, splittable
+from funnel_jax.sim.devices import gather, jit, on_each_device, param_specs, split_batch, splittable
 from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
 from funnel_jax.sim.solvers import hermite
 
@@ -165,39 +165,27 @@ _COMPILED: dict = {}  # the diffrax programs (its rtol and atol are arguments)
 SINGLE_DEVICE_DIFFRAX = frozenset({"Kvaerno5"})  # implicit: LU inside the loop, as ros23 (devices.SINGLE_DEVICE_INTEGRATORS)
 
 
-def _split(params: Params, splits: bool = True):
-    """(params padded and placed over the local devices, their mesh or None, the number of real runs).
-
-    Every method runs on every local device, as the project's driver runs a batch
-    (funnel_jax.sim.devices): its own program per device on its half of the runs, no communication.
-    diffrax gets the same treatment (shard_map of its vmapped solve), so that all methods have the
-    same cores. The implicit schemes (ros23, Kvaerno5) run on one device (``splits`` False), as the
-    driver runs ros23 (funnel_jax.sim.devices.SINGLE_DEVICE_INTEGRATORS).
-    """
-    devs, n = jax.local_devices(), batch_size(params)
-    if not splits or len(devs) < 2 or n is None or n < len(devs):
-        return params, None, n
-    padded, n = pad_batch(params, len(devs))
-    m = mesh(devs)
-    return shard_batch(padded, m), m, n
-
-
 def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 100_000):
     """(run, compile_s) for one method: ``run()`` executes the compiled program and returns the summary.
 
     kind: "fixed" (cfg.integrator at cfg.dt), "pi" (cfg carries stepsize="pi", rtol, atol) or
     "diffrax" (setting = (solver name, rtol, atol)), at most max_steps steps per run (then
     diffrax's status max_steps_reached and the rest of the run counts as diverged). A diffrax
-    program is compiled once per solver and batch (compile_s repeats that one compile). The batch
-    is split over the local devices (:func:`_split`).
+    program is compiled once per solver and batch (compile_s repeats that one compile).
+
+    Every method runs on every local device, as the project's driver runs a batch
+    (funnel_jax.sim.devices.split_batch): its own program per device on its share of the runs, no
+    communication. diffrax gets the same treatment (shard_map of its vmapped solve), so that all
+    methods have the same cores. The implicit schemes (ros23, Kvaerno5) run on one device, as the
+    driver runs ros23 (funnel_jax.sim.devices.SINGLE_DEVICE_INTEGRATORS).
     """
     key = (cfg, setting and setting[0], max_steps, id(params))
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     cfg = specialise(cfg, params)
     splits = setting[0] not in SINGLE_DEVICE_DIFFRAX if kind == "diffrax" else splittable(cfg.integrator)
-    params, m, n = _split(params, splits)
+    params, m, n = split_batch(params, splits)
     split = lambda fn, *rest: fn if m is None else on_each_device(fn, m, (param_specs(params),) + rest)  # noqa: E731
-    trim = lambda summary: {k: v[:n] for k, v in summary.items()} if m is not None else summary  # noqa: E731
+    trim = lambda res: res if m is None else gather(res, n)  # noqa: E731
     if kind == "diffrax":
         name, rtol, atol = setting
         if key not in _COMPILED:  # rtol, atol are traced: one program per solver and batch
@@ -218,7 +206,7 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
         def run():
             res = compiled(*args)
             jax.block_until_ready(res)
-            return trim(post(res))
+            return post(trim(res))
 
         return run, compile_s
     if kind == "fixed":
@@ -237,6 +225,6 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
     def run():
         res = compiled(*args)
         jax.block_until_ready(res)
-        return trim(post(res))
+        return post(trim(res))
 
     return run, compile_s

@@ -55,7 +55,7 @@ from funnel_jax.model.layout import trailing_params
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width, leaf_axes
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import Components, components
-from funnel_jax.sim.devices import jit, mesh, on_each_device, pad_batch, param_specs, shard_batch, splittable
+from funnel_jax.sim.devices import gather, jit, mesh, on_each_device, param_specs, split_batch, splittable
 from funnel_jax.sim.rollout import LogRecord, RolloutResult, SimState, closed_loop, in_blocks, initial_state
 from funnel_jax.sim.solvers import Solver, hermite, solver
 from funnel_jax.sim.stepsize import PIController, error_norm, factors, pi_controller
@@ -318,13 +318,9 @@ def _concrete(params: Params) -> bool:
 
 
 def _on_devices(params: Params, cfg: RunConfig) -> RolloutResult:
-    """The batch over every local device (as driver.run's fixed-step batches), or on one where that cannot help."""
-    n, devs = batch_size(params), jax.local_devices()
-    if n is None or len(devs) < 2 or n < len(devs) or not splittable(cfg.integrator) or not _concrete(params):
-        return _run_jit(params, cfg)
-    padded, _ = pad_batch(params, len(devs))
-    res = _sharded_jit(shard_batch(padded, mesh(devs)), cfg)
-    return tree_map(lambda a: jax.device_put(a[:n], devs[0]) if jnp.ndim(a) else a, res)
+    """The batch over every local device (as driver.run's fixed-step batches); on one inside a trace."""
+    placed, m, n = split_batch(params, splittable(cfg.integrator) and _concrete(params))
+    return _run_jit(params, cfg) if m is None else gather(_sharded_jit(placed, cfg), n)
 
 
 def run(params: Params, cfg: RunConfig) -> RolloutResult:

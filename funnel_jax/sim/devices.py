@@ -103,6 +103,26 @@ def pad_batch(params: Params, multiple: int) -> tuple[Params, int]:
     return padded, n
 
 
+def split_batch(params: Params, allowed: bool = True) -> tuple[Params, Mesh | None, int | None]:
+    """(params padded and placed over the local devices, their mesh, the number of real runs).
+
+    The mesh is None, and params come back as they are, for an unbatched run, a single device, or
+    ``allowed`` False (a scheme that must stay on one device: :func:`splittable`). Undo with :func:`gather`.
+    """
+    n = batch_size(params)
+    if n is None or not allowed or len(jax.local_devices()) < 2:
+        return params, None, n
+    padded, n = pad_batch(params, len(jax.local_devices()))
+    m = mesh()
+    return shard_batch(padded, m), m, n
+
+
+def gather(tree, n: int):
+    """The first n runs of every batched leaf of a split batch's result, on the first device (the padding dropped)."""
+    first = jax.local_devices()[0]
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a[:n], first) if np.ndim(a) else a, tree)
+
+
 def shard_batch(params: Params, m: Mesh | None = None) -> Params:
     """Place batched leaves split over the mesh's batch axis and shared leaves replicated.
 

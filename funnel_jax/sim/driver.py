@@ -17,13 +17,12 @@ from tqdm import tqdm
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.sim.devices import (
+    gather,
     jit,
     leading_specs,
-    mesh,
     on_each_device,
-    pad_batch,
     param_specs,
-    shard_batch,
+    split_batch,
     splittable,
 )
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
@@ -152,11 +151,7 @@ def run(
         if on_segment is not None:
             on_segment(1.0)
         return res
-    n_real, m = None, None
-    if batched and len(jax.local_devices()) > 1 and splittable(cfg.integrator):  # split over the devices (funnel_jax.sim.devices)
-        params, n_real = pad_batch(params, len(jax.local_devices()))
-        m = mesh()
-        params = shard_batch(params, m)
+    params, m, n_real = split_batch(params, splittable(cfg.integrator))  # over the devices (funnel_jax.sim.devices)
     n = cfg.n_logs
     seg = max(1, -(-n // max(1, segments)))
     carry = _init(params, cfg, batched, m)
@@ -186,6 +181,6 @@ def run(
     last = jax.tree_util.tree_map(lambda a: jnp.expand_dims(a, axis), last)
     log = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=axis), *pieces, last)
     res = RolloutResult(log, metrics, final)
-    if n_real is not None:  # drop the padding, gather to one device
-        res = jax.tree_util.tree_map(lambda a: jax.device_put(a[:n_real], jax.local_devices()[0]), res)
+    if m is not None:  # drop the padding, gather to one device
+        res = gather(res, n_real)
     return res

@@ -74,7 +74,7 @@ import numpy as np
 
 from funnel_jax import registry
 from funnel_jax.config import ACTUATOR_OUTPUTS, RunConfig
-from funnel_jax.params import Params, batch_size
+from funnel_jax.params import Params
 
 VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
@@ -309,25 +309,22 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
     # The probe at t = 0 has the primary's shapes and settings, so it reuses the compiled program; run
     # apart (not stacked in one batch with the primary) its numbers cannot touch the primary's. A later
     # probe is the primary's run kicked at its time (driver.run's ``kick``).
-    # Error-sized probes read the fine run's state at their times, so they run after it.
+    # Error-sized probes read the fine run's state at their times, so the fine run goes before them.
     from funnel_jax.sim.driver import kick_log_index
 
     sized = v.chaos > 0 and v.chaos_size == "error"
-    plan = {"primary": (params, cfg, {})}
     probes = [f"probe{j}" for j in range(len(v.chaos_times))] if v.chaos > 0 else []
-    if sized:
-        plan["fine"] = (params, v.fine_config(cfg), {})
-    for t, name in zip(v.chaos_times, probes):
-        plan[name] = (perturbed(params, v.chaos), cfg, {}) if t == 0 else (params, cfg, {"kick": (t, Kick(v.chaos))})
-    plan["fine"] = (params, v.fine_config(cfg), {})
+    probe_plan = {name: (perturbed(params, v.chaos), cfg, {}) if t == 0 else (params, cfg, {"kick": (t, Kick(v.chaos))})
+                  for t, name in zip(v.chaos_times, probes)}
+    fine = {"fine": (params, v.fine_config(cfg), {})}
+    plan = {"primary": (params, cfg, {}), **(fine | probe_plan if sized else probe_plan | fine)}
     if v.levels == 3:
         plan["finer"] = (params, v.finer_config(cfg), {})
     total, done, out = sum(c.n_steps for _, c, _ in plan.values()), 0, {}
     for name, (p, c, extra) in plan.items():  # primary, probes, fine, finer (fine first for sized probes)
         if sized and "kick" in extra:
             t = extra["kick"][0]
-            sizes = error_sizes(out["primary"], out["fine"], kick_log_index(t, cfg), v.chaos)
-            extra = {"kick": (t, Kick(sizes if batch_size(params) is not None else sizes[0]))}
+            extra = {"kick": (t, Kick(error_sizes(out["primary"], out["fine"], kick_log_index(t, cfg), v.chaos)))}
         kw = dict(run_kw, **extra)
         if report is not None:
             kw["on_segment"] = lambda f, d=done, w=c.n_steps: report((d + f * w) / total)
