@@ -270,6 +270,13 @@ def test_the_truth_config_changes_only_the_integration_and_the_sampled_loops_thr
     assert precision.truth_config(cont, 10, "stagewise") == cont.replace(integrator="rk4", dt=1e-4)
     with pytest.raises(ValueError, match="held, stagewise"):
         precision.truth_config(sampled, 10, "exact")
+    assert precision.truth_config(sampled, 10, "stagewise", "located") == sampled.replace(
+        integrator="rk4", dt=1e-4, actuator_output="stagewise", current_switch="located")
+    assert precision.truth_config(cont, 10, "held", "located") == cont.replace(integrator="rk4", dt=1e-4)
+    with pytest.raises(ValueError, match="stage, located"):
+        precision.truth_config(sampled, 10, "held", "exact")
+    assert precision.report_stem("stagewise", "located") == "verified_precision_stagewise_located"
+    assert precision.report_stem() == "verified_precision"
 
 
 def test_a_stagewise_truth_writes_its_own_report_and_reuses_only_the_continuous_truths(results, monkeypatch):
@@ -294,3 +301,32 @@ def test_a_stagewise_truth_writes_its_own_report_and_reuses_only_the_continuous_
     assert doc["datasets"]["tiny"]["truth"] == "rk4 0.1 ms"
     md = (results / "verified_precision_stagewise.md").read_text()
     assert "| tiny_s | rk4 1 ms | rk4 0.1 ms, stagewise thrusters |" in md and "**stagewise**" in md
+
+
+def test_a_located_truth_writes_its_own_report_and_names_its_truth(results, monkeypatch):
+    from funnel_jax.sweep import parse_spec, run_sweep
+
+    sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001', 'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
+    run_sweep(parse_spec(sampled), results / "tiny_s", executor=FakeExecutor())
+    calls = []
+    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
+    precision.run(results, ["tiny_s"], sample=3, confirm=0, truth_output="stagewise", truth_switch="located",
+                  log=lambda s: None)
+    assert not (results / "verified_precision_stagewise.json").exists()
+    doc = json.loads((results / "verified_precision_stagewise_located.json").read_text())
+    assert doc["settings"]["truth_current_switch"] == "located"
+    assert doc["datasets"]["tiny_s"]["truth"] == "rk4 0.1 ms, stagewise thrusters, located zone crossings"
+    md = (results / "verified_precision_stagewise_located.md").read_text()
+    assert "**located**" in md and "verified_precision_stagewise_located.json" in md
+
+
+def test_the_cli_passes_the_truths_zone_crossings_and_names_them_in_the_command(results, monkeypatch, capsys):
+    seen = {}
+    monkeypatch.setattr(precision, "run", lambda *a, **k: seen.update(k))
+    code, err = cli(["study", "precision", "--results", str(results), "--truth-actuator-output", "stagewise",
+                     "--truth-current-switch", "located"], capsys)
+    assert code == 0, err
+    assert (seen["truth_output"], seen["truth_switch"]) == ("stagewise", "located")
+    assert seen["command"].endswith("--truth-actuator-output stagewise --truth-current-switch located")
+    code, err = cli(["study", "precision", "--results", str(results), "--truth-current-switch", "halfway"], capsys)
+    assert code == 2 and "halfway" in err

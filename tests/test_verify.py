@@ -277,13 +277,43 @@ def test_three_levels_trust_a_time_only_in_the_asymptotic_regime():
 def test_three_level_settings_are_checked():
     with pytest.raises(ValueError, match="levels"):
         Verification(levels=4)
-    with pytest.raises(ValueError, match="integrator"):
-        Verification(levels=3, integrator="rk4")
     with pytest.raises(ValueError, match="order_tol"):
         Verification(levels=3, order_tol=0.0)
+    with pytest.raises(ValueError, match=r"verify.settle_rtol=0 must be a number in \(0, 1\]"):
+        Verification(levels=3, integrator="rk4", settle_rtol=0)
     cfg = RunConfig(dt=1e-3)
     assert Verification(levels=3).finer_config(cfg).dt == pytest.approx(2.5e-4)
     assert Verification(levels=3, chaos=0.0).cost(cfg) == pytest.approx(1 + 2 + 4)
+    # another fine scheme: its third level is that scheme again, at dt / refine² (Euler → RK4: 4 stages each)
+    other = Verification(levels=3, integrator="rk4", chaos=0.0)
+    assert other.finer_config(cfg) == cfg.replace(dt=2.5e-4, integrator="rk4")
+    assert other.cost(cfg) == pytest.approx(1 + 2 * 4 + 4 * 4)
+    assert other.same_scheme(cfg) is False and Verification(levels=3).same_scheme(cfg) is True
+
+
+def test_a_check_by_another_scheme_passes_a_time_only_where_the_check_is_settled():
+    """Euler primary, RK4 at h/2 and h/4: the time passes where the two RK4 times agree within settle_rtol
+    and the primary is within 5 % of the finer one; an unsettled check refuses it however close the primary is."""
+    cfg = RunConfig(dt=1e-3, tf=300.0, log_interval=300.0)
+    v = Verification(chaos=0.0, levels=3, integrator="rk4")
+    # run 0: settled (0.1 % apart), primary 2 % off → verified; run 1: the check moves 20 s (not settled) although
+    # the primary equals the fine run; run 2: settled, primary 8 % off the finer → not converged; run 3: nothing happens
+    prim = _metrics(violated=[True, True, True, False], first_violation_time=[100.0, 120.0, 108.0, np.nan])
+    fine = _metrics(violated=[True, True, True, False], first_violation_time=[102.1, 120.0, 100.05, np.nan])
+    finer = _metrics(violated=[True, True, True, False], first_violation_time=[102.0, 140.0, 100.0, np.nan])
+    c = compare(prim, fine, None, cfg, v, finer=finer)
+    assert list(c["verify_status"]) == ["verified", "time not converged", "time not converged", "verified"]
+    np.testing.assert_allclose(c["first_violation_time_err"][:3], [2.0, 20.0, 8.0])
+    assert np.isnan(c["first_violation_time_err"][3])
+    assert "first_violation_time_order" not in c  # no order of the primary to observe
+    np.testing.assert_allclose(c["finer_first_violation_time"][:3], [102.0, 140.0, 100.0])
+    # a looser settle_rtol lets run 1 through: the primary is at the fine run, 14 % off the finer one → still refused
+    loose = compare(prim, fine, None, cfg, Verification(chaos=0.0, levels=3, integrator="rk4", settle_rtol=0.2),
+                    finer=finer)
+    assert list(loose["verify_status"])[:2] == ["verified", "time not converged"]
+    # a verdict only the finer check sees
+    finer2 = _metrics(violated=[True, True, True, True], first_violation_time=[102.0, 140.0, 100.0, 50.0])
+    assert compare(prim, fine, None, cfg, v, finer=finer2)["verify_status"][3] == "verdict changed"
 
 
 def test_three_levels_on_a_smooth_run_give_the_finest_columns():
@@ -334,8 +364,8 @@ def test_a_held_sampled_primary_can_be_checked_with_stagewise_thrusters():
     assert Verification(refine=2, actuator_output="held").error_factor(cfg) == pytest.approx(2.0)
     with pytest.raises(ValueError, match="held, stagewise"):
         Verification(actuator_output="exact")
-    with pytest.raises(ValueError, match="levels=3"):
-        Verification(levels=3, actuator_output="stagewise")
+    assert Verification(levels=3, actuator_output="stagewise").finer_config(cfg) == cfg.replace(
+        dt=2.5e-4, actuator_output="stagewise")
     with pytest.raises(ValueError, match="control='sampled'"):  # a continuous loop has no thrusters to check
         v.fine_config(fj.RunConfig(dt=1e-3, tf=1.0, log_interval=1.0))
 
@@ -396,3 +426,49 @@ def test_a_per_run_kick_repeats_the_last_size_over_a_padded_batch():
     sizes = Kick((1e-6, 2e-6, 3e-6))._size(jnp.zeros(5))
     np.testing.assert_array_equal(np.asarray(sizes), [1e-6, 2e-6, 3e-6, 3e-6, 3e-6])
     assert float(Kick((4e-6,))._size(jnp.zeros(()))) == 4e-6 and Kick(1e-8)._size(jnp.zeros(3)) == 1e-8
+
+
+def test_a_stage_primary_can_be_checked_with_located_zone_crossings():
+    import funnel_jax as fj
+
+    from funnel_jax.sim.verify import from_table
+
+    cfg = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=1.0, log_interval=1.0)
+    v = from_table({"integrator": "rk4", "actuator_output": "stagewise", "current_switch": "located", "levels": 3})
+    assert v.fine_config(cfg) == cfg.replace(dt=5e-4, integrator="rk4", actuator_output="stagewise",
+                                             current_switch="located")
+    assert v.finer_config(cfg).current_switch == "located" and v.finer_config(cfg).dt == pytest.approx(2.5e-4)
+    assert Verification().fine_config(cfg).current_switch == "stage"  # unset: the primary's
+    # only the zone switch differs: another discretisation, so no Richardson factor of the primary's order
+    assert Verification(current_switch="located").error_factor(cfg) == 1.0
+    assert Verification(current_switch="stage").error_factor(cfg) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="verify.current_switch='exact' is not one of stage, located"):
+        Verification(current_switch="exact")
+    with pytest.raises(ValueError, match="verify: the fine run's settings .*current_switch='located'.*control='sampled'"):
+        v.fine_config(fj.RunConfig(dt=1e-3, tf=1.0, log_interval=1.0))  # the continuous loop has no located switch
+
+
+def test_a_located_check_runs_the_located_loop():
+    """The fine and finer runs are made at the located settings, and on a run that crosses a zone these differ."""
+    import funnel_jax as fj
+
+    from funnel_jax.sim.driver import run
+
+    cfg = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=12.0, log_interval=0.1)
+    p = fj.default_params(cfg)
+    v = Verification(integrator="rk4", actuator_output="stagewise", current_switch="located", levels=3, chaos=0.0)
+    seen = []
+
+    def recording(params, c, **kw):
+        seen.append(c)
+        return run(params, c, **kw)
+
+    _, cols = run_verified(p, cfg, v, run=recording)
+    assert seen == [cfg, v.fine_config(cfg), v.finer_config(cfg)]
+    assert [c.current_switch for c in seen] == ["stage", "located", "located"]
+    assert cols["verify_status"][0] in STATUSES
+    primary = run(p, cfg)
+    assert len(np.unique(np.asarray(primary.log.zone))) > 1  # the default start crosses into another zone
+    located = run(p, v.fine_config(cfg)).final.plant
+    stage = run(p, v.fine_config(cfg).replace(current_switch="stage")).final.plant
+    assert float(located.x) != float(stage.x)  # where the crossing is integrated matters

@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from funnel_jax.analysis.probability import wilson
-from funnel_jax.config import ACTUATOR_OUTPUTS
+from funnel_jax.config import ACTUATOR_OUTPUTS, CURRENT_SWITCHES
 
 HERE = pathlib.Path("results")  # the default results root, relative to the repository root
 REFINE = 10  # the truth: RK4 at dt_primary / 10
@@ -195,6 +195,7 @@ class Job:
     n_confirm: int  # rows also run at dt / CONFIRM_REFINE (:func:`confirm_subset`)
     seed: int
     truth_output: str = "held"  # the truth's RunConfig.actuator_output (sampled-loop datasets; :func:`truth_config`)
+    truth_switch: str = "stage"  # the truth's RunConfig.current_switch (sampled-loop datasets; :func:`truth_config`)
     truth: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / REFINE
     confirm: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / CONFIRM_REFINE
     wall_s: float = 0.0  # this dataset's share of the batches' wall time
@@ -287,12 +288,14 @@ def select(root: pathlib.Path, names: Sequence[str] | None) -> list[pathlib.Path
     return [by_name[n.strip("/")] for n in dict.fromkeys(names)]
 
 
-def truth_config(cfg, refine: int, output: str = "held"):
+def truth_config(cfg, refine: int, output: str = "held", switch: str = "stage"):
     """The dataset's own settings with RK4 at dt / refine: only the integrator and the step change.
 
     output: the truth's ``actuator_output`` where the dataset is a sampled loop ("held": the dataset's
     own, the default; "stagewise": each RK4 stage sees the thrusters' output at its own time, the same
     model as dt → 0 integrated at RK4's order instead of first order; funnel_jax.model.actuators).
+    switch: the truth's ``current_switch`` there ("stage": the dataset's, each stage in its own zone, a jump
+    integrated at first order; "located": each crossing of a current zone located and the step split there).
 
     Raises:
       ValueError: the settings do not allow it (an error-controlled primary, a step off a grid).
@@ -301,12 +304,14 @@ def truth_config(cfg, refine: int, output: str = "held"):
         raise ValueError(f"an error-controlled primary (stepsize {cfg.stepsize!r}) has no fixed step to refine")
     if output not in ACTUATOR_OUTPUTS:
         raise ValueError(f"truth actuator_output {output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
-    sampled = {"actuator_output": output} if cfg.control == "sampled" else {}
+    if switch not in CURRENT_SWITCHES:
+        raise ValueError(f"truth current_switch {switch!r} is not one of {', '.join(CURRENT_SWITCHES)}")
+    sampled = {"actuator_output": output, "current_switch": switch} if cfg.control == "sampled" else {}
     return cfg.replace(integrator="rk4", dt=cfg.dt / refine, **sampled)
 
 
 def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed: int,
-            truth_output: str = "held") -> Job | str:
+            truth_output: str = "held", truth_switch: str = "stage") -> Job | str:
     """The job of one dataset, or why it is left out (a string)."""
     from funnel_jax.sweep import load_dataset
     from funnel_jax.sweep.spec import SpecError, parse_spec
@@ -328,7 +333,7 @@ def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed
     names_, counts = np.unique(lab, return_counts=True)
     sha = json.loads((d / "_manifest.json").read_text(encoding="utf-8")).get("spec_sha256", "")
     return Job(name, spec, sha, len(df), len(verified), {k: int(c) for k, c in zip(names_, counts)}, rows,
-               confirm, seed, truth_output)
+               confirm, seed, truth_output, truth_switch)
 
 
 def _kind(cfg) -> str:
@@ -380,7 +385,7 @@ def batches(jobs: Sequence[Job], level: str, estimate: bool = False) -> list[Bat
         ids = [i for i in ids if i not in have]
         if not ids:
             continue
-        cfg = truth_config(j.spec.cfg, refine, j.truth_output)
+        cfg = truth_config(j.spec.cfg, refine, j.truth_output, j.truth_switch)
         groups.setdefault(cfg, Batch(level, cfg, [])).parts.append((j, ids))
     return sorted(groups.values(), key=lambda b: (b.estimate_s(), b.label()))
 
@@ -469,8 +474,8 @@ def assess(job: Job) -> dict:
             e["right_against_confirm"] = bool(judge({k: v[r:r + 1] for k, v in committed.items()}, c, job.dt)["right"][0])
         per_row.append(e)
     out = {"spec_sha256": job.spec_sha256, "integration": _integration(job.spec.cfg),
-           "truth": _integration(truth_config(job.spec.cfg, REFINE, job.truth_output)),
-           "confirm": _integration(truth_config(job.spec.cfg, CONFIRM_REFINE, job.truth_output)),
+           "truth": _integration(truth_config(job.spec.cfg, REFINE, job.truth_output, job.truth_switch)),
+           "confirm": _integration(truth_config(job.spec.cfg, CONFIRM_REFINE, job.truth_output, job.truth_switch)),
            "rows": job.n_rows, "verified": job.n_verified, "strata_verified": job.strata_verified,
            "sampled": len(ids), "sample_run_ids": ids, "confirm_run_ids": confirm_subset(job),
            "complete": bool(all(done)), "wall_s": round(job.wall_s, 1), "per_row": per_row}
@@ -483,7 +488,8 @@ def assess(job: Job) -> dict:
 
 def _integration(cfg) -> str:
     stagewise = ", stagewise thrusters" if cfg.actuator_output == "stagewise" else ""
-    return f"{cfg.integrator} {cfg.dt * 1e3:g} ms{stagewise}"
+    located = ", located zone crossings" if cfg.current_switch == "located" else ""
+    return f"{cfg.integrator} {cfg.dt * 1e3:g} ms{stagewise}{located}"
 
 
 def machine_line() -> str:
@@ -537,7 +543,13 @@ def markdown(doc: dict) -> str:
                  "solved in closed form, where the datasets hold it over each step at its end value. The same model "
                  "as dt → 0, integrated at RK4's order instead of the held output's first order; "
                  "`verified_precision.md` has the truth with held thrusters."
-                 if s.get("truth_actuator_output", "held") == "stagewise" else ""), "",
+                 if s.get("truth_actuator_output", "held") == "stagewise" else "") + (
+                 " Its zone crossings are **located** (`current_switch = \"located\"`): the current of Simulation A "
+                 "jumps where the vessel crosses into another zone, and the truth locates each crossing and splits its "
+                 "step there, where the datasets let each stage take its own zone (a jump integrated at first order, "
+                 "an error of about 1e-6 m at each crossing that the loop amplifies). "
+                 "`verified_precision_stagewise.md` has the truth that integrates across the jumps."
+                 if s.get("truth_current_switch", "stage") == "located" else ""), "",
              f"A row is **right** when its committed verdicts (violated, diverged, converged) equal the truth's and "
              f"each event time (first violation, divergence, convergence) is within max({s['time_rtol']:.0%} "
              f"|T_truth|, {s['time_atol_steps']:g} primary steps) of the truth's. An event time is compared where its "
@@ -642,20 +654,22 @@ def markdown(doc: dict) -> str:
         for name, v in rest.items():
             lines.append(f"- **{name}**: {v.get('left_out') or v.get('truth_not_run') or 'not finished'}")
     lines += ["", "Per-row numbers (committed, truth, dt / 20, tolerances, relative errors): "
-                  f"`results/{report_stem(s.get('truth_actuator_output', 'held'))}.json`.", ""]
+                  f"`results/{report_stem(s.get('truth_actuator_output', 'held'), s.get('truth_current_switch', 'stage'))}.json`.",
+              ""]
     return "\n".join(lines)
 
 
-def report_stem(truth_output: str = "held") -> str:
-    """The report's file name without suffix: verified_precision, or verified_precision_stagewise."""
-    return "verified_precision" + ("" if truth_output == "held" else f"_{truth_output}")
+def report_stem(truth_output: str = "held", truth_switch: str = "stage") -> str:
+    """The report's file name without suffix: verified_precision[_stagewise][_located]."""
+    return ("verified_precision" + ("" if truth_output == "held" else f"_{truth_output}")
+            + ("" if truth_switch == "stage" else f"_{truth_switch}"))
 
 
 def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
     """Take the truths of ``old`` (a dataset entry of an earlier JSON) where the same rows were run the same way."""
     if not old or old.get("spec_sha256") != job.spec_sha256 or old.get("seed", seed) != seed:
         return
-    if old.get("truth", "") != _integration(truth_config(job.spec.cfg, REFINE, job.truth_output)):
+    if old.get("truth", "") != _integration(truth_config(job.spec.cfg, REFINE, job.truth_output, job.truth_switch)):
         return  # another truth (e.g. held against stagewise thrusters)
     for e in old.get("per_row", []):
         i = int(e["run_id"])
@@ -670,7 +684,8 @@ def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
 def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, *, sample: int = DEFAULT_SAMPLE,
         confirm: int = DEFAULT_CONFIRM, seed: int = DEFAULT_SEED, budget_s: float = 0.0, resume: bool = False,
         dry_run: bool = False, command: str = "funnel-jax study precision", machine: str | None = None,
-        truth_output: str = "held", log: Callable[[str], None] = print) -> pathlib.Path | None:
+        truth_output: str = "held", truth_switch: str = "stage",
+        log: Callable[[str], None] = print) -> pathlib.Path | None:
     """Measure the precision of "verified" per dataset; write RESULTS/verified_precision.{md,json}; the md's path.
 
     Args:
@@ -687,6 +702,7 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
       machine: the machine the report names (default :func:`machine_line`).
       truth_output: the truth's thrusters on sampled-loop datasets (:func:`truth_config`); "stagewise"
         writes RESULTS/verified_precision_stagewise.{md,json} (:func:`report_stem`), so that both stand.
+      truth_switch: the truth's zone crossings there (:func:`truth_config`); "located" adds ``_located`` to the name.
     Raises:
       PrecisionError: a bad option or dataset name (before anything is run).
       FileNotFoundError: no dataset below RESULTS carries verification columns.
@@ -697,12 +713,13 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
     root = pathlib.Path(results)
     dirs = select(root, names)
     t0 = time.perf_counter()
-    out_json, out_md = root / f"{report_stem(truth_output)}.json", root / f"{report_stem(truth_output)}.md"
+    stem = report_stem(truth_output, truth_switch)
+    out_json, out_md = root / f"{stem}.json", root / f"{stem}.md"
     old = json.loads(out_json.read_text(encoding="utf-8")) if resume and out_json.exists() else {}
     jobs: list[Job] = []
     left_out: dict[str, str] = {}
     for d in dirs:
-        j = prepare(d, root, sample, confirm, seed, truth_output)
+        j = prepare(d, root, sample, confirm, seed, truth_output, truth_switch)
         if isinstance(j, str):
             left_out[dataset_name(d, root)] = "left out: " + j
             log(f"{dataset_name(d, root)}: {left_out[dataset_name(d, root)]}")
@@ -726,7 +743,8 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
     doc = {"calls": calls, "machine": machine or machine_line(),
            "settings": {"sample": sample, "confirm": confirm, "seed": seed, "refine": REFINE,
                         "confirm_refine": CONFIRM_REFINE, "time_rtol": TIME_RTOL, "time_atol_steps": TIME_ATOL_STEPS,
-                        "confirm_rtol": CONFIRM_RTOL, "floor": FLOOR, "truth_actuator_output": truth_output},
+                        "confirm_rtol": CONFIRM_RTOL, "floor": FLOOR, "truth_actuator_output": truth_output,
+                        "truth_current_switch": truth_switch},
            "datasets": {}}
     not_run: dict[tuple[str, str], str] = {}  # (dataset, level) → why
 

@@ -18,7 +18,7 @@ import pathlib
 import sys
 
 from funnel_jax.cli.common import UsageError
-from funnel_jax.config import ACTUATOR_OUTPUTS
+from funnel_jax.config import ACTUATOR_OUTPUTS, CURRENT_SWITCHES
 
 HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, laws, verified, precision)"
 
@@ -139,6 +139,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="the truth's thrusters on sampled-loop datasets: held (as the datasets were made, the default) "
                          "or stagewise (each RK4 stage sees the output at its own time: the same model at RK4's order; "
                          "→ RESULTS/verified_precision_stagewise.{md,json})")
+    sp.add_argument("--truth-current-switch", choices=CURRENT_SWITCHES, default="stage",
+                    help="the truth's crossings of a current zone on sampled-loop datasets: stage (each RK4 stage in "
+                         "its own zone, as the datasets were made, the default) or located (each crossing located and "
+                         "the step split there; adds _located to the report's name)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -308,7 +312,7 @@ def _precision(args) -> int:
         raise UsageError(str(e)) from None
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
-    stem = precision.report_stem(args.truth_actuator_output)
+    stem = precision.report_stem(args.truth_actuator_output, args.truth_current_switch)
     for suffix in (".md", ".json"):
         check_output_file(root / f"{stem}{suffix}", "--results")
     if args.resume and not (root / f"{stem}.json").is_file():
@@ -322,10 +326,11 @@ def _precision(args) -> int:
     opts += [f"--results {args.results}"] if args.results != "results" else []
     opts += ["--resume"] if args.resume else []
     opts += [f"--truth-actuator-output {args.truth_actuator_output}"] if args.truth_actuator_output != "held" else []
+    opts += [f"--truth-current-switch {args.truth_current_switch}"] if args.truth_current_switch != "stage" else []
     command = " ".join(["funnel-jax study precision", *[o for o in opts if o]])
     path = precision.run(root, args.datasets, sample=args.sample, confirm=args.confirm, seed=args.seed,
                          budget_s=args.budget * 60, resume=args.resume, dry_run=args.dry_run, command=command,
-                         truth_output=args.truth_actuator_output,
+                         truth_output=args.truth_actuator_output, truth_switch=args.truth_current_switch,
                          machine=f"{m['cpu']}, {m['cores']} cores, {m['simd_f64_lanes']} float64 SIMD lanes, "
                                  f"JAX {m['jax']}", log=_log)
     if path is not None:

@@ -51,6 +51,14 @@ estimate is within the tolerance. Elsewhere the time is "time not converged", ho
 two-level estimate: the error is not known. A verdict that differs at either finer level is
 "verdict changed".
 
+A check by another scheme (an Euler primary checked by RK4, held thrusters by stagewise ones, zone
+crossings integrated across by located ones) has no order of the primary to observe. Its third level
+is the fine scheme again at h / r², and it asks whether the check itself is settled: a time passes
+only where |T_{h/r} − T_{h/r²}| ≤ max(``settle_rtol`` |T_{h/r²}|, resolution) and the primary is within
+the time's tolerance of T_{h/r²}. On a loop that amplifies a 10⁻⁶ m error to decimetres within a
+minute, an event a minute or more after the last perturbation the check cannot resolve moves with the
+step whatever the scheme; the settle test is what refuses it (guide/verification.md, "Zone crossings").
+
 Conditioning. Agreement between levels does not make a time well defined: where |ξ| grazes ν or ε
 (it comes within a hair of ε long after the convergence crossing, or hovers just inside the funnel
 before it leaves) every integration, however fine, puts the time somewhere else (a convergence time
@@ -73,7 +81,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.config import ACTUATOR_OUTPUTS, RunConfig
+from funnel_jax.config import ACTUATOR_OUTPUTS, CURRENT_SWITCHES, RunConfig
 from funnel_jax.params import Params
 
 VERDICTS = ("violated", "diverged", "converged")
@@ -81,8 +89,8 @@ EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
 FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
-KEYS = {"refine", "integrator", "actuator_output", "time_rtol", "time_atol_steps", "chaos", "chaos_times", "chaos_size",
-        "levels", "order_tol"}
+KEYS = {"refine", "integrator", "actuator_output", "current_switch", "time_rtol", "time_atol_steps", "chaos",
+        "chaos_times", "chaos_size", "levels", "order_tol", "settle_rtol"}
 CHAOS_SIZES = ("fixed", "error")
 CHAOS_MAX = 1e-3  # the largest probe, relative: beyond it a probe is a different run, not a perturbation
 
@@ -98,6 +106,10 @@ class Verification:
         "held" or "stagewise"); None = the primary's. A held primary checked stagewise is checked
         against the same model integrated at the fine scheme's order, not against the held
         output's first-order staircase (guide/verification.md).
+      current_switch: the fine runs' ``RunConfig.current_switch`` (a sampled loop on a scenario whose
+        current jumps between zones: "stage" or "located"); None = the primary's. A "stage" primary
+        checked "located" is checked against the same model with each zone crossing located, not
+        integrated across the jump at first order (guide/verification.md, "Zone crossings").
       time_rtol: relative tolerance of an event time (0 < rtol ≤ 1); default 5 %.
       time_atol_steps: absolute tolerance of an event time in primary steps (≥ 0); default 2.
       chaos: relative perturbation of the probe's initial state (0 = no probe, ≤ 1e-3); default 1e-10.
@@ -106,9 +118,14 @@ class Verification:
       chaos_size: "fixed" (every probe moves the state by ``chaos``) or "error" (a probe after t = 0
         moves each run's state by the primary's relative difference to the fine run at that time, at
         least ``chaos``; module doc); default "fixed".
-      levels: 2 (the run and one finer run) or 3 (a third run at dt / refine², for the observed
-        order of each event time; module doc). A fine scheme other than the primary's needs 2.
-      order_tol: with 3 levels, how far the observed order may be from the scheme's (> 0); default 1.
+      levels: 2 (the run and one finer run) or 3 (a third run at dt / refine²; module doc). With the
+        primary's scheme the three give each event time's observed order; with another fine scheme
+        (integrator, actuator_output or current_switch set) the third is the fine scheme at dt / refine²,
+        and a time passes only where the two fine runs agree within ``settle_rtol`` (the check is itself
+        settled) and the primary is within the tolerance of the finer one.
+      order_tol: with 3 levels of one scheme, how far the observed order may be from the scheme's (> 0); default 1.
+      settle_rtol: with 3 levels of another fine scheme, how far apart the fine and the finer run's
+        event times may be, relative (0 < rtol ≤ 1; at least time_atol_steps primary steps); default 1 %.
     """
 
     refine: int = 2
@@ -121,6 +138,8 @@ class Verification:
     chaos_size: str = "fixed"
     levels: int = 2
     order_tol: float = 1.0
+    current_switch: str | None = None
+    settle_rtol: float = 0.01
 
     def __post_init__(self):
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 2 <= self.refine <= 64:
@@ -131,15 +150,15 @@ class Verification:
             registry.integrators.check(self.integrator)
         if self.actuator_output is not None and self.actuator_output not in ACTUATOR_OUTPUTS:
             raise ValueError(f"verify.actuator_output={self.actuator_output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
+        if self.current_switch is not None and self.current_switch not in CURRENT_SWITCHES:
+            raise ValueError(f"verify.current_switch={self.current_switch!r} is not one of {', '.join(CURRENT_SWITCHES)}")
         if self.chaos_size not in CHAOS_SIZES:
             raise ValueError(f"verify.chaos_size={self.chaos_size!r} is not one of {', '.join(CHAOS_SIZES)}")
         if isinstance(self.levels, bool) or self.levels not in (2, 3):
             raise ValueError(f"verify.levels={self.levels!r} must be 2 or 3")
-        if self.levels == 3 and (self.integrator is not None or self.actuator_output is not None):
-            raise ValueError(f"verify.levels=3 measures the primary scheme's observed order: leave verify.integrator "
-                             f"and verify.actuator_output unset (got {self.integrator!r}, {self.actuator_output!r})")
         for name, lo, hi, lo_open in (("time_rtol", 0.0, 1.0, True), ("time_atol_steps", 0.0, 1e6, False),
-                                      ("chaos", 0.0, CHAOS_MAX, False), ("order_tol", 0.0, 10.0, True)):
+                                      ("chaos", 0.0, CHAOS_MAX, False), ("order_tol", 0.0, 10.0, True),
+                                      ("settle_rtol", 0.0, 1.0, True)):
             v = getattr(self, name)
             ok = (not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
                   and (v > lo if lo_open else v >= lo) and v <= hi)
@@ -196,27 +215,36 @@ class Verification:
         An error-controlled primary (stepsize "pi") is checked at rtol / 10 and atol / 10 instead
         (its first trial step dt / refine); its error is then |T − T_fine| (no order to trust).
         """
-        out = {"actuator_output": self.actuator_output} if self.actuator_output is not None else {}
+        out = {k: getattr(self, k) for k in ("actuator_output", "current_switch") if getattr(self, k) is not None}
         if cfg.stepsize != "constant":
             return cfg.replace(dt=cfg.dt / self.refine, rtol=cfg.rtol / 10, atol=cfg.atol / 10,
                                integrator=self.integrator or cfg.integrator, **out)
-        return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator, **out)
+        try:
+            return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator, **out)
+        except ValueError as e:
+            raise ValueError(f"verify: the fine run's settings ({', '.join(f'{k}={v!r}' for k, v in out.items())}) "
+                             f"do not apply to this run: {e}") from None
 
     def finer_config(self, cfg: RunConfig) -> RunConfig:
-        """The third level's settings (levels = 3): dt / refine², the primary's scheme."""
-        return cfg.replace(dt=cfg.dt / self.refine**2)
+        """The third level's settings (levels = 3): the fine run's scheme at dt / refine²."""
+        return self.fine_config(cfg).replace(dt=cfg.dt / self.refine**2)
+
+    def same_scheme(self, cfg: RunConfig) -> bool:
+        """Whether the fine run is the primary's discretisation at a smaller step (else another scheme checks it)."""
+        fine = self.fine_config(cfg)
+        return (fine.integrator, fine.actuator_output, fine.current_switch) == (
+            cfg.integrator, cfg.actuator_output, cfg.current_switch)
 
     def cost(self, cfg: RunConfig) -> float:
         """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels)."""
         stages = lambda name: _stages(registry.integrators.get(name))  # noqa: E731
         fine = self.refine * stages(self.integrator or cfg.integrator) / stages(cfg.integrator)
         probes = len(self.chaos_times) if self.chaos > 0 else 0
-        return 1.0 + probes + fine + (self.refine**2 if self.levels == 3 else 0)
+        return 1.0 + probes + fine + (self.refine * fine if self.levels == 3 else 0)
 
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
-        other_output = (self.actuator_output or cfg.actuator_output) != cfg.actuator_output
-        if (self.integrator or cfg.integrator) != cfg.integrator or cfg.stepsize != "constant" or other_output:
+        if cfg.stepsize != "constant" or not self.same_scheme(cfg):
             return 1.0
         p = registry.integrators.get(cfg.integrator).order
         return self.refine**p / (self.refine**p - 1.0)
@@ -391,7 +419,10 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
         tol = np.maximum(v.time_rtol * np.abs(np.where(np.isnan(b), a, b)), atol)
         err = np.where(np.isnan(a) & np.isnan(b), np.nan,
                        np.where(np.isnan(a) != np.isnan(b), np.inf, np.abs(a - b) * factor))
-        if finer is not None:
+        if finer is not None and not v.same_scheme(cfg):
+            err, ok = _settled(a, b, np.asarray(finer[name], float), atol, v)
+            out["finer_" + name] = np.asarray(finer[name], float)
+        elif finer is not None:
             err, ok = _three_level(a, b, np.asarray(finer[name], float), tol, atol, cfg, v)
             out["finer_" + name] = np.asarray(finer[name], float)
             out[name + "_order"] = _observed_order(a, b, out["finer_" + name], v.refine)
@@ -464,6 +495,22 @@ def _three_level(a, b, c, tol, atol: float, cfg: RunConfig, v: Verification) -> 
     err = np.where(asymptotic, richardson, np.maximum(richardson, np.abs(a - c)))
     err = np.where(none, np.nan, np.where(one_only, np.inf, err))
     ok = none | (~one_only & (resolved | (asymptotic & (richardson <= tol))))
+    return err, ok
+
+
+def _settled(a, b, c, atol: float, v: Verification) -> tuple[np.ndarray, np.ndarray]:
+    """(error of the primary time a, whether it passes) against a fine scheme at h / r (b) and h / r² (c).
+
+    The check is settled where b and c are within max(settle_rtol |c|, atol); the primary's error is then its
+    distance to the finer time, and it passes within max(time_rtol |c|, atol). Where they are not settled the
+    error is at least their difference and the time does not pass: no step tried fixes it.
+    """
+    one_only = (np.isnan(a) != np.isnan(b)) | (np.isnan(b) != np.isnan(c))
+    none = np.isnan(a) & np.isnan(b) & np.isnan(c)
+    settled = np.abs(b - c) <= np.maximum(v.settle_rtol * np.abs(c), atol)
+    err = np.where(settled, np.abs(a - c), np.maximum(np.abs(a - c), np.abs(b - c)))
+    err = np.where(none, np.nan, np.where(one_only, np.inf, err))
+    ok = none | (~one_only & settled & (err <= np.maximum(v.time_rtol * np.abs(c), atol)))
     return err, ok
 
 
