@@ -53,13 +53,15 @@ class RunConfig:
         the integrator gets the output at its own time, from the actuator's closed form over the
         step (the same values at the step ends), so an RK scheme keeps its order between control
         samples. The same model as dt → 0; only the discretisation differs (funnel_jax.model.actuators).
-      current_switch: where the sampled loop's integrator lets the water current change zone
-        (control = "sampled"). "stage" (the default): each stage takes the zone of its own position, so a
-        step across a zone boundary integrates a jump (first order in dt). "located": the zone of the
-        step's start is held for the whole step; where the step ends in another zone, the crossing is
-        located by bisection (40 halvings of the step, each an integrator step from the start) and the
-        step is redone in two parts, the second in the new zone. Needs a scenario whose current depends on
-        the position only through its zone (``Scenario.current_by_zone``).
+      current_switch: where the integrator lets the water current change zone (fixed steps, either
+        loop; funnel_jax.sim.zones). "stage" (the default, as every committed dataset was made): each stage
+        takes the zone of its own position, so a step across a zone boundary integrates a jump (first
+        order in dt). "located": the zone of the step's start is held for the whole step; where the step
+        ends in another zone, the crossing is located by bisection (40 halvings of the step, each an
+        integrator step from the start) and the step is redone in two parts, the second in the new zone.
+        Needs a scenario whose current depends on the position only through its zone
+        (``Scenario.current_by_zone``). The continuous loop's controller states are integrated with the
+        plant's, so there the whole closed loop is split.
       dt: integration step, s.
       tf: final time, s (a whole number of log intervals).
       dtype: "float64" (faithful reproduction) or "float32".
@@ -150,9 +152,9 @@ class RunConfig:
         if self.control == "continuous" and (self.sensor != "exact" or self.actuator != "ideal"):
             raise ValueError(f"sensor={self.sensor!r} / actuator={self.actuator!r} need control='sampled' "
                              "(the continuous path has exact sensors and ideal actuators)")
-        if self.control == "continuous" and self.current_switch != "stage":
-            raise ValueError(f"current_switch={self.current_switch!r} needs control='sampled' (the continuous loop "
-                             "evaluates its controller at every stage, whose non-smooth terms it does not locate)")
+        if self.stepsize != "constant" and self.current_switch != "stage":
+            raise ValueError(f"current_switch={self.current_switch!r} needs fixed steps (stepsize='constant'): the "
+                             "error-controlled loop lets its controller shrink the step across a zone boundary")
         if self.control == "continuous" and self.actuator_output != "held":
             raise ValueError(f"actuator_output={self.actuator_output!r} needs control='sampled' "
                              "(the continuous path has no actuator)")

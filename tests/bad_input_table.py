@@ -232,8 +232,8 @@ row(6, "sweep-spec-missing", ["sweep", "missing.toml"], ["cannot read spec", "No
 row(6, "sweep-spec-bad-toml", S, ["not valid TOML"], files={"s.toml": "name = \n"})
 row(6, "sweep-actuator-output-unknown", S, ["actuator_output='stage'", "held, stagewise"],
     files={"s.toml": spec("tf = 0.2", 'tf = 0.2\ncontrol = "sampled"\nactuator = "lag"\nactuator_output = "stage"')})
-row(6, "sweep-current-switch-continuous", S, ["current_switch='located'", "control='sampled'"],
-    files={"s.toml": spec("tf = 0.2", 'tf = 0.2\ncurrent_switch = "located"')})
+row(6, "sweep-current-switch-error-controlled", S, ["current_switch='located'", "stepsize='constant'"],
+    files={"s.toml": spec("tf = 0.2", 'tf = 0.2\nintegrator = "tsit5"\nstepsize = "pi"\ncurrent_switch = "located"')})
 row(6, "sweep-actuator-output-continuous", S, ["actuator_output='stagewise'", "control='sampled'"],
     files={"s.toml": spec("tf = 0.2", 'tf = 0.2\nactuator_output = "stagewise"')})
 row(6, "sweep-verify-refine-1", S, ["verify.refine=1", "[2, 64]"], files={"s.toml": SPEC + "[verify]\nrefine = 1\n"})

@@ -30,6 +30,7 @@ from funnel_jax.model.controllers.base import ControlOutput, Measurement, Refere
 from funnel_jax.sim.devices import jit
 from funnel_jax.model.fastmath import heading_trig, libm_sincos
 from funnel_jax.sim.integrators import accepts_keep as _accepts_keep, axpy as _axpy, materialise
+from funnel_jax.sim.zones import split_at_crossing
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.sim.metrics import (
     MetricsAcc,
@@ -79,7 +80,8 @@ def initial_state(params: Params, comps: Components) -> SimState:
 
 
 def closed_loop(
-    t: Array, x: SimState, params: Params, cfg: RunConfig, comps: Components, trig: tuple[Array, Array] | None = None
+    t: Array, x: SimState, params: Params, cfg: RunConfig, comps: Components, trig: tuple[Array, Array] | None = None,
+    at: tuple[Array, Array] | None = None,
 ) -> tuple[SimState, ControlOutput]:
     """d/dt of the closed-loop state and the controller output at (t, x).
 
@@ -89,11 +91,14 @@ def closed_loop(
     comps: the resolved components of cfg (funnel_jax.sim.components.components).
     trig: (cos ψ, sin ψ) of x if the caller has them (trig.heading_trig for a
     whole batch); otherwise jnp.cos / jnp.sin. They reach the controller with the measurement.
+    at: a position (x, y) whose zone's current is taken instead of x's own (``current_switch="located"``
+    holds the zone of a step's start; funnel_jax.sim.zones). None: x's position.
     """
     c = comps
     sc, s = params.scenario, x.plant
     trig = libm_sincos(s.psi) if trig is None else trig
-    env = c.scenario.environment(t, s.x, s.y, sc, cfg.current_layout)
+    px, py = (s.x, s.y) if at is None else at
+    env = c.scenario.environment(t, px, py, sc, cfg.current_layout)
     p_dot = c.plant.earth_velocity(s, env, trig)
     meas = Measurement(s.x, s.y, s.psi, s.u, s.r, p_dot[0], p_dot[1], trig[0], trig[1])
     ref = Reference(*c.scenario.reference(t, sc), funnel_width(t, params.metrics))
@@ -117,16 +122,39 @@ def increment(
     integ = comps.integrator
     with_keep = _accepts_keep(integ.increment)
 
-    def f(tt, xx, tr=None):
-        if tr is None:  # a later stage, at x + a dt k
-            if not with_keep:
-                xx = materialise(tt, xx)
-            tr = heading_trig(xx.plant.psi)
-        return closed_loop(tt, xx, params, cfg, comps, tr)
+    def field(at):
+        def f(tt, xx, tr=None):
+            if tr is None:  # a later stage, at x + a dt k
+                if not with_keep:
+                    xx = materialise(tt, xx)
+                tr = heading_trig(xx.plant.psi)
+            return closed_loop(tt, xx, params, cfg, comps, tr, at)
+        return f
 
-    if with_keep:
-        return integ.increment(f, t, x, cfg.dt, trig, keep=lambda k: materialise(t, k))
-    return integ.increment(f, t, x, cfg.dt, trig)
+    def step(t0, x0, h, tr, at=None):
+        if with_keep:
+            return integ.increment(field(at), t0, x0, h, tr, keep=lambda k: materialise(t0, k))
+        return integ.increment(field(at), t0, x0, h, tr)
+
+    if cfg.current_switch != "located":
+        return step(t, x, cfg.dt, trig)
+    # The zone of the step's start held; a step that ends in another zone is redone in two parts at the located
+    # crossing (funnel_jax.sim.zones). The output at (t, x) is the first stage's, in x's own zone either way.
+    if not comps.scenario.current_by_zone:
+        raise ValueError(f"current_switch='located' needs a scenario whose current depends on the position only "
+                         f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
+    dt = jnp.asarray(cfg.dt, jnp.result_type(t))
+    start = (x.plant.x, x.plant.y)
+    incr, out = step(t, x, dt, trig, start)
+    x1 = _axpy(dt, incr, x)
+
+    def advance(x0, s0, h, at):
+        return _axpy(h, step(t + s0, x0, h, heading_trig(x0.plant.psi), at)[0], x0)
+
+    position = lambda xx: (xx.plant.x, xx.plant.y)  # noqa: E731
+    zone = lambda xx: comps.scenario.zone(xx.plant.x, xx.plant.y, cfg.current_layout)  # noqa: E731
+    x_end = split_at_crossing(advance, x, x1, dt, zone, position)
+    return jax.tree_util.tree_map(lambda a, b: (a - b) / dt, x_end, x), out
 
 
 def _healthy(x: SimState, blowup: Array, batch_ndim: int = 0) -> Array:

@@ -49,6 +49,7 @@ from funnel_jax.sim.integrators import accepts_keep, axpy, materialise
 from funnel_jax.model.fastmath import heading_trig
 from funnel_jax.params import funnel_width
 from funnel_jax.model.sensors import steps_per_sample
+from funnel_jax.sim.zones import split_at_crossing
 
 Array = jax.Array
 
@@ -191,29 +192,9 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
                          f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
     x0 = x.plant
     zone = lambda s: comps.scenario.zone(s.x, s.y, cfg.current_layout)  # noqa: E731
-    z0, start = zone(x0), (x0.x, x0.y)
-    x1 = advance(x0, 0.0, dt, start)
-    crossed = zone(x1) != z0
-
-    def split(_):
-        lo, hi = jnp.zeros_like(x0.x), jnp.full_like(x0.x, dt)
-
-        def halve(_, bounds):  # the last time known in the start's zone, and the first known past it
-            lo, hi = bounds
-            mid = 0.5 * (lo + hi)
-            inside = zone(advance(x0, 0.0, mid, start)) == z0
-            return jnp.where(inside, mid, lo), jnp.where(inside, hi, mid)
-
-        lo, hi = jax.lax.fori_loop(0, LOCATE_HALVINGS, halve, (lo, hi))
-        xa = advance(x0, 0.0, lo, start)
-        xb = advance(xa, lo, dt - lo, (x1.x, x1.y))  # the rest of the step in the zone it ends in
-        return jax.tree_util.tree_map(lambda b, a: jnp.where(crossed, b, a), xb, x1)
-
-    x_end = jax.lax.cond(jnp.any(crossed), split, lambda _: x1, None)
+    x1 = advance(x0, 0.0, dt, (x0.x, x0.y))
+    x_end = split_at_crossing(advance, x0, x1, dt, zone, lambda s: (s.x, s.y))
     return jax.tree_util.tree_map(lambda a, b: (a - b) / dt, x_end, x0)
-
-
-LOCATE_HALVINGS = 40  # a zone crossing located to dt / 2^40 (1e-15 s at 1 ms): an error J dt / 2^n would be first order
 
 
 def hw_scale(p, cfg, k) -> HwScale:
