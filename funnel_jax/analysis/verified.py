@@ -37,8 +37,11 @@ def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
     return {"dataset": str(d.relative_to(root)), "runs": len(df),
             "integration": f"{integ} {dt * 1e3:g} ms"
                            + (", stagewise thrusters" if base.get("actuator_output") == "stagewise" else ""),
-            "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g} ms"
+            "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g}"
+                            + (f" and {dt * 1e3 / refine ** 2:g}" if int(v.get("levels", 2)) == 3 else "") + " ms"
                             + (", stagewise thrusters" if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
+                            + (", located zone crossings"
+                               if v.get("current_switch", base.get("current_switch")) == "located" else "")
                             + (_probes(v) if v.get("chaos", 1e-10) else ""),
             **{s: int(counts.get(s, 0)) for s in STATUSES},
             "verified fraction": f"{df.verified.mean():.1%}",
