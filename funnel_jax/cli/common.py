@@ -79,7 +79,7 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
                    help="what the integrator's stages see of the actuator's output (sampled control): held (its value "
                         "at the step's end, the default: first order in dt) or stagewise (its value at each stage's time)")
     g.add_argument("--current-switch", choices=CURRENT_SWITCHES,
-                   help="where the current changes zone inside a step (sampled control): stage (each stage's own "
+                   help="where the current changes zone inside a step (fixed steps): stage (each stage's own "
                         "zone, the default) or located (the crossing located and the step redone in two parts)")
     g.add_argument("--profile", metavar="NAME", help="vehicle profile (run settings and parameters; yours override "
                                                      "it): " + ", ".join(sorted(PROFILES)))
