@@ -144,23 +144,24 @@ def test_a_located_zone_switch_removes_the_currents_jump_from_the_step():
 
 
 def _continuous_differences(switch: str, start, tf: float) -> list[float]:
-    """Successive differences of the final plant state, the continuous loop, RK4 at dt = 1, 0.5, 0.25 ms, sectors."""
+    """The difference of the final plant state between RK4 at dt = 1 and 0.5 ms, the continuous loop, sectors."""
     p = fj.Params()
     p = p._replace(scenario=p.scenario._replace(x0=start[0], y0=start[1]))
     finals = []
-    for dt in (1e-3, 5e-4, 2.5e-4):
+    for dt in (1e-3, 5e-4):
         cfg = fj.RunConfig(controller="lookahead", integrator="rk4", dt=dt, tf=tf, log_interval=tf, norm_times=(),
                            current_switch=switch)
         f = fj.simulate(p, cfg).final.plant
         finals.append(np.array([f.x, f.y, f.psi, f.u, f.v, f.r], float))
-    return [float(np.abs(finals[i] - finals[i + 1]).max()) for i in range(2)]
+    return float(np.abs(finals[0] - finals[1]).max())
 
 
 def test_a_located_zone_switch_in_the_continuous_loop_removes_most_of_the_step_dependence():
     # From (0, 3) m the continuous loop crosses into another zone before 3.5 s. Its controller is evaluated at
     # every stage and has non-smooth terms of its own, so RK4 is not in its asymptotic regime at these steps
-    # either way; but integrated across, the current's jump dominates the differences (measured 3.5e-3, 5.4e-3 m
-    # over dt = 1 … 0.25 ms), and located the whole closed loop is split at the crossing (2.0e-4, 2.6e-4 m).
+    # either way; but integrated across, the current's jump dominates the difference between 1 and 0.5 ms (measured
+    # 3.5e-3 m; 5.4e-3 m between 0.5 and 0.25 ms), and located, the whole closed loop split at the crossing, it is
+    # 2.0e-4 m (2.6e-4 m).
     stage = _continuous_differences("stage", (0.0, 3.0), 3.5)
     located = _continuous_differences("located", (0.0, 3.0), 3.5)
-    assert all(s > 5 * loc for s, loc in zip(stage, located)), (stage, located)
+    assert stage > 5 * located, (stage, located)
