@@ -237,3 +237,16 @@ def test_existing_variants_are_bit_identical_to_before_and_match_the_oracle(plan
     g = f"{plant}/{controller}/{integrator}/one"
     mine = np.concatenate([GOLDEN[g + "/plant"], GOLDEN[g + "/integral"], GOLDEN[g + "/theta"].ravel(), GOLDEN[g + "/rho"]])
     np.testing.assert_allclose(mine, X, rtol=1e-8, atol=1e-9)
+
+
+def test_a_located_zone_switch_needs_a_scenario_whose_current_goes_by_zone(monkeypatch):
+    """Refused when the components are resolved, before any compute, for either loop."""
+    from funnel_jax import registry
+    from funnel_jax.sim.components import components
+
+    base = registry.scenarios.get("simulation-a")
+    monkeypatch.setitem(registry.scenarios._factories, "no-zones", lambda: base._replace(current_by_zone=False))
+    for control in ("continuous", "sampled"):
+        with pytest.raises(ValueError, match="current_switch='located' needs a scenario .*'no-zones' does not declare"):
+            components(fj.RunConfig(scenario="no-zones", control=control, current_switch="located"))
+    assert components(fj.RunConfig(scenario="no-zones")).scenario.current_by_zone is False  # "stage" takes it

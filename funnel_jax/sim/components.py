@@ -34,8 +34,17 @@ def controller_of(cfg: RunConfig):
 
 
 def components(cfg: RunConfig) -> Components:
-    """The plant, controller, scenario, integrator, sensor and actuator named by ``cfg`` (registry lookups, cached)."""
-    return Components(registry.plants.get(cfg.plant), controller_of(cfg), registry.scenarios.get(cfg.scenario),
+    """The plant, controller, scenario, integrator, sensor and actuator named by ``cfg`` (registry lookups, cached).
+
+    Raises:
+      ValueError: ``current_switch="located"`` with a scenario whose current does not depend on the position
+        only through its zone (``Scenario.current_by_zone``; funnel_jax.sim.zones holds the zone over a step).
+    """
+    scenario = registry.scenarios.get(cfg.scenario)
+    if cfg.current_switch == "located" and not scenario.current_by_zone:
+        raise ValueError(f"current_switch='located' needs a scenario whose current depends on the position only "
+                         f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
+    return Components(registry.plants.get(cfg.plant), controller_of(cfg), scenario,
                       registry.integrators.get(cfg.integrator), registry.sensors.get(cfg.sensor),
                       registry.actuators.get(cfg.actuator))
 

@@ -139,10 +139,8 @@ def increment(
     if cfg.current_switch != "located":
         return step(t, x, cfg.dt, trig)
     # The zone of the step's start held; a step that ends in another zone is redone in two parts at the located
-    # crossing (funnel_jax.sim.zones). The output at (t, x) is the first stage's, in x's own zone either way.
-    if not comps.scenario.current_by_zone:
-        raise ValueError(f"current_switch='located' needs a scenario whose current depends on the position only "
-                         f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
+    # crossing (funnel_jax.sim.zones; components() checked the scenario allows it). The output at (t, x) is the
+    # first stage's, in x's own zone either way.
     dt = jnp.asarray(cfg.dt, jnp.result_type(t))
     start = (x.plant.x, x.plant.y)
     incr, out = step(t, x, dt, trig, start)

@@ -187,9 +187,6 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
 
     if cfg.current_switch == "stage":
         return jax.tree_util.tree_map(lambda a, b: (a - b) / dt, advance(x.plant, 0.0, dt), x.plant)
-    if not comps.scenario.current_by_zone:
-        raise ValueError(f"current_switch='located' needs a scenario whose current depends on the position only "
-                         f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
     x0 = x.plant
     zone = lambda s: comps.scenario.zone(s.x, s.y, cfg.current_layout)  # noqa: E731
     x1 = advance(x0, 0.0, dt, (x0.x, x0.y))

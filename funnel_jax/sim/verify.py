@@ -106,7 +106,7 @@ class Verification:
         "held" or "stagewise"); None = the primary's. A held primary checked stagewise is checked
         against the same model integrated at the fine scheme's order, not against the held
         output's first-order staircase (guide/verification.md).
-      current_switch: the fine runs' ``RunConfig.current_switch`` (a sampled loop on a scenario whose
+      current_switch: the fine runs' ``RunConfig.current_switch`` (fixed steps on a scenario whose
         current jumps between zones: "stage" or "located"); None = the primary's. A "stage" primary
         checked "located" is checked against the same model with each zone crossing located, not
         integrated across the jump at first order (guide/verification.md, "Zone crossings").
@@ -386,13 +386,14 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
     s; ∞ where the event has no far time); and ``time_conditioned``: every such gap within the time's
     tolerance (else the time is "time not converged": a |ξ| larger or smaller by δ = near_margin would
     move it by more than the tolerance). With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
-    ``finer_<time>`` and ``<time>_order`` (the observed order, NaN where it is not defined).
+    ``finer_<time>`` and, when the finer run is the primary's scheme, ``<time>_order`` (the observed order, NaN where it is not defined).
     """
     if v.levels == 3 and cfg.stepsize != "constant":
         raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no order to observe")
     if (finer is None) != (v.levels == 2):
         raise ValueError(f"verify.levels={v.levels} needs {'no' if v.levels == 2 else 'a'} third-level run")
     factor = v.error_factor(cfg)
+    same = v.same_scheme(cfg)  # three levels of one scheme observe its order; of another, settle the check
     atol = v.time_atol_steps * cfg.dt
     probes = [probe] if isinstance(probe, dict) else probe
     if probes is not None and len(probes) != len(v.chaos_times):
@@ -419,13 +420,13 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
         tol = np.maximum(v.time_rtol * np.abs(np.where(np.isnan(b), a, b)), atol)
         err = np.where(np.isnan(a) & np.isnan(b), np.nan,
                        np.where(np.isnan(a) != np.isnan(b), np.inf, np.abs(a - b) * factor))
-        if finer is not None and not v.same_scheme(cfg):
-            err, ok = _settled(a, b, np.asarray(finer[name], float), atol, v)
-            out["finer_" + name] = np.asarray(finer[name], float)
-        elif finer is not None:
-            err, ok = _three_level(a, b, np.asarray(finer[name], float), tol, atol, cfg, v)
-            out["finer_" + name] = np.asarray(finer[name], float)
-            out[name + "_order"] = _observed_order(a, b, out["finer_" + name], v.refine)
+        if finer is not None:
+            c = out["finer_" + name] = np.asarray(finer[name], float)
+            if same:
+                err, ok = _three_level(a, b, c, tol, atol, cfg, v)
+                out[name + "_order"] = _observed_order(a, b, c, v.refine)
+            else:
+                err, ok = _settled(a, b, c, atol, v)
         else:
             ok = ~(np.nan_to_num(err, nan=0.0) > tol)
         out[name + "_err"] = err
