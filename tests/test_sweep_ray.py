@@ -1,123 +1,45 @@
-"""The Ray executor on a local Ray instance: the local executor's rows and metadata, retried lost
-workers without duplicate rows, resume, failed chunks, and Ctrl-C on the driver."""
+"""The Ray executor: the in-process checks (``tests/ray_in_process.py``) in an interpreter of their own,
+Ctrl-C on the driver, and an unusable address."""
 import json
 import os
 import subprocess
 import sys
-import warnings
 
-import pandas as pd
-import pyarrow.parquet as pq
 import pytest
 
-from funnel_jax.sweep import ChunksFailed, execute, load_dataset, parse_spec, run_sweep
+from funnel_jax.sweep import load_dataset
 
-# Before Ray is imported (it reads this once): a single-machine Ray that binds to 127.0.0.1 only.
-os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-ray = pytest.importorskip("ray")
-ray_executor = pytest.importorskip("funnel_jax.sweep.ray_executor")
-KILL_HOOK, RayExecutor = ray_executor.KILL_HOOK, ray_executor.RayExecutor
+pytest.importorskip("ray")
+pytest.importorskip("funnel_jax.sweep.ray_executor")
 
 from helpers import SMALL_SWEEP as SMALL, interrupt_sweep  # noqa: E402  (9 runs in 3 chunks, the last padded)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+IN_PROCESS = os.path.join(REPO, "tests", "ray_in_process.py")
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    """One local Ray instance for the module: 2 CPUs, no dashboard, loopback, a small object store."""
-    with warnings.catch_warnings():  # JAX's fork warning, moot for Ray's fork + exec (see ray_executor)
-        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-        ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False)
-    assert ray.util.get_node_ip_address() == "127.0.0.1"
-    yield
-    ray.shutdown()
+def run_in_own_interpreter(markexpr: str):
+    """pytest on ``tests/ray_in_process.py`` in a fresh Python, so that the native threads Ray's core
+    worker leaves behind after ``ray.shutdown()`` end with that process instead of living on in this
+    pytest-xdist worker beside every later test."""
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", markexpr, IN_PROCESS]
+    r = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-3000:]
+    assert " passed" in r.stdout and " failed" not in r.stdout, r.stdout[-3000:]
 
 
-@pytest.fixture(scope="module")
-def local_result(tmp_path_factory):
-    out = tmp_path_factory.mktemp("local") / "small"
-    run_sweep(parse_spec(SMALL), out)
-    return out
+def test_the_in_process_ray_checks_pass_in_their_own_interpreter():
+    """The quick one: a resumed Ray sweep skips the finished chunks and gives the local executor's dataset."""
+    run_in_own_interpreter("not slow")
 
 
-def same_dataset(a, b):
-    """Same files, same rows (exactly), same manifest and spec copy, same metadata but for creation time."""
-    def names(d):
-        return sorted(p.name for p in d.iterdir())
-
-    assert names(a) == names(b) and not [n for n in names(b) if n.startswith(".")]
-    pd.testing.assert_frame_equal(load_dataset(a), load_dataset(b), check_exact=True)
-    assert (a / "_spec.toml").read_bytes() == (b / "_spec.toml").read_bytes()
-    ma, mb = (json.loads((d / "_manifest.json").read_text()) for d in (a, b))
-    ca, cb = ma.pop("chunks"), mb.pop("chunks")  # each chunk's sha256 covers its creation time
-    assert ma == mb and sorted(ca) == sorted(cb)
-    for f in a.glob("chunk-*.parquet"):
-        ma, mb = pq.read_schema(f).metadata, pq.read_schema(b / f.name).metadata
-        ma.pop(b"created_utc"), mb.pop(b"created_utc")
-        assert ma == mb, f.name
-
-
-def count_writes(monkeypatch):
-    """The names of the chunk files the driver writes, one entry per write."""
-    calls, real = [], execute.write_parquet_atomic
-
-    def counting(df, path, **kw):
-        calls.append(path.name)
-        return real(df, path, **kw)
-
-    monkeypatch.setattr(execute, "write_parquet_atomic", counting)
-    return calls
-
-
-@pytest.mark.slow  # about 1 min: the resume test below keeps Ray in the quick set
-def test_ray_sweep_gives_the_local_executors_dataset(local_ray, local_result, tmp_path, monkeypatch):
-    writes = count_writes(monkeypatch)
-    res = run_sweep(parse_spec(SMALL), tmp_path / "small", executor="ray")
-    assert res.chunks_run == [0, 1, 2] and res.chunks_skipped == [] and res.n_chunks == 3
-    assert sorted(writes) == [f"chunk-00000{j}.parquet" for j in range(3)]
-    same_dataset(local_result, tmp_path / "small")
-
-
-@pytest.mark.slow  # 2 of the suite's 15 min: every chunk restarts a worker, which compiles again
-def test_a_worker_killed_mid_chunk_is_retried_without_duplicate_rows(local_ray, local_result, tmp_path, monkeypatch):
-    monkeypatch.setenv(KILL_HOOK, str(tmp_path / "killed"))
-    writes = count_writes(monkeypatch)
-    res = run_sweep(parse_spec(SMALL), tmp_path / "small", executor="ray")
-    killed = sorted(p.name for p in (tmp_path / "killed").iterdir())
-    assert killed == [f"chunk-00000{j}.killed" for j in range(3)]  # every chunk's first worker died mid-chunk
-    assert res.chunks_run == [0, 1, 2] and sorted(writes) == sorted(set(writes)) and len(writes) == 3
-    df = load_dataset(tmp_path / "small")
-    assert len(df) == 9 and df._run_id.is_unique
-    same_dataset(local_result, tmp_path / "small")
-
-
-def test_a_resumed_ray_sweep_skips_finished_chunks(local_ray, local_result, tmp_path, capsys):
-    spec, out = parse_spec(SMALL), tmp_path / "small"
-    run_sweep(spec, out, shard=(1, 3))  # as if interrupted after chunk 1
-    before = (out / "chunk-000001.parquet").stat().st_mtime_ns
-    res = run_sweep(spec, out, resume=True, executor="ray", progress=True)  # with the workers' progress bar
-    assert res.chunks_run == [0, 2] and res.chunks_skipped == [1]
-    assert (out / "chunk-000001.parquet").stat().st_mtime_ns == before
-    assert "5/5" in capsys.readouterr().err  # the bar counts the runs of chunks 0 and 2, to the end
-    same_dataset(local_result, out)
-
-
-@pytest.mark.slow  # retries restart workers, which compile again
-def test_chunks_failing_after_the_retries_are_reported_and_resume_completes(local_ray, local_result, tmp_path,
-                                                                            monkeypatch):
-    spec, out = parse_spec(SMALL), tmp_path / "small"
-    monkeypatch.setenv(KILL_HOOK, str(tmp_path / "killed"))
-    with pytest.raises(ChunksFailed, match=r"3 chunk\(s\) failed \(0, 1, 2\).*--resume") as e:
-        run_sweep(spec, out, executor=RayExecutor(max_retries=0))  # no retries: every first attempt is lost
-    assert sorted(e.value.failed) == [0, 1, 2] and not list(out.glob("chunk-*"))
-    res = run_sweep(spec, out, executor="ray", resume=True)  # the kill hook has fired for every chunk
-    assert res.chunks_run == [0, 1, 2]
-    same_dataset(local_result, out)
+@pytest.mark.slow  # about 4 min: killed workers and retries restart workers, which compile again
+def test_the_slow_in_process_ray_checks_pass_in_their_own_interpreter():
+    run_in_own_interpreter("slow")
 
 
 @pytest.mark.slow
-def test_ctrl_c_on_the_driver_cancels_keeps_finished_chunks_and_resume_completes(local_result, tmp_path):
+def test_ctrl_c_on_the_driver_cancels_keeps_finished_chunks_and_resume_completes(tmp_path):
     """Through the CLI, which starts (and stops) its own local Ray instance."""
     spec_path = tmp_path / "slow.toml"
     text = SMALL.replace("chunk_size = 4", "chunk_size = 1").replace("tf = 0.4", "tf = 300.0")
