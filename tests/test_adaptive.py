@@ -220,6 +220,36 @@ def test_a_batch_larger_than_a_block_is_cut_into_padded_blocks_with_the_same_run
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
 
 
+def test_a_queue_of_runs_gives_every_run_what_its_block_gives(monkeypatch):
+    """One log interval (a sweep's metrics): QUEUE_LANES lanes take the batch's runs one after another.
+
+    11 runs on 4 lanes: runs end at different attempts (ω sets the steps) and two diverge early
+    (q' = q², q0 = 0.5 blows up at t = 2), so lanes are refilled out of order. Every field of every
+    run equals the blocks' (one block of 11) bit for bit: the lanes never mix.
+    """
+    n = 11
+    cfg = CLOCK.replace(log_interval=CLOCK.tf)
+    omega = np.linspace(0.3, 1.5, n)
+    q0 = np.where(np.isin(np.arange(n), (1, 6)), 0.5, 0.0)
+    batch = as_dtype(CLOCK_PARAMS._replace(controller=ClockParams(omega=omega, q0=q0)), jnp.float64)
+    results = {}
+    for lanes in (0, 4):
+        monkeypatch.setattr(adaptive, "QUEUE_LANES", lanes)
+        results[lanes] = jax.jit(lambda p: adaptive._batched(p, cfg)[0])(batch)  # traced afresh: QUEUE_LANES is read then
+        if lanes:  # and through adaptive.run, as a sweep calls it (split over the local devices, if several)
+            split = adaptive.run(batch, cfg)
+    blocks, queue = results[0], results[4]
+    for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(queue)):
+        assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    steps = np.asarray(blocks.metrics["n_accepted"])
+    assert len(set(steps.tolist())) > 5 and np.asarray(blocks.metrics["diverged"]).tolist() == [i in (1, 6) for i in range(n)]
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(blocks)[0], jax.tree_util.tree_leaves(queue)):
+        assert np.shape(a) == np.shape(b) and np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True), jax.tree_util.keystr(path)
+    solo = adaptive.run(_one(batch, 9), cfg)  # and a run of the queue is that run
+    for a, b in zip(jax.tree_util.tree_leaves(queue.metrics), jax.tree_util.tree_leaves(solo.metrics)):
+        np.testing.assert_allclose(np.asarray(a)[9], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
+
+
 @pytest.mark.slow  # the same property as the test above, on the look-ahead law (four compiles)
 def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
     """As above, on the look-ahead law's fast transient.

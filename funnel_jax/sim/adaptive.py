@@ -12,8 +12,10 @@ lock-step attempts in the trailing layout (funnel_jax.model.layout), but each ru
 t and dt: a run whose attempt is rejected retries with a shorter step while the others go on,
 and runs that reached the interval's end, stopped or diverged idle (masked lanes). A batch is split
 over the local devices, as the fixed-step driver splits it (funnel_jax.sim.devices: one host device
-per core on a CPU), and on a CPU each device's share goes through in blocks of :data:`BLOCK` runs, each
-its own loop, so that a slow run holds up 15 others, not the whole batch.
+per core on a CPU). On a CPU a device's share of a sweep (one log interval: metrics only) goes through
+as a queue (:data:`QUEUE_LANES` lanes; a lane whose run is done takes the batch's next run, so no lane
+idles while runs are left), and a share with log rows in blocks of :data:`BLOCK` runs, each its own
+loop, so that a slow run holds up 15 others, not the whole batch.
 
 Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's switch times
 (``Scenario.switch_times``: Simulation A's T_c1, T_c2 of eqs (64)-(65)); a step landing on a
@@ -125,7 +127,7 @@ def _blowup_time(t0, h, t1, x0, st, mp, bnd: int, where: Array) -> Array:
 
 def _attempt(c: Carry, target: Array, cx: _Ctx) -> Carry:
     """One attempted step of every run still short of ``target``; the others idle."""
-    active = (c.status == M.STATUS_OK) & ~c.acc.diverged & (c.t < target)
+    active = _live(c, target)
     over = active & (c.n_accepted + c.n_rejected >= cx.max_steps)
     active = active & ~over
     memory = jax.lax.cond(jnp.any(c.jump & active), lambda m: _where(c.jump, cx.solver.init(cx.f, c.t, c.x), m),
@@ -197,6 +199,20 @@ def _row(t, x: SimState, p: Params, cfg: RunConfig, comps: Components) -> LogRec
                      jnp.asarray(zone, jnp.int32))
 
 
+def _ctx(hot: Params, cfg: RunConfig, comps: Components, sv: Solver, bshape: tuple[int, ...]) -> _Ctx:
+    """What every attempt of the runs ``hot`` (the trailing layout; batch shape ``bshape``) reads."""
+    dtype = jnp.dtype(cfg.dtype)
+
+    def f(tt, xx, tr=None):  # a later stage gets its heading's trig vectorised, as the fixed-step rollout's do
+        return closed_loop(tt, xx, hot, cfg, comps, heading_trig(xx.plant.psi) if tr is None else tr)
+
+    sc = comps.scenario
+    switch = (jnp.zeros((0,) + bshape, dtype) if sc.switch_times is None
+              else sc.switch_times(hot.scenario) + jnp.zeros(bshape, dtype))
+    norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * len(bshape))
+    return _Ctx(f, sv, pi_controller(cfg, sv.error_order), hot.metrics, len(bshape), norm_times, switch, cfg.max_steps)
+
+
 def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carry, _Ctx, Params, Components]:
     """The loop's carry at t = 0 and what every attempt reads; params already cast to cfg.dtype.
 
@@ -214,14 +230,8 @@ def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carr
     else:
         x0 = tree_map(lambda a: jnp.moveaxis(a, 0, -1), jax.vmap(lambda p: initial_state(p, comps), in_axes=(axes,))(params))
     bshape = np.shape(x0.plant.x)
-    def f(tt, xx, tr=None):  # a later stage gets its heading's trig vectorised, as the fixed-step rollout's do
-        return closed_loop(tt, xx, hot, cfg, comps, heading_trig(xx.plant.psi) if tr is None else tr)
-
-    sc = comps.scenario
-    switch = (jnp.zeros((0,) + bshape, dtype) if sc.switch_times is None
-              else sc.switch_times(hot.scenario) + jnp.zeros(bshape, dtype))
-    norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * bnd)
-    cx = _Ctx(f, sv, pi_controller(cfg, sv.error_order), hot.metrics, bnd, norm_times, switch, cfg.max_steps)
+    cx = _ctx(hot, cfg, comps, sv, bshape)
+    f = cx.f
     zeros = jnp.zeros(bshape, dtype)
     acc0 = tree_map(lambda a: jnp.broadcast_to(a.reshape(a.shape + (1,) * bnd), a.shape + bshape),
                     M.init_metrics(dtype, len(cfg.norm_times)))
@@ -237,23 +247,35 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
     dtype = jnp.dtype(cfg.dtype)
     params = as_dtype(params, dtype)
     carry, cx, hot, comps = _setup(params, cfg, axes, n_trace)
-    to_first = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, -1, 0), tree))
     per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
-    norm_times = cx.norm_times
-
     dt, spl = jnp.asarray(cfg.dt, dtype), cfg.steps_per_log
     row = per_run(lambda t, x, p: _row(t, x, p, cfg, comps))
 
     def block(c: Carry, j):
         r = row((j * spl).astype(dtype) * dt, c.x, params)
         target = ((j + 1) * spl).astype(dtype) * dt
-        busy = lambda c: jnp.any((c.status == M.STATUS_OK) & ~c.acc.diverged & (c.t < target))  # noqa: E731
+        busy = lambda c: jnp.any(_live(c, target))  # noqa: E731
         return jax.lax.while_loop(busy, lambda c: _attempt(c, target, cx), c), r
 
     carry, rows = jax.lax.scan(block, carry, jnp.arange(cfg.n_logs, dtype=jnp.int32))
+    return _finish(carry, rows, params, hot, cfg, comps, axes)
+
+
+def _live(c: Carry, target: Array) -> Array:
+    """The runs still short of ``target`` (not stopped, not diverged)."""
+    return (c.status == M.STATUS_OK) & ~c.acc.diverged & (c.t < target)
+
+
+def _finish(carry: Carry, rows: LogRecord, params: Params, hot: Params, cfg: RunConfig, comps: Components, axes):
+    """(RolloutResult, trace) from the loop's last carry and the rows at the log intervals' starts."""
+    dtype = jnp.dtype(cfg.dtype)
+    to_first = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, -1, 0), tree))
+    per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
+    row = per_run(lambda t, x, p: _row(t, x, p, cfg, comps))
+    norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * (0 if axes is None else 1))
 
     # The final sample counts for maxima, crossings and convergence (weight 0), at the run's own end.
-    tf = jnp.asarray(cfg.n_logs * spl, dtype) * dt
+    tf = jnp.asarray(cfg.n_logs * cfg.steps_per_log, dtype) * jnp.asarray(cfg.dt, dtype)
     t_fin = jnp.where(carry.status == M.STATUS_OK, tf, carry.t)
     _, out = closed_loop(t_fin, carry.x, hot, cfg, comps)
     out = ControlOutput(out.tau, out.xi, out.xi_dot)
@@ -276,6 +298,63 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
     return RolloutResult(log, metrics, to_first(carry.x)), trace
 
 
+def _run_queued(params: Params, cfg: RunConfig, lanes: int):
+    """The error-controlled rollout of a batch of n > ``lanes`` runs as a queue; returns (RolloutResult, None).
+
+    ``lanes`` runs attempt their steps in lock-step; a lane whose run is done (reached tf, stopped or
+    diverged) writes that run's carry to the batch's and takes the next run of the batch, so that no lane
+    idles while runs are left. One log interval only (a sweep's metrics): a row at t = 0 and at tf. Every
+    run's arithmetic is its own (lanes never mix), so a run gives what it gives in a block.
+    """
+    dtype = jnp.dtype(cfg.dtype)
+    params = as_dtype(params, dtype)
+    axes = batch_axes(params)
+    carry0, cx0, hot, comps = _setup(params, cfg, axes)
+    n = batch_size(params)
+    tf = jnp.asarray(cfg.n_logs * cfg.steps_per_log, dtype) * jnp.asarray(cfg.dt, dtype)
+    h_leaves, h_def = jax.tree_util.tree_flatten(hot)
+    cut = [ax == 0 for ax in leaf_axes(params)]  # batched leaves (batch axis last in ``hot``); the rest are shared
+
+    def lane_params(idx, take=None, lp=None):
+        """The batched leaves of runs ``idx`` (where ``take``, else ``lp``'s); the shared leaves as they are."""
+        old = h_leaves if lp is None else jax.tree_util.tree_leaves(lp)
+        return jax.tree_util.tree_unflatten(h_def, [
+            (jnp.take(a, idx, axis=-1) if take is None else jnp.where(take, jnp.take(a, idx, axis=-1), b)) if c else a
+            for a, b, c in zip(h_leaves, old, cut)])
+
+    def lanes_of(tree, idx):
+        return tree_map(lambda a: jnp.take(a, idx, axis=-1), tree)
+
+    def attempts(q):
+        """Attempts until a run is done; the lanes' params are constants of this loop (hoisted by XLA)."""
+        c, lp, idx, nxt, buf = q
+        cx = _ctx(lp, cfg, comps, cx0.solver, (lanes,))
+        valid = idx < n
+        going = lambda c: jnp.any(valid & _live(c, tf)) & ~jnp.any(valid & ~_live(c, tf))  # noqa: E731
+        c = jax.lax.while_loop(going, lambda c: _attempt(c, tf, cx), c)
+        return refill((c, lp, idx, nxt, buf), valid & ~_live(c, tf))
+
+    def refill(q, done):
+        """The done lanes' runs written to the batch's carry; the next runs of the batch in their place."""
+        c, lp, idx, nxt, buf = q
+        buf = tree_map(lambda b, v: b.at[..., jnp.where(done, idx, n)].set(v, mode="drop"), buf, c)
+        free = done | (idx >= n)
+        new = (nxt + jnp.cumsum(free) - 1).astype(jnp.int32)
+        take = free & (new < n)
+        src = jnp.clip(new, 0, n - 1)
+        c = _where(take, lanes_of(carry0, src), c)
+        lp = lane_params(src, take, lp)
+        idx = jnp.where(take, new, jnp.where(done, n, idx)).astype(jnp.int32)
+        return c, lp, idx, (nxt + jnp.sum(take)).astype(jnp.int32), buf
+
+    idx0 = jnp.arange(lanes, dtype=jnp.int32)
+    q0 = (lanes_of(carry0, idx0), lane_params(idx0), idx0, jnp.asarray(lanes, jnp.int32), carry0)
+    busy = lambda q: jnp.any((q[2] < n) & _live(q[0], tf))  # noqa: E731
+    carry = jax.lax.while_loop(busy, attempts, q0)[4]
+    rows = jax.vmap(lambda x, p: _row(jnp.zeros((), dtype), x, p, cfg, comps), in_axes=(-1, axes))(carry0.x, params)
+    return _finish(carry, tree_map(lambda a: a[None], rows), params, hot, cfg, comps, axes)
+
+
 # Runs that attempt their steps in lock-step. A while loop runs until the slowest run of its batch is done,
 # and the runs of a map need from a few hundred to tens of thousands of attempts (the work-precision
 # bench's look-ahead runs: mean 2357, max 10377 over 5 s), so one loop over a whole batch idles most of
@@ -283,6 +362,12 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
 # 32 runs of 5 s with tsit5 took 2.1 s as one block and 1.3 s in blocks of 16 (1.6 s in 8s, 1.9 s in 4s;
 # AMD EPYC, AVX2). A batch is padded with copies of its last run to a multiple of the block.
 BLOCK = 16
+# A batch of one log interval (a sweep's) goes as a queue over this many lanes instead (0: blocks): a lane takes
+# the next run when its run is done, so the loop idles only in the last runs' tail. Attempts the loop makes for
+# the bench's look-ahead runs over 5 s (tsit5, rtol 3e-4; counted from each run's n_accepted + n_rejected): 32 runs
+# 13 231 in blocks of 16 against 11 280 queued; 128 runs 46 715 against 24 721. Warm wall time on one device,
+# AMD EPYC (AVX2), beside another job: 1.76 → 1.51 s and 6.87 → 3.95 s (32 lanes 3.83 s, 64 lanes 4.81 s).
+QUEUE_LANES = 16
 
 
 def _padded(params: Params, n: int, m: int) -> Params:
@@ -298,6 +383,8 @@ def _batched(params: Params, cfg: RunConfig, n_trace: int = 0):
     if n is None:
         return _run(params, cfg, None, n_trace)
     block = BLOCK if jax.default_backend() == "cpu" else None  # accelerators: the whole batch, as the fixed step
+    if block is not None and QUEUE_LANES and n > QUEUE_LANES and cfg.n_logs == 1 and not n_trace:
+        return _run_queued(params, cfg, QUEUE_LANES)
     m = n if block is None or n <= block else -(-n // block) * block  # in_blocks runs a batch ≤ block whole
     out = in_blocks(lambda p: _run(p, cfg, batch_axes(p), n_trace), _padded(params, n, m) if m > n else params,
                     block=block)
