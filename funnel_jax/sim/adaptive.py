@@ -303,8 +303,10 @@ def _run_queued(params: Params, cfg: RunConfig, lanes: int):
 
     ``lanes`` runs attempt their steps in lock-step; a lane whose run is done (reached tf, stopped or
     diverged) writes that run's carry to the batch's and takes the next run of the batch, so that no lane
-    idles while runs are left. One log interval only (a sweep's metrics): a row at t = 0 and at tf. Every
-    run's arithmetic is its own (lanes never mix), so a run gives what it gives in a block.
+    idles while runs are left. One log interval only (a sweep's metrics): a row at t = 0 and at tf. Lanes
+    never mix: on the test clock law every run equals its block's bit for bit; on the closed loop XLA may
+    round a few operations differently in the two programs, which a chaotic run then amplifies (2 of the
+    bench's 32 look-ahead runs end elsewhere over 5 s, as they may in another batch layout).
     """
     dtype = jnp.dtype(cfg.dtype)
     params = as_dtype(params, dtype)
