@@ -59,8 +59,10 @@ EVENT_OF = dict(zip(EVENT_TIMES, VERDICTS))  # an event time exists only where i
 OUTCOMES = ("safe", "left the funnel", "diverged")
 # Wall time of one step of a batch of 12 RK4 runs (the closed loop at every stage, or the sampled loop whose
 # controller runs every T_c), measured on the 2-core AMD EPYC shared with other work; only the estimate
-# printed before the study uses them, and each finished batch rescales them to what the machine does.
-STEP_COST_S = {"continuous": 2.4e-4, "sampled": 1.0e-4}
+# printed before the study (and --budget) uses them, and each finished batch rescales them to what the machine
+# does. The continuous loop's: 40 paper-law runs of 1800 s at 0.1 ms took 10.7 min (2.1e-5 by the formula of
+# step_cost_s) and 68 look-ahead runs 28 min (3.9e-5), both beside other jobs.
+STEP_COST_S = {"continuous": 3.0e-5, "sampled": 1.0e-4}
 COMPILE_S = 50.0  # compiling one truth program there
 
 

@@ -265,11 +265,17 @@ def unread(params: Params, cfg) -> set[str]:
 
     probe = cfg.replace(tf=cfg.dt, log_interval=cfg.dt, l_is_one=False, norm_times=(cfg.dt,))
     flat, treedef = jax.tree_util.tree_flatten(params)
-    closed = jax.make_jaxpr(lambda *leaves: rollout(jax.tree_util.tree_unflatten(treedef, leaves), probe))(
-        *(np.asarray(a, np.float64) for a in flat))
-    _, used = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
-    names = [f"{g}.{f}" for g, sub in zip(Params._fields, params) for f in sub._fields]
-    return {n for n, u in zip(names, used) if not u}
+    key = (probe, treedef, tuple(np.shape(a) for a in flat))  # the trace sees shapes, never values
+    if key not in _UNREAD:
+        closed = jax.make_jaxpr(lambda *leaves: rollout(jax.tree_util.tree_unflatten(treedef, leaves), probe))(
+            *(np.asarray(a, np.float64) for a in flat))
+        _, used = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
+        names = [f"{g}.{f}" for g, sub in zip(Params._fields, params) for f in sub._fields]
+        _UNREAD[key] = frozenset(n for n, u in zip(names, used) if not u)
+    return set(_UNREAD[key])
+
+
+_UNREAD: dict = {}  # unread()'s answers by (probe config, parameter structure, shapes): a trace takes ~1 s
 
 
 def check_read(names, params: Params, cfg, where: str = "") -> None:
