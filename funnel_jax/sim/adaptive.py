@@ -368,7 +368,8 @@ BLOCK = 16
 # the next run when its run is done, so the loop idles only in the last runs' tail. Attempts the loop makes for
 # the bench's look-ahead runs over 5 s (tsit5, rtol 3e-4; counted from each run's n_accepted + n_rejected): 32 runs
 # 13 231 in blocks of 16 against 11 280 queued; 128 runs 46 715 against 24 721. Warm wall time on one device,
-# AMD EPYC (AVX2), beside another job: 1.76 → 1.51 s and 6.87 → 3.95 s (32 lanes 3.83 s, 64 lanes 4.81 s).
+# AMD EPYC (AVX2), beside another job: 1.76 → 1.51 s and 6.87 → 3.95 s (32 lanes 3.83 s, 64 lanes 4.81 s); 192 runs
+# over 30 s, quiet: 658 018 → 374 857 iterations, 73.4 → 46.9 s.
 QUEUE_LANES = 16
 
 
