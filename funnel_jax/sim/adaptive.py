@@ -199,6 +199,17 @@ def _row(t, x: SimState, p: Params, cfg: RunConfig, comps: Components) -> LogRec
                      jnp.asarray(zone, jnp.int32))
 
 
+def _row_of(cfg: RunConfig, comps: Components, axes):
+    """(t, x, params) → the logged row(s): of one run (axes None), or vmapped over a trailing batch."""
+    row = lambda t, x, p: _row(t, x, p, cfg, comps)  # noqa: E731
+    return row if axes is None else jax.vmap(row, in_axes=(None, -1, axes))
+
+
+def _horizon(cfg: RunConfig, dtype) -> Array:
+    """tf as the fixed-step grid has it (n_logs · steps_per_log · dt), s."""
+    return jnp.asarray(cfg.n_logs * cfg.steps_per_log, dtype) * jnp.asarray(cfg.dt, dtype)
+
+
 def _ctx(hot: Params, cfg: RunConfig, comps: Components, sv: Solver, bshape: tuple[int, ...]) -> _Ctx:
     """What every attempt of the runs ``hot`` (the trailing layout; batch shape ``bshape``) reads."""
     dtype = jnp.dtype(cfg.dtype)
@@ -247,9 +258,8 @@ def _run(params: Params, cfg: RunConfig, axes, n_trace: int = 0):
     dtype = jnp.dtype(cfg.dtype)
     params = as_dtype(params, dtype)
     carry, cx, hot, comps = _setup(params, cfg, axes, n_trace)
-    per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
     dt, spl = jnp.asarray(cfg.dt, dtype), cfg.steps_per_log
-    row = per_run(lambda t, x, p: _row(t, x, p, cfg, comps))
+    row = _row_of(cfg, comps, axes)
 
     def block(c: Carry, j):
         r = row((j * spl).astype(dtype) * dt, c.x, params)
@@ -270,12 +280,10 @@ def _finish(carry: Carry, rows: LogRecord, params: Params, hot: Params, cfg: Run
     """(RolloutResult, trace) from the loop's last carry and the rows at the log intervals' starts."""
     dtype = jnp.dtype(cfg.dtype)
     to_first = (lambda tree: tree) if axes is None else (lambda tree: tree_map(lambda a: jnp.moveaxis(a, -1, 0), tree))
-    per_run = (lambda fn: fn) if axes is None else (lambda fn: jax.vmap(fn, in_axes=(None, -1, axes)))
-    row = per_run(lambda t, x, p: _row(t, x, p, cfg, comps))
     norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * (0 if axes is None else 1))
 
     # The final sample counts for maxima, crossings and convergence (weight 0), at the run's own end.
-    tf = jnp.asarray(cfg.n_logs * cfg.steps_per_log, dtype) * jnp.asarray(cfg.dt, dtype)
+    tf = _horizon(cfg, dtype)
     t_fin = jnp.where(carry.status == M.STATUS_OK, tf, carry.t)
     _, out = closed_loop(t_fin, carry.x, hot, cfg, comps)
     out = ControlOutput(out.tau, out.xi, out.xi_dot)
@@ -289,7 +297,7 @@ def _finish(carry: Carry, rows: LogRecord, params: Params, hot: Params, cfg: Run
 
     fin = (acc, t_fin, carry.status, carry.n_accepted, carry.n_rejected)
     metrics = named(*fin) if axes is None else jax.vmap(named)(*to_first(fin))
-    last = row(tf, carry.x, params)
+    last = _row_of(cfg, comps, axes)(tf, carry.x, params)
     if axes is None:
         log = tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
     else:
@@ -313,7 +321,7 @@ def _run_queued(params: Params, cfg: RunConfig, lanes: int):
     axes = batch_axes(params)
     carry0, cx0, hot, comps = _setup(params, cfg, axes)
     n = batch_size(params)
-    tf = jnp.asarray(cfg.n_logs * cfg.steps_per_log, dtype) * jnp.asarray(cfg.dt, dtype)
+    tf = _horizon(cfg, dtype)
     h_leaves, h_def = jax.tree_util.tree_flatten(hot)
     cut = [ax == 0 for ax in leaf_axes(params)]  # batched leaves (batch axis last in ``hot``); the rest are shared
 
@@ -353,7 +361,7 @@ def _run_queued(params: Params, cfg: RunConfig, lanes: int):
     q0 = (lanes_of(carry0, idx0), lane_params(idx0), idx0, jnp.asarray(lanes, jnp.int32), carry0)
     busy = lambda q: jnp.any((q[2] < n) & _live(q[0], tf))  # noqa: E731
     carry = jax.lax.while_loop(busy, attempts, q0)[4]
-    rows = jax.vmap(lambda x, p: _row(jnp.zeros((), dtype), x, p, cfg, comps), in_axes=(-1, axes))(carry0.x, params)
+    rows = _row_of(cfg, comps, axes)(jnp.zeros((), dtype), carry0.x, params)
     return _finish(carry, tree_map(lambda a: a[None], rows), params, hot, cfg, comps, axes)
 
 
