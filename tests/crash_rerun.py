@@ -1,7 +1,7 @@
 """A pytest-xdist plugin: a test whose worker process dies is run once more; a second death fails it.
 
-Now and then (one CI run of the last seven; three of four runs on one day with a warm cache) a pytest-xdist worker dies of a
-segmentation fault in libgcc_s's unwinder, always in compiled code and never in the same test twice
+Now and then (one CI run of the last seven; three of four local runs on one day with a warm cache) a
+pytest-xdist worker dies of a segmentation fault in libgcc_s's unwinder, in four different tests so far
 (docs/reference/tests.md has the evidence). A Python failure is never run again: only a worker's death
 is, once, and the summary names every test that it happened to. Loaded by conftest.py; the hook is
 xdist's ``pytest_handlecrashitem``, which runs in the controlling process.
