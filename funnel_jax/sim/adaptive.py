@@ -306,6 +306,19 @@ def _finish(carry: Carry, rows: LogRecord, params: Params, hot: Params, cfg: Run
     return RolloutResult(log, metrics, to_first(carry.x)), trace
 
 
+def _set_last(b: jax.Array, j: jax.Array, v: jax.Array) -> jax.Array:
+    """``b`` with ``b[..., j[l]] = v[..., l]`` for every lane l, an index outside [0, n) dropped.
+
+    What ``b.at[..., j].set(v, mode="drop")`` does, written as the scatter itself: inside shard_map (a
+    batch split over the devices) JAX 0.10.2's NumPy indexing rejects it (its sharding check compares the
+    manual mesh of the body with the automatic mesh of the operand).
+    """
+    nd = b.ndim
+    dn = jax.lax.ScatterDimensionNumbers(update_window_dims=tuple(range(nd - 1)), inserted_window_dims=(nd - 1,),
+                                         scatter_dims_to_operand_dims=(nd - 1,))
+    return jax.lax.scatter(b, j[:, None], v, dn, mode=jax.lax.GatherScatterMode.FILL_OR_DROP)
+
+
 def _run_queued(params: Params, cfg: RunConfig, lanes: int):
     """The error-controlled rollout of a batch of n > ``lanes`` runs as a queue; returns (RolloutResult, None).
 
@@ -347,7 +360,7 @@ def _run_queued(params: Params, cfg: RunConfig, lanes: int):
     def refill(q, done):
         """The done lanes' runs written to the batch's carry; the next runs of the batch in their place."""
         c, lp, idx, nxt, buf = q
-        buf = tree_map(lambda b, v: b.at[..., jnp.where(done, idx, n)].set(v, mode="drop"), buf, c)
+        buf = tree_map(lambda b, v: _set_last(b, jnp.where(done, idx, n), v), buf, c)
         free = done | (idx >= n)
         new = (nxt + jnp.cumsum(free) - 1).astype(jnp.int32)
         take = free & (new < n)
