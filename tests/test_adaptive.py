@@ -286,3 +286,8 @@ def test_the_sweep_path_runs_the_error_controlled_mode_by_name():
             "print('ok', int(np.asarray(m['n_accepted']).max()))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0 and r.stdout.startswith("ok"), r.stdout + r.stderr
+
+
+def test_the_queue_takes_half_a_small_share_in_whole_vectors_and_no_more_than_its_lanes():
+    """queue_lanes: at most QUEUE_LANES, at most half the share in multiples of 4, none below 8 runs."""
+    assert [adaptive.queue_lanes(n) for n in (1, 7, 8, 15, 16, 23, 24, 32, 33, 1000)] == [0, 0, 4, 4, 8, 8, 12, 16, 16, 16]

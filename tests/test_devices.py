@@ -75,11 +75,13 @@ QUEUE = textwrap.dedent("""
     import jax, funnel_jax as fj
     from funnel_jax.sim import adaptive
     from funnel_jax.sim.driver import run
-    adaptive.QUEUE_LANES = 2   # 9 runs: 5 per device on two (padded), all 9 on one; a queue of 2 lanes either way
-    k1 = np.stack([np.linspace(5, 11, 9)] * 2, -1)
+    adaptive.QUEUE_LANES = 4   # 17 runs: 9 per device on two (padded), all 17 on one; a queue of 4 lanes either way
+    lanes, queued = [], adaptive._run_queued
+    adaptive._run_queued = lambda p, cfg, k: lanes.append(k) or queued(p, cfg, k)
+    k1 = np.stack([np.linspace(5, 11, 17)] * 2, -1)
     cfg = fj.RunConfig(tf=0.3, log_interval=0.3, integrator="bosh3", stepsize="pi", rtol=1e-4, atol=1e-6)
     res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), cfg)
-    assert res.metrics["iae_1"].shape == (9,)
+    assert res.metrics["iae_1"].shape == (17,) and set(lanes) == {4}  # traced once, or twice under shard_map
     assert adaptive._sharded_jit._cache_size() == (n > 1)
     np.save(sys.argv[2], np.concatenate([np.asarray(res.final.plant.x), np.asarray(res.metrics["iae_1"]),
                                           np.asarray(res.metrics["n_accepted"], float)]))
@@ -90,10 +92,10 @@ QUEUE = textwrap.dedent("""
 def test_a_queue_split_over_two_host_devices_equals_one_device(tmp_path):
     """A sweep's error-controlled batch goes as a queue on each device (shard_map); each run is the one-device run."""
     one, two = _run(1, tmp_path, QUEUE), _run(2, tmp_path, QUEUE)
-    assert one.shape == two.shape == (27,)
-    np.testing.assert_allclose(two[18:], one[18:], rtol=0.02)  # accepted steps
-    np.testing.assert_allclose(two[:18], one[:18], rtol=1e-6, atol=1e-8)
-    assert len(set(one[18:].tolist())) > 1
+    assert one.shape == two.shape == (51,)
+    np.testing.assert_allclose(two[34:], one[34:], rtol=0.02)  # accepted steps
+    np.testing.assert_allclose(two[:34], one[:34], rtol=1e-6, atol=1e-8)
+    assert len(set(one[34:].tolist())) > 1
 
 
 ROS23 = textwrap.dedent("""

@@ -13,8 +13,8 @@ t and dt: a run whose attempt is rejected retries with a shorter step while the 
 and runs that reached the interval's end, stopped or diverged idle (masked lanes). A batch is split
 over the local devices, as the fixed-step driver splits it (funnel_jax.sim.devices: one host device
 per core on a CPU). On a CPU a device's share of a sweep (one log interval: metrics only) goes through
-as a queue (:data:`QUEUE_LANES` lanes; a lane whose run is done takes the batch's next run, so no lane
-idles while runs are left), and a share with log rows in blocks of :data:`BLOCK` runs, each its own
+as a queue (:func:`queue_lanes`, at most :data:`QUEUE_LANES` lanes; a lane whose run is done takes the
+batch's next run, so no lane idles while runs are left), and a share with log rows in blocks of :data:`BLOCK` runs, each its own
 loop, so that a slow run holds up 15 others, not the whole batch.
 
 Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's switch times
@@ -394,6 +394,18 @@ BLOCK = 16
 QUEUE_LANES = 16
 
 
+def queue_lanes(n: int) -> int:
+    """Lanes of the queue for a share of ``n`` runs: QUEUE_LANES, fewer for a small share, 0 for none.
+
+    A queue still idles in its last runs' tail, and the tail is short only when the lanes are at most half
+    the share: half of it, in whole SIMD vectors of 4 (16 look-ahead runs per device, tsit5 at rtol 3e-4:
+    8 lanes 0.81 s, 4 lanes 0.87 s, one block of 16 1.40 s; the paper law's 16 at rtol 1e-3: 0.48 against
+    0.74 s; 32 per device: 16 lanes 1.19 s, 8 lanes 1.46 s; 64: 2.00 against 2.72 s; AMD EPYC, 2 devices).
+    """
+    lanes = min(QUEUE_LANES, n // 2 // 4 * 4)
+    return lanes if lanes and n > lanes else 0
+
+
 def _padded(params: Params, n: int, m: int) -> Params:
     """The batch of n runs padded to m with copies of its last run (batched leaves only)."""
     leaves, treedef = jax.tree_util.tree_flatten(params)
@@ -407,8 +419,9 @@ def _batched(params: Params, cfg: RunConfig, n_trace: int = 0):
     if n is None:
         return _run(params, cfg, None, n_trace)
     block = BLOCK if jax.default_backend() == "cpu" else None  # accelerators: the whole batch, as the fixed step
-    if block is not None and QUEUE_LANES and n > QUEUE_LANES and cfg.n_logs == 1 and not n_trace:
-        return _run_queued(params, cfg, QUEUE_LANES)
+    lanes = queue_lanes(n)
+    if block is not None and lanes and cfg.n_logs == 1 and not n_trace:
+        return _run_queued(params, cfg, lanes)
     m = n if block is None or n <= block else -(-n // block) * block  # in_blocks runs a batch ≤ block whole
     out = in_blocks(lambda p: _run(p, cfg, batch_axes(p), n_trace), _padded(params, n, m) if m > n else params,
                     block=block)
