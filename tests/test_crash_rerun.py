@@ -49,3 +49,13 @@ def test_a_dead_worker_reruns_its_test_once_and_a_python_failure_never(tmp_path)
     assert "worker crashed while running test_cases.py::test_dies_once: run again" in text
     assert "worker crashed while running test_cases.py::test_dies_always: failed after 2 crashes" in text
     assert "2 failed, 1 passed" in text, text
+
+
+def test_a_session_whose_only_trouble_was_one_dead_worker_passes(tmp_path):
+    """The rerun counts as a rerun, not as a failure: the exit status is 0 (what lets CI go green)."""
+    (tmp_path / "test_cases.py").write_text(CASES.split("def test_dies_always")[0])
+    env = {**os.environ, "PYTHONPATH": str(TESTS)}
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "crash_rerun", "-p", "no:cacheprovider",
+                          str(tmp_path / "test_cases.py")], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert (tmp_path / "once").read_text() == "xx" and "1 passed, 1 rerun" in out.stdout
