@@ -35,12 +35,17 @@ def test_fails_in_python():
 '''
 
 
-def test_a_dead_worker_reruns_its_test_once_and_a_python_failure_never(tmp_path):
-    (tmp_path / "test_cases.py").write_text(CASES)
+def _pytest_with_the_plugin(tmp_path, cases: str) -> subprocess.CompletedProcess:
+    """``cases`` as a test file in tmp_path, run by pytest on two xdist workers with crash_rerun loaded."""
+    (tmp_path / "test_cases.py").write_text(cases)
     env = {**os.environ, "PYTHONPATH": str(TESTS)}
-    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "crash_rerun", "-p", "no:cacheprovider",
-                          "-W", "ignore::pytest.PytestUnraisableExceptionWarning", str(tmp_path / "test_cases.py")],
-                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "crash_rerun", "-p", "no:cacheprovider",
+                           "-W", "ignore::pytest.PytestUnraisableExceptionWarning", str(tmp_path / "test_cases.py")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_a_dead_worker_reruns_its_test_once_and_a_python_failure_never(tmp_path):
+    out = _pytest_with_the_plugin(tmp_path, CASES)
     text = out.stdout + out.stderr
     assert out.returncode == 1, text  # the Python failure and the twice-dead test fail the session
     assert (tmp_path / "once").read_text() == "xx"  # died, ran again, passed
@@ -53,9 +58,6 @@ def test_a_dead_worker_reruns_its_test_once_and_a_python_failure_never(tmp_path)
 
 def test_a_session_whose_only_trouble_was_one_dead_worker_passes(tmp_path):
     """The rerun counts as a rerun, not as a failure: the exit status is 0 (what lets CI go green)."""
-    (tmp_path / "test_cases.py").write_text(CASES.split("def test_dies_always")[0])
-    env = {**os.environ, "PYTHONPATH": str(TESTS)}
-    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "crash_rerun", "-p", "no:cacheprovider",
-                          str(tmp_path / "test_cases.py")], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    out = _pytest_with_the_plugin(tmp_path, CASES.split("def test_dies_always")[0])
     assert out.returncode == 0, out.stdout + out.stderr
     assert (tmp_path / "once").read_text() == "xx" and "1 passed, 1 rerun" in out.stdout

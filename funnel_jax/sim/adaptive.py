@@ -14,8 +14,8 @@ and runs that reached the interval's end, stopped or diverged idle (masked lanes
 over the local devices, as the fixed-step driver splits it (funnel_jax.sim.devices: one host device
 per core on a CPU). On a CPU a device's share of a sweep (one log interval: metrics only) goes through
 as a queue (:func:`queue_lanes`, at most :data:`QUEUE_LANES` lanes; a lane whose run is done takes the
-batch's next run, so no lane idles while runs are left), and a share with log rows in blocks of :data:`BLOCK` runs, each its own
-loop, so that a slow run holds up 15 others, not the whole batch.
+batch's next run, so no lane idles while runs are left), and a share with log rows in blocks of
+:data:`BLOCK` runs, each its own loop, so that a slow run holds up 15 others, not the whole batch.
 
 Steps end exactly on the log times, on ``cfg.norm_times`` and on the scenario's switch times
 (``Scenario.switch_times``: Simulation A's T_c1, T_c2 of eqs (64)-(65)); a step landing on a
@@ -402,8 +402,7 @@ def queue_lanes(n: int) -> int:
     8 lanes 0.81 s, 4 lanes 0.87 s, one block of 16 1.40 s; the paper law's 16 at rtol 1e-3: 0.48 against
     0.74 s; 32 per device: 16 lanes 1.19 s, 8 lanes 1.46 s; 64: 2.00 against 2.72 s; AMD EPYC, 2 devices).
     """
-    lanes = min(QUEUE_LANES, n // 2 // 4 * 4)
-    return lanes if lanes and n > lanes else 0
+    return min(QUEUE_LANES, n // 2 // 4 * 4)  # at most n / 2, so a queue always has runs beyond its lanes
 
 
 def _padded(params: Params, n: int, m: int) -> Params:
