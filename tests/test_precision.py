@@ -178,6 +178,36 @@ def test_the_study_reports_a_wrong_row_and_resumes_without_rerunning(results, mo
     assert json.loads((results / "verified_precision.json").read_text())["datasets"]["tiny"]["right"] == 7
 
 
+def test_the_truth_is_finer_than_the_datasets_own_check():
+    from funnel_jax.sim.verify import Verification
+
+    assert precision.truth_refines(None) == (10, 20)
+    assert precision.truth_refines(Verification(refine=2)) == (10, 20)
+    assert precision.truth_refines(Verification(refine=2, levels=3)) == (10, 20)  # finest check dt / 4
+    assert precision.truth_refines(Verification(refine=5)) == (10, 20)  # twice the check already
+    assert precision.truth_refines(Verification(refine=10)) == (20, 40)  # a truth at dt / 10 would be the check
+    assert precision.truth_refines(Verification(refine=4, levels=3)) == (32, 64)  # finest check dt / 16
+
+
+def test_a_dataset_checked_at_a_tenth_of_its_step_is_judged_at_a_twentieth(tmp_path, monkeypatch):
+    from funnel_jax.sweep import parse_spec, run_sweep
+
+    root = tmp_path / "results"
+    run_sweep(parse_spec(SPEC.replace("refine = 2", "refine = 10")), root / "tiny", executor=FakeExecutor())
+    steps = []
+
+    def run_batch(b, log=print):
+        steps.append((b.level, b.cfg.dt))
+        return fake_batches([], {})(b, log)
+
+    monkeypatch.setattr(precision, "run_batch", run_batch)
+    precision.run(root, sample=3, confirm=1, log=lambda s: None)
+    assert steps == [("truth", pytest.approx(1e-3 / 20)), ("confirm", pytest.approx(1e-3 / 40))]
+    d = json.loads((root / "verified_precision.json").read_text())["datasets"]["tiny"]
+    assert (d["truth"], d["confirm"], d["refine"], d["confirm_refine"]) == ("rk4 0.05 ms", "rk4 0.025 ms", 20, 40)
+    assert "| tiny | rk4 1 ms | rk4 0.05 ms | 8 | 8 | 3 | 3 | 100.0% |" in (root / "verified_precision.md").read_text()
+
+
 def test_a_resume_of_some_datasets_keeps_the_others_and_the_earlier_call(results, monkeypatch):
     from funnel_jax.sweep import parse_spec, run_sweep
 

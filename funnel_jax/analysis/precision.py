@@ -14,7 +14,8 @@ verification columns it
    (plant, controller, scenario, tf, norm_times, every parameter) with only the integration changed:
    RK4 at dt / :data:`REFINE` — the *truth* — and, for a smaller subset (:func:`confirm_subset`: the
    rows the truth calls wrong first), RK4 at dt / :data:`CONFIRM_REFINE`, whose difference to the truth
-   is the truth's own error;
+   is the truth's own error. A dataset whose own check is already that fine gets a truth twice as fine
+   as its check (:func:`truth_refines`), so that the label is never judged against the run that made it;
 3. calls a row *right* (:func:`judge`) when its committed verdicts (violated, diverged, converged)
    equal the truth's and each event time (first violation, divergence, convergence) is within
    max(:data:`TIME_RTOL` |T_truth|, :data:`TIME_ATOL_STEPS` primary steps) of the truth's;
@@ -194,12 +195,14 @@ class Job:
     n_verified: int
     strata_verified: dict[str, int]
     sample: pd.DataFrame  # the sampled verified rows (plan columns, committed metrics, ``stratum``)
-    n_confirm: int  # rows also run at dt / CONFIRM_REFINE (:func:`confirm_subset`)
+    n_confirm: int  # rows also run at dt / confirm_refine (:func:`confirm_subset`)
     seed: int
     truth_output: str = "held"  # the truth's RunConfig.actuator_output (sampled-loop datasets; :func:`truth_config`)
     truth_switch: str = "stage"  # the truth's RunConfig.current_switch (sampled-loop datasets; :func:`truth_config`)
-    truth: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / REFINE
-    confirm: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / CONFIRM_REFINE
+    refine: int = REFINE  # the truth's step is dt / refine (:func:`truth_refines`)
+    confirm_refine: int = CONFIRM_REFINE  # the confirmation's: dt / confirm_refine
+    truth: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / refine
+    confirm: dict[int, dict] = dataclasses.field(default_factory=dict)  # run id → metrics at dt / confirm_refine
     wall_s: float = 0.0  # this dataset's share of the batches' wall time
 
     @property
@@ -222,7 +225,7 @@ class Job:
 
 
 def confirm_subset(job: Job) -> list[int]:
-    """The run ids also run at dt / CONFIRM_REFINE: first the rows the truth calls wrong, then a stratified draw.
+    """The run ids also run at dt / confirm_refine: first the rows the truth calls wrong, then a stratified draw.
 
     The truth's own error matters most where it overturns a committed answer, so those rows come first
     (up to ``n_confirm``, by run id); the rest of the subset is drawn as the sample was. Empty until every
@@ -312,6 +315,20 @@ def truth_config(cfg, refine: int, output: str = "held", switch: str = "stage"):
     return cfg.replace(integrator="rk4", dt=cfg.dt / refine, **sampled)
 
 
+def truth_refines(verify) -> tuple[int, int]:
+    """The truth's and its confirmation's refinement of a dataset's primary step, (r_truth, r_confirm).
+
+    dt / :data:`REFINE` and dt / :data:`CONFIRM_REFINE`, unless the dataset's own check (``verify``, a
+    funnel_jax.sim.verify.Verification or None) is at least as fine: its finest level is dt / refine (dt /
+    refine² with three levels), and a truth at that step would be the check itself, so every verified row
+    right by construction. The truth is then twice as fine as the finest check, and the confirmation twice
+    as fine as the truth (a check at dt / 10: truth dt / 20, confirmation dt / 40).
+    """
+    finest = 1 if verify is None else verify.refine ** (2 if verify.levels == 3 else 1)
+    refine = REFINE if finest * 2 <= REFINE else 2 * finest
+    return refine, max(CONFIRM_REFINE, 2 * refine)
+
+
 def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed: int,
             truth_output: str = "held", truth_switch: str = "stage") -> Job | str:
     """The job of one dataset, or why it is left out (a string)."""
@@ -323,7 +340,8 @@ def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed
         spec = parse_spec((d / "_spec.toml").read_text(encoding="utf-8"), default_name=name)
     except (OSError, SpecError) as e:
         return f"its _spec.toml does not parse with this code: {e}"
-    for refine in (REFINE, CONFIRM_REFINE):
+    refines = truth_refines(spec.verify)
+    for refine in refines:
         try:
             truth_config(spec.cfg, refine)
         except ValueError as e:
@@ -335,7 +353,7 @@ def prepare(d: pathlib.Path, root: pathlib.Path, sample: int, confirm: int, seed
     names_, counts = np.unique(lab, return_counts=True)
     sha = json.loads((d / "_manifest.json").read_text(encoding="utf-8")).get("spec_sha256", "")
     return Job(name, spec, sha, len(df), len(verified), {k: int(c) for k, c in zip(names_, counts)}, rows,
-               confirm, seed, truth_output, truth_switch)
+               confirm, seed, truth_output, truth_switch, *refines)
 
 
 def _kind(cfg) -> str:
@@ -351,7 +369,7 @@ def step_cost_s(cfg, n: int) -> float:
 class Batch:
     """Runs of one or more datasets with the same truth settings: one driver call."""
 
-    level: str  # "truth" (dt / REFINE) or "confirm" (dt / CONFIRM_REFINE)
+    level: str  # "truth" (dt / Job.refine) or "confirm" (dt / Job.confirm_refine)
     cfg: object  # the RunConfig they share
     parts: list[tuple[Job, list[int]]]  # (dataset, its run ids in this batch)
 
@@ -376,7 +394,6 @@ def batches(jobs: Sequence[Job], level: str, estimate: bool = False) -> list[Bat
     The confirm subset depends on the truths (:func:`confirm_subset`); with ``estimate`` it is stood in for
     by the first ``n_confirm`` rows, for the cost printed before anything runs.
     """
-    refine = REFINE if level == "truth" else CONFIRM_REFINE
     groups: dict[object, Batch] = {}
     for j in jobs:
         if level == "truth":
@@ -387,7 +404,7 @@ def batches(jobs: Sequence[Job], level: str, estimate: bool = False) -> list[Bat
         ids = [i for i in ids if i not in have]
         if not ids:
             continue
-        cfg = truth_config(j.spec.cfg, refine, j.truth_output, j.truth_switch)
+        cfg = truth_config(j.spec.cfg, j.refine if level == "truth" else j.confirm_refine, j.truth_output, j.truth_switch)
         groups.setdefault(cfg, Batch(level, cfg, [])).parts.append((j, ids))
     return sorted(groups.values(), key=lambda b: (b.estimate_s(), b.label()))
 
@@ -467,17 +484,18 @@ def assess(job: Job) -> dict:
             e["wrong"] = [k for k in VERDICTS + EVENT_TIMES if not j[k + "_ok"][r]]
             e["rel_err"] = {k: _num(j[k + "_rel_err"][r]) for k in EVENT_TIMES}
             e["tolerance_s"] = {k: _num(j[k + "_tol"][r]) for k in EVENT_TIMES}
-        if i in job.truth and i in job.confirm:  # the truth's own error: dt / REFINE against dt / CONFIRM_REFINE
+        if i in job.truth and i in job.confirm:  # the truth's own error: dt / refine against dt / confirm_refine
             t, c = _values([job.truth[i]], VERDICTS + EVENT_TIMES), _values([job.confirm[i]], VERDICTS + EVENT_TIMES)
-            own = judge(t, c, job.dt / REFINE, rtol=CONFIRM_RTOL)
+            own = judge(t, c, job.dt / job.refine, rtol=CONFIRM_RTOL)
             e["truth_error"] = {k: _num(abs(t[k][0] - c[k][0])) if t[EVENT_OF[k]][0] and c[EVENT_OF[k]][0] else None
                                 for k in EVENT_TIMES}
             e["truth_confirmed"] = bool(own["right"][0])
             e["right_against_confirm"] = bool(judge({k: v[r:r + 1] for k, v in committed.items()}, c, job.dt)["right"][0])
         per_row.append(e)
     out = {"spec_sha256": job.spec_sha256, "integration": _integration(job.spec.cfg),
-           "truth": _integration(truth_config(job.spec.cfg, REFINE, job.truth_output, job.truth_switch)),
-           "confirm": _integration(truth_config(job.spec.cfg, CONFIRM_REFINE, job.truth_output, job.truth_switch)),
+           "truth": _integration(truth_config(job.spec.cfg, job.refine, job.truth_output, job.truth_switch)),
+           "confirm": _integration(truth_config(job.spec.cfg, job.confirm_refine, job.truth_output, job.truth_switch)),
+           "refine": job.refine, "confirm_refine": job.confirm_refine,
            "rows": job.n_rows, "verified": job.n_verified, "strata_verified": job.strata_verified,
            "sampled": len(ids), "sample_run_ids": ids, "confirm_run_ids": confirm_subset(job),
            "complete": bool(all(done)), "wall_s": round(job.wall_s, 1), "per_row": per_row}
@@ -528,7 +546,7 @@ def _calls(calls: Sequence[Mapping]) -> str:
 def markdown(doc: dict) -> str:
     """results/verified_precision.md from the JSON document."""
     s = doc["settings"]
-    lines = ["# The precision of \"verified\": sampled verified rows against a 10× finer RK4 step", "",
+    lines = ["# The precision of \"verified\": sampled verified rows against a finer RK4 step", "",
              f"Made by {_calls(doc['calls'])} (funnel_jax/analysis/precision.py) on {doc['machine']}. The machine was "
              "shared with other work while it ran (the load average at the end of each call is in the JSON).", "",
              "## What is measured", "",
@@ -538,8 +556,11 @@ def markdown(doc: dict) -> str:
              "every class once while the sample allows, the rest in proportion). Each is re-run with the dataset's "
              f"own spec (plant, controller, scenario, tf, norm_times, parameters), only the integration changed: RK4 "
              f"at dt / {s['refine']} is the **truth**; up to {s['confirm']} rows per dataset are also run at dt / "
-             f"{s['confirm_refine']} (first the rows the truth calls wrong, then a stratified draw), and the difference "
-             "is the truth's own error." + (
+             f"{s['confirm_refine']} (the *confirmation*: first the rows the truth calls wrong, then a stratified draw), "
+             "and the difference is the truth's own error. A dataset whose own check is already that fine (dt / 5 or "
+             "finer) gets a truth twice as fine as its finest check and a confirmation twice as fine again, so that no "
+             "label is judged against the run that made it; the *truth* and *confirm* columns give each dataset's "
+             "steps." + (
                  " On the sampled-loop datasets the truth's thrusters are **stagewise** (`actuator_output = "
                  "\"stagewise\"`): each RK4 stage sees the thrusters' output at its own time, the rate-limited lag "
                  "solved in closed form, where the datasets hold it over each step at its end value. The same model "
@@ -564,7 +585,7 @@ def markdown(doc: dict) -> str:
     done = {k: v for k, v in ds.items() if v.get("complete") and v.get("sampled")}
     lines += ["## Per dataset", "",
               "| dataset | integration | truth | rows | verified | sampled | right | fraction right | Wilson 95 % "
-              "| worst rel. time error | floor ≥ 95 % | wrong rows: truth confirmed / not confirmed / not run at dt / 20 |",
+              "| worst rel. time error | floor ≥ 95 % | wrong rows: truth confirmed / not confirmed / not run at the confirm step |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, v in done.items():
         wrong_rows = [e for e in v["per_row"] if not e["right"]]
@@ -573,8 +594,8 @@ def markdown(doc: dict) -> str:
         lines.append(f"| {name} | {v['integration']} | {v['truth']} | {v['rows']} | {v['verified']} | {v['sampled']} | "
                      f"{v['right']} | {v['fraction']:.1%} | [{v['wilson_low']:.2f}, {v['wilson_high']:.2f}] | "
                      f"{_fmt(v['worst_rel_time_err'], '.1%')} | {'met' if v['floor_met'] else '**not met**'} | {split} |")
-    lines += ["", f"*Floor* is judged against the truth at dt / {s['refine']}, the floor's truth. The last column says "
-                  f"how far that truth holds where it calls a row wrong: *confirmed* where RK4 at dt / {s['confirm_refine']} "
+    lines += ["", "*Floor* is judged against the truth (its step in the *truth* column), the floor's truth. The last "
+                  "column says how far that truth holds where it calls a row wrong: *confirmed* where the confirmation "
                   "gives the same verdicts and times within 1 %; *not confirmed* where it does not, so that the row's "
                   "event time is not settled by either step (the judgement of that row is then open, and the label "
                   "*verified* claims a precision the run does not have at any step tried)."]
@@ -587,20 +608,20 @@ def markdown(doc: dict) -> str:
         wrong_rows = [e for v in done.values() for e in v["per_row"] if not e["right"]]
         run20 = [e for e in wrong_rows if "truth_confirmed" in e]
         conf = [e for e in run20 if e["truth_confirmed"]]
-        lines += ["", f"Of the {len(wrong_rows)} wrong rows, {len(run20)} were also run at dt / {s['confirm_refine']}: "
+        lines += ["", f"Of the {len(wrong_rows)} wrong rows, {len(run20)} were also run at the confirmation's step: "
                       f"{len(conf)} with the truth confirmed ({sum(not e['right_against_confirm'] for e in conf)} of them "
-                      f"wrong against dt / {s['confirm_refine']} too), {len(run20) - len(conf)} where dt / "
-                      f"{s['confirm_refine']} moves the truth by more than 1 % or changes a verdict "
+                      f"wrong against the confirmation too), {len(run20) - len(conf)} where the confirmation "
+                      f"moves the truth by more than 1 % or changes a verdict "
                       f"({sum(e['right_against_confirm'] for e in run20 if not e['truth_confirmed'])} of them right "
-                      f"against dt / {s['confirm_refine']})."]
+                      f"against the confirmation)."]
         lines += ["", f"All sampled rows together: {k} of {n} right ({f['fraction']:.1%}, Wilson 95 % "
                       f"[{f['wilson_low']:.2f}, {f['wilson_high']:.2f}]); the floor is met by {met} of {len(done)} "
                       "datasets. (The pooled figure weighs datasets by their sample, not by their size.)"]
     wrong = [(name, e) for name, v in done.items() for e in v["per_row"] if not e["right"]]
     lines += ["", "## The wrong rows", ""]
     if wrong:
-        lines += ["| dataset | run id | stratum | quantity | committed | truth (dt / 10) | tolerance | rel. error "
-                  "| dt / 20 |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += ["| dataset | run id | stratum | quantity | committed | truth | tolerance | rel. error "
+                  "| confirmation |", "|---|---|---|---|---|---|---|---|---|"]
         for name, e in wrong:
             for q in e["wrong"]:
                 c, t, f = e["committed"][q], e["truth"][q], (e["confirm"] or {}).get(q, "not run")
@@ -614,11 +635,12 @@ def markdown(doc: dict) -> str:
     else:
         lines.append("None.")
     lines += ["", "## The truth's own error", "",
-              f"RK4 at dt / {s['refine']} against dt / {s['confirm_refine']} on the subset; *confirmed*: verdicts equal and "
-              f"event times within max({CONFIRM_RTOL:.0%}, 2 of the truth's steps). *Right against dt / "
-              f"{s['confirm_refine']}*: the criterion above with dt / {s['confirm_refine']} as the truth.", "",
-              "| dataset | confirm | rows run | truth confirmed | worst \\|T(dt/10) − T(dt/20)\\| | right against dt / 20 "
-              "| right against dt / 10 |", "|---|---|---|---|---|---|---|"]
+              "The truth (dt / 10, or its column above) against the confirmation (dt / 20, or twice as fine as the truth) "
+              f"on the subset; *confirmed*: verdicts equal and event times within max({CONFIRM_RTOL:.0%}, 2 of the "
+              "truth's steps). *Right against the confirmation*: the criterion above with the confirmation as the "
+              "truth.", "",
+              "| dataset | confirm | rows run | truth confirmed | worst \\|T(truth) − T(confirm)\\| | right against the "
+              "confirmation | right against the truth |", "|---|---|---|---|---|---|---|"]
     for name, v in done.items():
         conf = [e for e in v["per_row"] if "truth_confirmed" in e]
         if not conf:
@@ -631,8 +653,8 @@ def markdown(doc: dict) -> str:
     confirmed = [(name, e) for name, v in done.items() for e in v["per_row"] if "truth_confirmed" in e]
     if confirmed:
         lines += ["", "Each row run at both (the rows the truth calls wrong come first in the subset):", "",
-                  "| dataset | run id | right against dt / 10 | right against dt / 20 | truth confirmed | "
-                  "first violation dt/10 → dt/20 | divergence | convergence |", "|---|---|---|---|---|---|---|---|"]
+                  "| dataset | run id | right against the truth | right against the confirmation | truth confirmed | "
+                  "first violation truth → confirmation | divergence | convergence |", "|---|---|---|---|---|---|---|---|"]
         for name, e in confirmed:
             cells = []
             for q in EVENT_TIMES:
@@ -655,7 +677,7 @@ def markdown(doc: dict) -> str:
         lines += ["", "## Not in the table", ""]
         for name, v in rest.items():
             lines.append(f"- **{name}**: {v.get('left_out') or v.get('truth_not_run') or 'not finished'}")
-    lines += ["", "Per-row numbers (committed, truth, dt / 20, tolerances, relative errors): "
+    lines += ["", "Per-row numbers (committed, truth, confirmation, tolerances, relative errors): "
                   f"`results/{report_stem(s.get('truth_actuator_output', 'held'), s.get('truth_current_switch', 'stage'))}.json`.",
               ""]
     return "\n".join(lines)
@@ -671,7 +693,7 @@ def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
     """Take the truths of ``old`` (a dataset entry of an earlier JSON) where the same rows were run the same way."""
     if not old or old.get("spec_sha256") != job.spec_sha256 or old.get("seed", seed) != seed:
         return
-    if old.get("truth", "") != _integration(truth_config(job.spec.cfg, REFINE, job.truth_output, job.truth_switch)):
+    if old.get("truth", "") != _integration(truth_config(job.spec.cfg, job.refine, job.truth_output, job.truth_switch)):
         return  # another truth (e.g. held against stagewise thrusters)
     for e in old.get("per_row", []):
         i = int(e["run_id"])
@@ -694,7 +716,7 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
       results: the results root.
       names: datasets to study (paths below results); None = every verified dataset.
       sample: rows labelled verified drawn per dataset (all if fewer).
-      confirm: of those, rows also run at dt / CONFIRM_REFINE (0: none).
+      confirm: of those, rows also run at the confirmation's step (:func:`truth_refines`; 0: none).
       seed: the sampler's seed.
       budget_s: no batch starts whose estimated end is past this many seconds from the start (0: no limit);
         the datasets left are named in the report, and ``resume`` continues them.
