@@ -73,3 +73,21 @@ def test_reproduce_tf_300_agrees_with_the_committed_paper_summary(tmp_path):
                 assert s[k] <= c[k] * (1 + RTOL), f"{name} {k}: {s[k]} over 300 s > committed {c[k]} over 1800 s"
                 checked += 1
     assert checked >= 30
+
+
+def test_the_committed_precision_reports_describe_the_committed_datasets():
+    """Each entry of results/verified_precision*.json was measured on the dataset now committed (same spec)."""
+    import json
+    import pathlib
+
+    from funnel_jax.analysis.precision import stale
+
+    root = pathlib.Path(REPO) / "results"
+    reports = sorted(root.glob("verified_precision*.json"))
+    assert reports
+    checked = 0
+    for report in reports:
+        for name, entry in json.loads(report.read_text())["datasets"].items():
+            assert stale(root, name, entry) is None, f"{report.name}: {name}"
+            checked += "spec_sha256" in entry
+    assert checked >= 20

@@ -224,6 +224,27 @@ def test_a_resume_of_some_datasets_keeps_the_others_and_the_earlier_call(results
     assert "`first`" in (results / "verified_precision.md").read_text()
 
 
+def test_an_entry_of_a_dataset_made_again_since_is_marked_stale_until_re_run(results, monkeypatch):
+    import shutil
+
+    from funnel_jax.sweep import parse_spec, run_sweep
+
+    run_sweep(parse_spec(SPEC.replace('"tiny"', '"tiny2"')), results / "tiny2", executor=FakeExecutor())
+    monkeypatch.setattr(precision, "run_batch", fake_batches([], {}))
+    precision.run(results, sample=3, confirm=0, log=lambda s: None)
+    shutil.rmtree(results / "tiny")  # the dataset made again from another spec
+    run_sweep(parse_spec(SPEC.replace("tf = 1.0", "tf = 2.0")), results / "tiny", executor=FakeExecutor())
+    precision.run(results, ["tiny2"], sample=3, confirm=0, resume=True, log=lambda s: None)
+    doc = json.loads((results / "verified_precision.json").read_text())
+    assert "made again" in doc["datasets"]["tiny"]["stale"] and "stale" not in doc["datasets"]["tiny2"]
+    md = (results / "verified_precision.md").read_text()
+    assert "| tiny (**stale**) |" in md and "## Stale entries" in md and "--datasets tiny --resume" in md
+    precision.run(results, ["tiny"], sample=3, confirm=0, resume=True, log=lambda s: None)  # re-run: no longer stale
+    doc = json.loads((results / "verified_precision.json").read_text())
+    assert not any("stale" in v for v in doc["datasets"].values())
+    assert "Stale" not in (results / "verified_precision.md").read_text()
+
+
 def test_a_batch_that_does_not_fit_the_budget_is_named_not_run(results, monkeypatch):
     calls = []
     monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))

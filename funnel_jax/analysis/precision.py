@@ -591,7 +591,7 @@ def markdown(doc: dict) -> str:
         wrong_rows = [e for e in v["per_row"] if not e["right"]]
         checked = [e.get("truth_confirmed") for e in wrong_rows]
         split = (f"{checked.count(True)} / {checked.count(False)} / {checked.count(None)}" if wrong_rows else "—")
-        lines.append(f"| {name} | {v['integration']} | {v['truth']} | {v['rows']} | {v['verified']} | {v['sampled']} | "
+        lines.append(f"| {name}{' (**stale**)' if v.get('stale') else ''} | {v['integration']} | {v['truth']} | {v['rows']} | {v['verified']} | {v['sampled']} | "
                      f"{v['right']} | {v['fraction']:.1%} | [{v['wilson_low']:.2f}, {v['wilson_high']:.2f}] | "
                      f"{_fmt(v['worst_rel_time_err'], '.1%')} | {'met' if v['floor_met'] else '**not met**'} | {split} |")
     lines += ["", "*Floor* is judged against the truth (its step in the *truth* column), the floor's truth. The last "
@@ -672,6 +672,10 @@ def markdown(doc: dict) -> str:
             got[e["stratum"]] = got.get(e["stratum"], 0) + 1
         lines.append(f"| {name} | " + "; ".join(f"{k}: {c}" for k, c in v["strata_verified"].items()) + " | "
                      + "; ".join(f"{k}: {c}" for k, c in sorted(got.items())) + " |")
+    old_entries = {k: v["stale"] for k, v in done.items() if v.get("stale")}
+    if old_entries:
+        lines += ["", "## Stale entries", "", "Measured on a dataset that has been made again since; its figures above are "
+                  "of the earlier dataset:", ""] + [f"- **{k}**: {why}" for k, why in old_entries.items()]
     rest = {k: v for k, v in ds.items() if k not in done}
     if rest:
         lines += ["", "## Not in the table", ""]
@@ -687,6 +691,22 @@ def report_stem(truth_output: str = "held", truth_switch: str = "stage") -> str:
     """The report's file name without suffix: verified_precision[_stagewise][_located]."""
     return ("verified_precision" + ("" if truth_output == "held" else f"_{truth_output}")
             + ("" if truth_switch == "stage" else f"_{truth_switch}"))
+
+
+def stale(root: pathlib.Path, name: str, entry: Mapping) -> str | None:
+    """Why a report entry no longer describes its dataset (made again from another spec since), or None.
+
+    An entry is measured on the dataset of one spec (``spec_sha256``); a dataset re-made from a changed
+    spec has other labels, so the entry's figures are of a dataset that no longer exists.
+    """
+    manifest = root / name / "_manifest.json"
+    if "spec_sha256" not in entry or not manifest.exists():
+        return None
+    now = json.loads(manifest.read_text(encoding="utf-8")).get("spec_sha256", "")
+    if now == entry["spec_sha256"]:
+        return None
+    return (f"the dataset was made again from another spec after this entry (spec sha256 {now[:12]}…, the entry's "
+            f"{entry['spec_sha256'][:12]}…): re-run `funnel-jax study precision --datasets {name} --resume`")
 
 
 def _reuse(job: Job, old: Mapping | None, seed: int) -> None:
@@ -763,6 +783,9 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
         return None
     here = {j.name for j in jobs} | set(left_out)
     kept = {k: v for k, v in old.get("datasets", {}).items() if k not in here}  # --resume of some datasets only
+    for k, v in kept.items():  # an entry of a dataset re-made since says so (and drops the mark once re-run)
+        why = stale(root, k, v)
+        kept[k] = {**{x: y for x, y in v.items() if x != "stale"}, **({"stale": why} if why else {})}
     calls = list(old.get("calls", []))
     doc = {"calls": calls, "machine": machine or machine_line(),
            "settings": {"sample": sample, "confirm": confirm, "seed": seed, "refine": REFINE,
