@@ -173,3 +173,15 @@ def test_study_docstrings_name_the_new_commands():
                      ("bench/ablation.py", "funnel-jax bench --ablation")):
         text = (REPO / "funnel_jax" / mod).read_text()
         assert cmd in text and not re.search(r"python (-m funnel_jax|results/)", text), mod
+
+
+def test_the_comparison_table_names_each_datasets_own_check():
+    from funnel_jax.analysis.comparison import integration
+    from funnel_jax.sweep.spec import parse_spec
+
+    text = (REPO / "sweeps" / "comparison" / "paper.toml").read_text()
+    assert integration(parse_spec(text)) == ("RK4 at 0.5 ms; every run again with RK4 at 0.05 ms and from an initial "
+                                             "state moved by 1e-10")
+    half = parse_spec(text.replace("refine = 10", "refine = 2"))
+    assert "again with RK4 at 0.25 ms" in integration(half)
+    assert integration(parse_spec(text[:text.index("[verify]")])) == "RK4 at 0.5 ms"  # no check: nothing claimed
