@@ -177,11 +177,8 @@ def test_study_docstrings_name_the_new_commands():
 
 def test_the_comparison_table_names_each_datasets_own_check():
     from funnel_jax.analysis.comparison import integration
-    from funnel_jax.sweep.spec import parse_spec
 
     text = (REPO / "sweeps" / "comparison" / "paper.toml").read_text()
-    assert integration(parse_spec(text)) == ("RK4 at 0.5 ms; every run again with RK4 at 0.05 ms and from an initial "
-                                             "state moved by 1e-10")
-    half = parse_spec(text.replace("refine = 10", "refine = 2"))
-    assert "again with RK4 at 0.25 ms" in integration(half)
-    assert integration(parse_spec(text[:text.index("[verify]")])) == "RK4 at 0.5 ms"  # no check: nothing claimed
+    assert integration(text) == "rk4 0.5 ms; every run again with rk4 0.05 ms, probe"
+    assert "again with rk4 0.25 ms" in integration(text.replace("refine = 10", "refine = 2"))
+    assert integration(text[:text.index("[verify]")]) == "rk4 0.5 ms"  # no check: nothing claimed

@@ -27,27 +27,38 @@ def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
     df = load_dataset(d)
     if "verify_status" not in df:
         return None
-    spec = tomllib.loads((d / "_spec.toml").read_text())
-    base, v = spec.get("base", {}), spec.get("verify", {})
-    integ, dt = base.get("integrator", "euler"), float(base.get("dt", 1e-3))
-    refine = int(v.get("refine", 2))
+    labels = integration_labels((d / "_spec.toml").read_text())
     safe = ~df.violated.astype(bool) & ~df.diverged.astype(bool)
     fine_safe = ~df.fine_violated.astype(bool) & ~df.fine_diverged.astype(bool)
     counts = df.verify_status.value_counts()
-    return {"dataset": str(d.relative_to(root)), "runs": len(df),
-            "integration": f"{integ} {dt * 1e3:g} ms"
-                           + (", stagewise thrusters" if base.get("actuator_output") == "stagewise" else ""),
-            "checked with": f"{v.get('integrator', integ)} {dt * 1e3 / refine:g}"
-                            + (f" and {dt * 1e3 / refine ** 2:g}" if int(v.get("levels", 2)) == 3 else "") + " ms"
-                            + (", stagewise thrusters" if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
-                            + (", located zone crossings"
-                               if v.get("current_switch", base.get("current_switch")) == "located" else "")
-                            + (_probes(v) if v.get("chaos", 1e-10) else ""),
+    return {"dataset": str(d.relative_to(root)), "runs": len(df), **labels,
             **{s: int(counts.get(s, 0)) for s in STATUSES},
             "verified fraction": f"{df.verified.mean():.1%}",
             "safe (all runs)": f"{safe.mean():.1%}",
             "safe (verified runs)": f"{safe[df.verified].sum()}/{int(df.verified.sum())}",
             "safe verdict same at the finer step": f"{(safe == fine_safe).mean():.1%}"}
+
+
+def integration_labels(spec_text: str) -> dict[str, str | None]:
+    """A dataset's integration and its check, in words, from its _spec.toml text.
+
+    {"integration": e.g. "rk4 0.5 ms", "checked with": e.g. "rk4 0.05 ms, probe", or None without a [verify] table}.
+    """
+    spec = tomllib.loads(spec_text)
+    base, v = spec.get("base", {}), spec.get("verify")
+    integ, dt = base.get("integrator", "euler"), float(base.get("dt", 1e-3))
+    out = {"integration": f"{integ} {dt * 1e3:g} ms"
+                          + (", stagewise thrusters" if base.get("actuator_output") == "stagewise" else ""),
+           "checked with": None}
+    if v is not None:
+        refine = int(v.get("refine", 2))
+        out["checked with"] = (f"{v.get('integrator', integ)} {dt * 1e3 / refine:g}"
+                               + (f" and {dt * 1e3 / refine ** 2:g}" if int(v.get("levels", 2)) == 3 else "") + " ms"
+                               + (", stagewise thrusters" if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
+                               + (", located zone crossings"
+                                  if v.get("current_switch", base.get("current_switch")) == "located" else "")
+                               + (_probes(v) if v.get("chaos", 1e-10) else ""))
+    return out
 
 
 def _probes(v: dict) -> str:
