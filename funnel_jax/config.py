@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 
-from funnel_jax import registry
+from funnel_jax import domains, registry
 
 # The built-in component names of the paper's study (registry.<kind>.names() lists every registered one).
 PLANTS = ("vessel", "design-model")
@@ -23,6 +22,12 @@ STEPSIZES = ("constant", "pi")
 # The error-controlled mode's settings (RunConfig fields; spec keys of [base]).
 STEP_SETTINGS = ("stepsize", "rtol", "atol", "dtmin", "dtmax", "max_steps", "safety", "factor_min", "factor_max",
                  "pi_beta1", "pi_beta2")
+# Their domains (funnel_jax.domains): the tolerances, the shortest step and the PI controller's factors and gains.
+STEP_DOMAINS = {
+    "rtol": domains.UNIT, "atol": domains.NONNEG, "dtmin": domains.POS, "safety": (0.0, 1.0, False, True),
+    "factor_min": (0.0, 1.0, False, False), "factor_max": (1.0, None, False, False), "pi_beta1": domains.POS,
+    "pi_beta2": domains.NONNEG,
+}
 ACTUATOR_OUTPUTS = ("held", "stagewise")
 CURRENT_SWITCHES = ("stage", "located")
 
@@ -139,16 +144,13 @@ class RunConfig:
             if value not in allowed:
                 raise ValueError(f"{name}={value!r} is not one of {', '.join(allowed)}")
         for name in ("dt", "tf", "log_interval"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}={value!r} must be a finite number > 0 (seconds)")
+            domains.check(getattr(self, name), name, domains.POS, unit="s")
         nt = self.norm_times
-        if not isinstance(nt, (list, tuple)) or any(isinstance(t, bool) or not isinstance(t, numbers.Real)
-                                                     or not math.isfinite(t) or t < 0 for t in nt):
+        if not isinstance(nt, (list, tuple)) or not all(domains.is_number(t) and domains.contains(domains.NONNEG, t)
+                                                         for t in nt):
             raise ValueError(f"norm_times={nt!r} must be a list of finite times ≥ 0 (seconds)")
         object.__setattr__(self, "norm_times", tuple(float(t) for t in nt))
-        if isinstance(self.truncate_blocks, bool) or not isinstance(self.truncate_blocks, int) or self.truncate_blocks < 0:
-            raise ValueError(f"truncate_blocks={self.truncate_blocks!r} must be an integer ≥ 0")
+        domains.check(self.truncate_blocks, "truncate_blocks", domains.NONNEG, integer=True)
         if self.control == "continuous" and (self.sensor != "exact" or self.actuator != "ideal"):
             raise ValueError(f"sensor={self.sensor!r} / actuator={self.actuator!r} need control='sampled' "
                              "(the continuous path has exact sensors and ideal actuators)")
@@ -166,24 +168,13 @@ class RunConfig:
 
     def _check_step_control(self) -> None:
         """The error-controlled mode's fields (checked in either mode, so a typo shows at once)."""
-        for name, lo, hi, lo_open, hi_open in (
-            ("rtol", 0.0, 1.0, False, True), ("atol", 0.0, math.inf, False, True),
-            ("dtmin", 0.0, math.inf, True, True), ("safety", 0.0, 1.0, True, False),
-            ("factor_min", 0.0, 1.0, True, True), ("factor_max", 1.0, math.inf, True, True),
-            ("pi_beta1", 0.0, math.inf, True, True), ("pi_beta2", 0.0, math.inf, False, True),
-        ):
-            value = getattr(self, name)
-            ok = (not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
-                  and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi))
-            if not ok:
-                raise ValueError(f"{name}={value!r} must be a finite number in {'(' if lo_open else '['}{lo:g}, "
-                                 f"{hi:g}{')' if hi_open else ']'}")
+        for name, dom in STEP_DOMAINS.items():
+            domains.check(getattr(self, name), name, dom)
         if self.rtol == 0 and self.atol == 0:
             raise ValueError("rtol and atol are both 0: at least one tolerance must be > 0")
-        if isinstance(self.dtmax, bool) or not isinstance(self.dtmax, numbers.Real) or not self.dtmax > self.dtmin:
+        if not domains.is_number(self.dtmax) or not self.dtmax > self.dtmin:
             raise ValueError(f"dtmax={self.dtmax!r} must be a number > dtmin={self.dtmin!r} (inf: no bound), s")
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise ValueError(f"max_steps={self.max_steps!r} must be an integer ≥ 1")
+        domains.check(self.max_steps, "max_steps", (1, None, True, False), integer=True)
         if self.stepsize == "constant":
             return
         if self.control != "continuous":

@@ -136,12 +136,12 @@ row(3, "tune-out-is-file", T, ["--out", "is a file"], files={"t.toml": TUNE, "to
 row(3, "tune-out-read-only", T[:3] + ["/proc/funnel-jax-tune"], ["cannot write"], files={"t.toml": TUNE})
 row(3, "reproduce-out-is-file", ["reproduce", "--tf", "2", "--out", "f"], ["is a file"], files={"f": "x"})
 row(3, "reproduce-out-read-only", ["reproduce", "--tf", "2", "--out", "/proc/funnel-jax-paper"], ["cannot write"])
-for tf, words in [("0", "--tf 0.0 must be a finite number > 0"), ("nan", "--tf nan"), ("inf", "--tf inf"),
+for tf, words in [("0", "--tf 0.0: must be > 0"), ("nan", "--tf nan"), ("inf", "--tf inf"),
                   ("-3", "--tf -3.0"), ("abc", "invalid float value")]:
     row(3, f"reproduce-tf-{tf}", ["reproduce", "--tf", tf, "--out", "p"], [words])
 row(3, "reproduce-log-interval-not-dividing", ["reproduce", "--tf", "1", "--log-interval", "0.3", "--out", "p"],
     ["tf / log_interval"])
-row(3, "reproduce-log-interval-0", ["reproduce", "--tf", "1", "--log-interval", "0", "--out", "p"], ["--log-interval 0.0 must be"])
+row(3, "reproduce-log-interval-0", ["reproduce", "--tf", "1", "--log-interval", "0", "--out", "p"], ["--log-interval 0.0: must be"])
 row(3, "reproduce-plant-unknown", ["reproduce", "--plants", "boat"], ["unknown plant 'boat'", "registered"])
 row(3, "map-out-is-dir", M[:-1] + ["d.png"], ["is a directory"], dataset="ds", files={"d.png/keep": "x"})
 row(3, "map-out-bad-format", M[:-1] + ["m.xyz"], ["expected a file name ending in"], dataset="ds")
@@ -149,8 +149,8 @@ row(3, "map-out-read-only", M[:-1] + ["/proc/funnel-jax.png"], ["cannot write"],
 row(3, "bench-out-is-file", ["bench", "--quick", "--out", "f"], ["is a file"], files={"f": "x"})
 
 # ---- 4. types: booleans and strings are not numbers; norm_times is a list of times in [0, tf] -----
-for key, val, words in [("dt", "true", "dt=True must be a finite number"), ("tf", "true", "tf=True"),
-                        ("tf", '"20"', "tf='20'"), ("norm_times", "[-5.0]", "norm_times"),
+for key, val, words in [("dt", "true", "dt = True: expected a number"), ("tf", "true", "tf = True"),
+                        ("tf", '"20"', "tf = '20'"), ("norm_times", "[-5.0]", "norm_times"),
                         ("norm_times", "5.0", "norm_times"), ("norm_times", "[true]", "norm_times"),
                         ("norm_times", "[0.5]", "outside [0, tf = 0.2]"), ("norm_times", "[0.1, 0.1]", "distinct"),
                         ("norm_times", '["a"]', "norm_times"), ("plant", "5", "plant=5 must be a name")]:
@@ -164,7 +164,7 @@ for text, words in [("psi0=pi/0", "division by zero"), ("psi0=pi/x", "not a numb
                     ("k1=", "empty value"), ("k1=1,2,3", "expected 1 or 2 numbers"), ("k1=nan", "outside the allowed range"),
                     ("tf=5", "unknown parameter 'tf'")]:
     row(4, f"simulate-set-{text}", ["simulate", "--tf", "1", "--set", text, "--out", "r.parquet"], [words])
-for text, words in [("[run]\ndt = true\n", "dt=True"), ("[controller]\nk1 = true\n", "controller.k1: expected a number"),
+for text, words in [("[run]\ndt = true\n", "dt = True"), ("[controller]\nk1 = true\n", "controller.k1: expected a number"),
                     ("[run]\nnorm_times = [-1.0]\n", "norm_times"), ("[run]\nnorm_times = [5.0]\n", "outside [0, tf = 1]"),
                     ("[run]\nnorm_times = 0.5\n", "norm_times"), ("[run]\ncolour = 1\n", "unknown keys"),
                     ("run = 5\n", "'run' must be a table"), ("controller = 5\n", "unexpected key 'controller'; expected tables"),
@@ -250,7 +250,7 @@ row(6, "sweep-verify-chaos-time-at-tf", S, ["verify.chaos_times: 0.195 s", "ever
     files={"s.toml": SPEC + "[verify]\nchaos_times = [0, 0.195]\n"})
 row(6, "sweep-verify-chaos-times-one-log-time", S, ["0.101 s and 0.105 s both apply at 0.11 s", "keep one"],
     files={"s.toml": SPEC + "[verify]\nchaos_times = [0.101, 0.105]\n"})
-row(6, "sweep-step-setting-without-pi", S, ["base.rtol is read only by the error-controlled mode", 'stepsize = "pi"'],
+row(6, "sweep-step-setting-without-pi", S, ["rtol is read only by the error-controlled mode", 'stepsize = "pi"'],
     files={"s.toml": spec("tf = 0.2", "tf = 0.2\nrtol = 1e-4")})
 row(6, "simulate-verify-refine-0", ["simulate", "--tf", "1", "--verify", "--verify-refine", "0"], ["--verify-refine=0", "[2, 64]"])
 row(6, "sweep-shard-out-of-range", S + ["--shard", "3/2"], ["--shard '3/2'"], files={"s.toml": SPEC})

@@ -48,7 +48,7 @@ def test_simulate_writes_parquet_prints_metrics_and_plots(tmp_path):
         (["--set", "k3=1"], "did you mean 'k2'"),
         (["--set", "k1=-1"], "controller.k1 = -1 is outside the allowed range (0, inf)"),
         (["--set", "rho_inf=30"], "rho_inf must be < metrics.rho_0"),
-        (["--dt", "0"], "dt=0.0 must be a finite number > 0"),
+        (["--dt", "0"], "dt = 0.0: must be > 0"),
         (["--tf", "1", "--log-interval", "0.3"], "tf / log_interval"),
         (["--set", "k1=1,2,3"], "expected 1 or 2 numbers"),
         (["--set", "k1"], "expected NAME=VALUE"),

@@ -77,19 +77,29 @@ def test_simulate_params_best_toml_replays_the_tuned_run(tmp_path, monkeypatch, 
     assert (cfg["controller"], cfg["integrator"], cfg["tf"]) == ("lookahead", "rk4", 0.4)
 
 
-@pytest.mark.parametrize("option, words", [
-    (["--controller", "paper"], ["--controller 'paper' contradicts [run] controller = 'lookahead'", "best.toml"]),
-    (["--tf", "1800"], ["--tf 1800 contradicts [run] tf = 0.4"]),
-    (["--integrator", "euler"], ["--integrator 'euler'", "'rk4'"]),
-])
-def test_an_option_that_contradicts_the_params_run_table_is_refused(option, words, tmp_path, monkeypatch, capsys):
+def test_a_controller_other_than_the_params_files_is_refused(tmp_path, monkeypatch, capsys):
+    """The file's parameters belong to its controller: another one is refused, naming both, nothing written."""
     best = _best_toml(tmp_path)
     monkeypatch.chdir(tmp_path)
-    assert run_cli(["simulate", "--params", str(best), *option, "--out", "r.parquet"]) == 2
+    assert run_cli(["simulate", "--params", str(best), "--controller", "paper", "--out", "r.parquet"]) == 2
     err = capsys.readouterr().err
-    for w in words:
-        assert w in err, err
+    assert "--controller 'paper' contradicts [run] controller = 'lookahead'" in err and "best.toml" in err, err
     assert not (tmp_path / "r.parquet").exists()
+
+
+@pytest.mark.parametrize("option, key, value, note", [
+    (["--tf", "0.2"], "tf", 0.2, "tf = 0.2 instead of [run] tf = 0.4"),
+    (["--integrator", "euler"], "integrator", "euler", "integrator = 'euler' instead of [run] integrator = 'rk4'"),
+])
+def test_an_option_wins_over_the_params_run_table_with_a_note(option, key, value, note, tmp_path, monkeypatch,
+                                                              capsys):
+    best = _best_toml(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert run_cli(["simulate", "--params", str(best), *option, "--out", "r.parquet", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert note in err and "best.toml" in err, err
+    cfg = json.loads(pq.read_schema("r.parquet").metadata[b"run_config"])
+    assert cfg[key] == value and cfg["controller"] == "lookahead"  # the rest is the file's run
 
 
 def test_the_same_value_on_the_command_line_is_no_conflict(tmp_path, monkeypatch):
@@ -103,14 +113,17 @@ def test_the_same_value_on_the_command_line_is_no_conflict(tmp_path, monkeypatch
     assert cfg.controller == "lookahead" and cfg.integrator == "rk4"
 
 
-def test_a_sweep_reads_best_toml_as_params_file_if_plant_and_controller_agree(tmp_path):
+def test_a_sweep_reads_best_toml_as_params_file_under_its_base_table(tmp_path):
     from funnel_jax.sweep.spec import SpecError, parse_spec
 
     best = _best_toml(tmp_path)
     spec = parse_spec(f'name = "n"\n[base]\ncontroller = "lookahead"\ntf = 1.0\nparams_file = "{best}"\n')
     assert spec.cfg.tf == 1.0 and list(spec.base.controller.k1) == [7.5, 9.0]
-    with pytest.raises(SpecError, match="its \\[run\\] controller = 'lookahead', but \\[base\\] controller = 'paper'"):
-        parse_spec(f'name = "n"\n[base]\ntf = 1.0\nparams_file = "{best}"\n')
+    # The file's [run] lies under [base], as under the command line's options: its controller unless [base] names one
+    quiet = parse_spec(f'name = "n"\n[base]\ntf = 1.0\nparams_file = "{best}"\n')
+    assert (quiet.cfg.controller, quiet.cfg.integrator, quiet.cfg.tf) == ("lookahead", "rk4", 1.0)
+    with pytest.raises(SpecError, match="base.controller: 'paper' contradicts \\[run\\] controller = 'lookahead'"):
+        parse_spec(f'name = "n"\n[base]\ncontroller = "paper"\ntf = 1.0\nparams_file = "{best}"\n')
 
 
 def test_a_finished_sweep_whose_params_file_changed_is_not_taken_for_done(tmp_path, monkeypatch, capsys):

@@ -139,7 +139,7 @@ def test_ctrl_c_keeps_finished_chunks_and_resume_completes(tmp_path):
         (("values = [4.0, 8.0, 12.0]", "values = ['a']"), "expected a number"),
         (("values = [4.0, 8.0, 12.0]", "values = []"), "expected a non-empty list"),
         (("k2 = 30.0", "rho_inf = 30.0"), "rho_inf must be < metrics.rho_0"),
-        (("tf = 0.4", "tf = 0.4\ndt = 0.0"), "dt=0.0 must be a finite number > 0"),
+        (("tf = 0.4", "tf = 0.4\ndt = 0.0"), "dt = 0.0: must be > 0"),
         (("chunk_size = 4", "chunk_size = 0"), "chunk_size"),
     ],
 )

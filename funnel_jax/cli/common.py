@@ -7,7 +7,6 @@ what it computes with inside its ``run``.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -92,84 +91,48 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
                    help="override one parameter, e.g. --set k1=8 --set controller.k2=39.5,30 --set psi0=pi/6")
 
 
-def load_toml_params(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(parameter overrides, run settings) of a TOML parameter fragment (validate.read_fragment)."""
-    from funnel_jax.sim.validate import ParamError, read_fragment
-
-    try:
-        return read_fragment(path)
-    except ParamError as e:
-        raise UsageError(f"--params: {e}") from None
-
-
 def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[Params, RunConfig]:
-    """Params and RunConfig from the options, validated; raises UsageError.
+    """Params and RunConfig from the options, validated (funnel_jax.sim.inputs.build_run); raises UsageError.
 
-    The [run] settings of the --params files apply first; an option given on the command line that
-    contradicts one of them is refused, naming both values (a tuning's best.toml replays the
-    tuning's run, so a different controller or horizon is a decision to make explicitly).
+    The [run] settings of the --params files apply under the options: an option wins, and a line on
+    stderr names each setting it changes (a tuning's best.toml replays the tuning's run; ``--tf 20``
+    takes a quick look at it). A plant or controller other than a file's is refused: its parameters
+    belong to them.
     """
-    from funnel_jax.model.profiles import ProfileError
-    from funnel_jax.model.profiles import apply as apply_profile
-    from funnel_jax.sim.components import default_params
-    from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, parse_value, validate_params
+    from funnel_jax.sim.inputs import InputError, build_run
+    from funnel_jax.sim.validate import ParamError, parse_value
 
     overrides: dict[str, Any] = {}
-    run: dict[str, Any] = {}
-    source: dict[str, str] = {}  # run key → the --params file that set it
-    try:
-        for path in args.params:
-            o, r = load_toml_params(path)
-            overrides.update(o)
-            for k, v in r.items():
-                if k in run and not _same(run[k], v):
-                    raise UsageError(f"--params {source[k]} sets [run] {k} = {_show(run[k])}, --params {path} sets "
-                                     f"{_show(v)}; give one of them")
-                run[k], source[k] = v, path
-        for item in args.set:
-            if "=" not in item:
-                raise UsageError(f"--set {item!r}: expected NAME=VALUE")
-            name, value = item.split("=", 1)
+    for item in args.set:
+        if "=" not in item:
+            raise UsageError(f"--set {item!r}: expected NAME=VALUE")
+        name, value = item.split("=", 1)
+        try:
             overrides[name.strip()] = parse_value(value)
-    except ParamError as e:
-        raise UsageError(str(e)) from None
-    unknown = set(run) - RUN_KEYS - {"profile"}
-    if unknown:
-        raise UsageError(f"[run] has unknown keys {sorted(unknown)}; allowed: {sorted(RUN_KEYS | {'profile'})}")
-    profile = run.pop("profile", None)
-    if getattr(args, "profile", None) is not None:
-        if profile is not None and profile != args.profile:
-            raise UsageError(f"--profile {args.profile!r} contradicts [run] profile = {profile!r} of --params "
-                             f"{source['profile']}; drop --profile to replay the file's run, or edit its [run] table")
-        profile = args.profile
-    for key in sorted(RUN_KEYS):
-        v = getattr(args, key, None)
-        if v is not None:
-            if key in run and not _same(run[key], v):
-                flag = "--" + key.replace("_", "-")
-                raise UsageError(f"{flag} {_show(v)} contradicts [run] {key} = {_show(run[key])} of --params "
-                                 f"{source[key]}; drop {flag} to replay the file's run, or edit its [run] table")
-            run[key] = v
-    user_names = list(overrides)
+        except ParamError as e:
+            raise UsageError(str(e)) from None
+    run = {key: getattr(args, key) for key in sorted(RUN_KEYS) if getattr(args, key, None) is not None}
+    note = lambda line: print(f"funnel-jax: note: {line}", file=sys.stderr)  # noqa: E731
     try:
-        run, overrides = apply_profile(profile, run, overrides)
-    except ProfileError as e:
-        raise UsageError(str(e)) from None
-    try:
-        cfg = (base_cfg or RunConfig()).replace(**run)
-    except (ValueError, TypeError) as e:
-        raise UsageError(str(e)) from None
-    if "norm_times" in run:  # given by the user: must lie in the horizon (the defaults beyond it read NaN)
-        from funnel_jax.sim.preflight import check_norm_times
-
-        check_norm_times(run["norm_times"], cfg.tf, "[run] norm_times")
-    try:  # the names resolve among the selected components' parameters
-        params = apply_overrides(default_params(cfg), overrides)
-        validate_params(params, cfg)
-        check_read(user_names, params, cfg, "--set/--params ")
-    except ParamError as e:
-        raise UsageError(str(e)) from None
+        cfg, params = build_run(run, overrides, getattr(args, "profile", None), args.params, base=base_cfg,
+                                note=note)
+    except InputError as e:
+        raise UsageError(_in_cli_words(e)) from None
     return params, cfg
+
+
+def _in_cli_words(e: Exception) -> str:
+    """An input error of funnel_jax.sim.inputs as the command line names its source: --tf, --params, --set."""
+    field, msg = getattr(e, "field", None), str(e)
+    if field in RUN_KEYS or field == "profile":
+        return f"--{field.replace('_', '-')} {msg}"
+    if field == "params":
+        return f"--set/--params {msg}"
+    if field == "params_file":
+        return f"--params: {msg}"
+    if field == "norm_times":
+        return f"[run] {msg}"
+    return msg
 
 
 def read_spec(path: str) -> str:
@@ -183,19 +146,6 @@ def read_spec(path: str) -> str:
         raise UsageError(f"cannot read spec {path}: {e.strerror}") from None
     except UnicodeDecodeError as e:
         raise UsageError(f"cannot read spec {path}: not UTF-8 text (byte {e.start}); save it as UTF-8") from None
-
-
-def _same(a: Any, b: Any) -> bool:
-    """Whether two run-setting values are the same setting (1 and 1.0 are; lists compare element-wise)."""
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
-        return float(a) == float(b) or (math.isnan(a) and math.isnan(b))
-    return a == b
-
-
-def _show(v: Any) -> str:
-    return repr(v) if isinstance(v, str) else (f"{v:g}" if isinstance(v, float) else str(v))
 
 
 def fail(msg: str, code: int = 2) -> int:

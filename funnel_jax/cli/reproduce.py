@@ -22,6 +22,7 @@ import dataclasses
 import json
 import pathlib
 import platform
+import re
 import sys
 import time
 
@@ -147,7 +148,7 @@ def preflight(args: argparse.Namespace) -> tuple[pathlib.Path, RunConfig]:
     try:
         base = RunConfig(tf=args.tf, log_interval=args.log_interval)  # Euler, dt = 1 ms, float64
     except (ValueError, TypeError) as e:
-        raise UsageError(str(e).replace("tf=", "--tf ").replace("log_interval=", "--log-interval ")) from None
+        raise UsageError(re.sub(r"^(tf|log_interval) = ", lambda m: f"--{m[1].replace('_', '-')} ", str(e))) from None
     try:  # every named plant and controller is a registered component
         for plant in args.plants:
             for ctrl in args.controllers:

@@ -13,11 +13,12 @@ allocates anything.
 from __future__ import annotations
 
 import math
-import numbers
 import os
 import pathlib
 import tempfile
 from typing import Any
+
+from funnel_jax import domains
 
 MEMORY_FRACTION = 0.8  # of the available memory a single run or chunk may plan to use
 BASELINE_BYTES = 400e6  # the Python process with JAX, XLA and pandas loaded
@@ -176,26 +177,13 @@ def check_input_dir(path: str | os.PathLike, what: str) -> pathlib.Path:
 # ---- values ------------------------------------------------------------------------------------
 
 
-def is_number(x: Any) -> bool:
-    """A real number that is not a boolean (TOML true is not 1)."""
-    return isinstance(x, numbers.Real) and not isinstance(x, bool)
-
-
-def number(x: Any, where: str, *, positive: bool = False, nonneg: bool = False, integer: bool = False,
-           finite: bool = True) -> float | int:
-    """``x`` checked as a number (not a boolean, not a string); PreflightError naming ``where``."""
-    if integer:
-        if not isinstance(x, numbers.Integral) or isinstance(x, bool):
-            raise PreflightError(f"{where} = {x!r}: expected an integer")
-    elif not is_number(x):
-        raise PreflightError(f"{where} = {x!r}: expected a number")
-    if finite and not math.isfinite(float(x)):
-        raise PreflightError(f"{where} = {x!r}: must be finite")
-    if positive and not x > 0:
-        raise PreflightError(f"{where} = {x!r}: must be > 0")
-    if nonneg and not x >= 0:
-        raise PreflightError(f"{where} = {x!r}: must be ≥ 0")
-    return x
+def number(x: Any, where: str, *, positive: bool = False, nonneg: bool = False, integer: bool = False) -> float | int:
+    """``x`` checked as a number (funnel_jax.domains.check) > 0, ≥ 0 or any finite; PreflightError naming ``where``."""
+    dom = domains.POS if positive else domains.NONNEG if nonneg else domains.ANY
+    try:
+        return domains.check(x, where, dom, integer=integer)
+    except domains.DomainError as e:
+        raise PreflightError(str(e)) from None
 
 
 def check_norm_times(norm_times: Any, tf: float, where: str = "norm_times") -> tuple[float, ...]:
@@ -204,7 +192,7 @@ def check_norm_times(norm_times: Any, tf: float, where: str = "norm_times") -> t
         raise PreflightError(f"{where} = {norm_times!r}: expected a list of times in [0, tf = {tf:g}] s, "
                              "e.g. [10.0, 100.0]")
     for t in norm_times:
-        if not is_number(t) or not math.isfinite(t):
+        if not domains.is_number(t) or not math.isfinite(t):
             raise PreflightError(f"{where}: {t!r} is not a time; expected numbers in [0, tf = {tf:g}] s")
         if not 0 <= t <= tf:
             raise PreflightError(f"{where}: {t:g} is outside [0, tf = {tf:g}] s")

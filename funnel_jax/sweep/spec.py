@@ -37,16 +37,18 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import hashlib
+import math
 import re
 import tomllib
 from typing import Any
 
 import numpy as np
 
+from funnel_jax import domains
 from funnel_jax.config import STEP_SETTINGS, RunConfig
 from funnel_jax.params import Params
-from funnel_jax.sim.components import default_params
-from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, groups_of, read_fragment, resolve, validate_params
+from funnel_jax.sim.inputs import InputError, build_run
+from funnel_jax.sim.validate import ParamError, check_read, groups_of, resolve
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
 BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
@@ -176,9 +178,11 @@ def target(name: str, params: Params | None = None) -> Target:
 
 
 def _number(x, where: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise SpecError(f"{where}: expected a number, got {x!r}")
-    return float(x)
+    """``x`` as a float if it is a number below or at +inf (funnel_jax.domains.check); SpecError naming ``where``."""
+    try:
+        return float(domains.check(x, where, (None, math.inf, False, True)))
+    except domains.DomainError as e:
+        raise SpecError(str(e)) from None
 
 
 def _bound(x, k: int, where: str) -> np.ndarray:
@@ -265,11 +269,6 @@ def parse_axis(i: int, table: Any, params: Params | None = None) -> Axis:
     return Axis(tuple(names), values)
 
 
-# A params_file's [run] table (a tuning's best.toml has one) is not the sweep's run: [base] says that.
-# Only these must agree, since the file's parameters are those of its plant and controller.
-FILE_RUN_MUST_MATCH = ("plant", "controller")
-
-
 def segmented(cfg: RunConfig) -> tuple[RunConfig, int]:
     """(cfg logging every tf / k, k) for the first k of 20, 10, 8, 5, 4, 2 that divides the steps; else (cfg, 1).
 
@@ -285,70 +284,32 @@ def segmented(cfg: RunConfig) -> tuple[RunConfig, int]:
 
 
 def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
-    """RunConfig and Params of a [base] table (run settings, params_file, [base.params])."""
+    """RunConfig and Params of a [base] table (run settings, profile, params_file, [base.params]).
+
+    One path with the command line's (funnel_jax.sim.inputs.build_run); a run logs once per tf unless
+    the table says otherwise. Raises SpecError naming ``where`` and the key.
+    """
     if not isinstance(table, dict):
         raise SpecError(f"{where}: expected a table [{where}]")
     _unknown(table, BASE_KEYS, where)
     run = {k: v for k, v in table.items() if k not in ("params", "params_file", "profile")}
     run.setdefault("log_interval", run.get("tf", RunConfig.tf))
-    from funnel_jax.model.profiles import ProfileError, get as get_profile
-
-    try:  # a named vehicle profile: its settings and parameters under the spec's own
-        prof = get_profile(table["profile"]) if "profile" in table else None
-    except ProfileError as e:
-        raise SpecError(f"{where}.profile: {e}") from None
-    if prof is not None:
-        run = {**prof.run, **run}
-    try:
-        cfg = RunConfig(**run)
-    except (ValueError, TypeError) as e:
-        raise SpecError(f"{where}: {e}") from None
-    unread = [k for k in STEP_SETTINGS if k != "stepsize" and k in table] if cfg.stepsize == "constant" else []
-    if unread:  # a tolerance that changes nothing would still change the run's hash
-        raise SpecError(f"{where}.{unread[0]} is read only by the error-controlled mode: set stepsize = \"pi\" in "
-                        f"[{where}] or remove {unread[0]}")
-    overrides = dict(prof.params) if prof is not None else {}
-    if "params_file" in table:  # e.g. the best.toml written by `funnel-jax tune`
-        file_overrides, file_run = _params_file(table["params_file"], where)
-        for key in FILE_RUN_MUST_MATCH:  # its parameters belong to its plant and controller
-            if key in file_run and file_run[key] != getattr(cfg, key):
-                raise SpecError(f"{where}.params_file {table['params_file']}: its [run] {key} = {file_run[key]!r}, "
-                                f"but [{where}] {key} = {getattr(cfg, key)!r}; the parameters belong to the file's "
-                                f"{key}: set {key} = {file_run[key]!r} in [{where}] or use another file")
-        overrides.update(file_overrides)
     if not isinstance(table.get("params", {}), dict):
         raise SpecError(f"{where}.params: expected a table [{where}.params] of parameter = value")
-    if "norm_times" in table:
-        from funnel_jax.sim.preflight import PreflightError, check_norm_times
-
-        try:
-            check_norm_times(table["norm_times"], cfg.tf, f"{where}.norm_times")
-        except PreflightError as e:
-            raise SpecError(str(e)) from None
+    overrides = {}
     for k, v in table.get("params", {}).items():
         if isinstance(v, dict):  # [base.params.controller] style
             overrides.update({f"{k}.{kk}": vv for kk, vv in v.items()})
         else:
             overrides[k] = v
+    if "params_file" in table and not isinstance(table["params_file"], str):
+        raise SpecError(f"{where}.params_file: expected a path (str), got {table['params_file']!r}")
+    files = [table["params_file"]] if "params_file" in table else []
     try:
-        params = apply_overrides(default_params(cfg), overrides)
-        validate_params(params, cfg)
-        check_read([n for n in overrides if prof is None or n not in prof.params or n in table.get("params", {})],
-                   params, cfg)  # the profile's own names may go unread (e.g. its noise with sensor = "exact")
-    except ParamError as e:
-        raise SpecError(f"{where}.params: {e}") from None
+        cfg, params = build_run(run, overrides, table.get("profile"), files)
+    except InputError as e:
+        raise SpecError(f"{where}.{e.field}: {e}" if e.field else f"{where}: {e}") from None
     return cfg, params
-
-
-def _params_file(path: Any, where: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(parameter overrides, [run] settings) of a TOML fragment with [vessel]/[controller]/… tables (validate.read_fragment)."""
-    if not isinstance(path, str):
-        raise SpecError(f"{where}.params_file: expected a path string")
-    try:
-        overrides, run = read_fragment(path)
-    except ParamError as e:
-        raise SpecError(f"{where}.params_file: {e}") from None
-    return overrides, run
 
 
 def load_toml(text: str, allowed: set[str]) -> dict:
