@@ -1,9 +1,12 @@
-"""Named vehicle profiles: run settings and parameter overrides for a physically plausible vehicle.
+"""Named profiles: run settings and parameter overrides that describe a vehicle or a way of running a law.
 
 A profile is applied first; the user's own settings (``--set``, ``[base.params]``, run options)
-override it. ``funnel-jax simulate --profile asv-small``, ``[base] profile = "asv-small"`` in a
-sweep or tune spec. The numbers and where they come from: docs/guide/real-boat.md, "A small ASV: the asv-small
-profile".
+override it, except its ``fixed`` run settings, which define it (funnel_jax.sim.inputs.build_run).
+``funnel-jax simulate --profile asv-small``, ``[base] profile = "digital"`` in a sweep or tune spec.
+
+- ``asv-small``: a small surface vessel's sensors and thrusters; the numbers and where they come from:
+  docs/guide/real-boat.md, "A small ASV: the asv-small profile".
+- ``digital``: any law as a digital controller at T_c (docs/guide/verification.md, "The digital law").
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ class Profile(NamedTuple):
     description: str
     run: dict[str, Any]  # RunConfig fields
     params: dict[str, Any]  # parameter overrides (any --set name)
+    fixed: frozenset[str] = frozenset()  # run settings of ``run`` that define the profile: no other value allowed
 
 
 PROFILES: dict[str, Profile] = {
@@ -35,6 +39,20 @@ PROFILES: dict[str, Profile] = {
             "actuator.t_a": [0.1, 0.1],        # s, propeller-speed time constant
         },
     ),
+    # The paper's law as a computer runs it: sampled every T_c, the controller's states integrated at T_c
+    # (eqs 11, 20, 21 by forward Euler), τ held in between. Exact sensors and an ideal actuator, so that
+    # only the sampling differs from the continuous loop; stagewise output, so that the plant's
+    # integrator keeps its order between samples. The loop's right-hand side is continuous between
+    # samples: its event times converge as the plant's step shrinks at a fixed T_c (the continuous
+    # loop's do not: ρ̂ sign(z) of eq (19) is discontinuous). With T_c = dt and Euler it is the
+    # continuous loop bit for bit.
+    "digital": Profile(
+        "any law as a digital controller at T_c = sensor.control_period (1 ms, the paper's MATLAB step, unless "
+        "set), with exact sensors and an ideal actuator",
+        {"control": "sampled", "sensor": "exact", "actuator": "ideal", "actuator_output": "stagewise"},
+        {"sensor.control_period": 0.001},
+        frozenset({"control", "sensor", "actuator", "actuator_output"}),
+    ),
 }
 
 
@@ -43,18 +61,9 @@ class ProfileError(ValueError):
 
 
 def get(name: str) -> Profile:
+    """The profile ``name``; ProfileError naming the closest one if there is none."""
     if name in PROFILES:
         return PROFILES[name]
     close = difflib.get_close_matches(name, list(PROFILES), n=1, cutoff=0.4)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise ProfileError(f"unknown profile {name!r}{hint} (profiles: {', '.join(sorted(PROFILES))})")
-
-
-def apply(name: str | None, run: dict[str, Any], overrides: dict[str, Any]) -> tuple[dict, dict]:
-    """(run settings, overrides) with the profile ``name`` underneath the given ones (None: unchanged)."""
-    if name is None:
-        return run, overrides
-    if not isinstance(name, str):
-        raise ProfileError(f"profile: expected a name (str), got {name!r}")
-    prof = get(name)
-    return {**prof.run, **run}, {**prof.params, **overrides}

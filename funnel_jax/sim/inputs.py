@@ -134,6 +134,11 @@ def build_run(
     except (ProfileError, TypeError) as e:
         raise InputError(str(e) if isinstance(e, ProfileError) else f"expected a profile name, got {profile!r}",
                          "profile") from None
+    for key in sorted(prof.fixed if prof else ()):
+        for layer, where in ((file_run, f"[run] of {source.get(key)}"), (run, "the run settings")):
+            if key in layer and not same_setting(layer[key], prof.run[key]):
+                raise InputError(f"{key} = {show(layer[key])} in {where}, but profile {profile!r} runs "
+                                 f"{key} = {show(prof.run[key])}: drop {key} or the profile", key)
     settings = {**(prof.run if prof else {}), **file_run, **run}
     unknown = sorted(set(settings) - RUN_FIELDS)
     if unknown:
