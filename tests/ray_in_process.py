@@ -53,6 +53,7 @@ def same_dataset(a, b):
     assert (a / "_spec.toml").read_bytes() == (b / "_spec.toml").read_bytes()
     ma, mb = (json.loads((d / "_manifest.json").read_text()) for d in (a, b))
     ca, cb = ma.pop("chunks"), mb.pop("chunks")  # each chunk's sha256 covers its creation time
+    ma.pop("made"), mb.pop("made")  # how each was made: its own wall time and executor
     assert ma == mb and sorted(ca) == sorted(cb)
     for f in a.glob("chunk-*.parquet"):
         ma, mb = pq.read_schema(f).metadata, pq.read_schema(b / f.name).metadata

@@ -2,7 +2,8 @@
 
 Dataset layout (``results/<name>/`` by default)::
 
-    _manifest.json         what sweep this is (spec sha256, runs, chunks, chunk size)
+    _manifest.json         what sweep this is (spec sha256, runs, chunks, chunk size, each chunk's sha256)
+                           and how it was made ("made": wall time, machine, JAX, per session)
     _spec.toml             the spec text
     chunk-000000.parquet   one file per chunk, written atomically (temp file + rename)
 
@@ -25,7 +26,9 @@ import dataclasses
 import datetime
 import hashlib
 import json
+import os
 import pathlib
+import platform
 import subprocess
 import time
 from collections.abc import Callable, Iterator
@@ -82,10 +85,77 @@ def shard_chunks(spec: SweepSpec, shard: tuple[int, int] | None) -> list[int]:
     return [j for j in range(n_chunks(spec)) if j % n == i]
 
 
-def _manifest(spec: SweepSpec) -> dict:
-    return {"spec_sha256": spec.digest, "params_sha256": spec.params_digest, "name": spec.name, "n_runs": spec.n_runs,
-            "chunk_size": spec.chunk_size, "n_chunks": n_chunks(spec), "columns": list(spec.columns),
-            "funnel_jax_version": __version__}
+def _manifest(spec: SweepSpec, old: dict | None = None) -> dict:
+    """The manifest of ``spec``'s dataset: which sweep it is and, under ``"made"``, how it was made so far.
+
+    ``old`` is the manifest already in the directory: when it is the same sweep its ``"made"`` record is
+    kept, so that a resumed sweep adds its session to the ones before (:func:`_record_session`). Everything
+    but ``"made"`` (and the chunk records) depends on the spec alone, so two runs of one spec compare equal
+    without it.
+    """
+    doc = {"spec_sha256": spec.digest, "params_sha256": spec.params_digest, "name": spec.name, "n_runs": spec.n_runs,
+           "chunk_size": spec.chunk_size, "n_chunks": n_chunks(spec), "columns": list(spec.columns),
+           "funnel_jax_version": __version__}
+    if old and old.get("spec_sha256") == spec.digest and isinstance(old.get("made"), dict):
+        doc["made"] = old["made"]
+    return doc
+
+
+def _vector_width(flags: set[str]) -> str:
+    """The widest SIMD extension among the CPU's feature flags (/proc/cpuinfo ``flags`` or ``Features``)."""
+    for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("avx", "AVX"), ("sse2", "SSE2"),
+                       ("sve", "SVE"), ("asimd", "NEON")):
+        if flag in flags:
+            return name
+    return "unknown"
+
+
+def _machine(cpuinfo: str | None = None) -> dict:
+    """What computes here: CPU model, vector width (AVX-512, AVX2, …), cores this process may use, cores in all.
+
+    ``cpuinfo`` is the text of /proc/cpuinfo (read when None; empty where there is none). The vector width sets
+    how many float64 runs one instruction steps (8 with AVX-512, 4 with AVX2), hence a sweep's speed.
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = pathlib.Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())  # the first processor's entry
+    cpu = fields.get("model name") or fields.get("Model") or fields.get("Hardware") or platform.processor() or "unknown"
+    flags = set((fields.get("flags") or fields.get("Features") or "").split())
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        usable = os.cpu_count() or 1
+    return {"cpu": cpu, "vector": _vector_width(flags), "cores": usable, "cores_total": os.cpu_count() or usable}
+
+
+def _session(spec: SweepSpec, started: str, wall_s: float, chunks: list[int], executor: str) -> dict:
+    """The record of one ``run_sweep`` call that computed ``chunks``: when, how long, where, with what."""
+    here = process_info()
+    return {"started_utc": started, "wall_s": round(wall_s, 1), "chunks": sorted(chunks),
+            "runs": sum(min(spec.chunk_size, spec.n_runs - j * spec.chunk_size) for j in chunks),
+            "executor": executor, "machine": _machine(), "jax_version": here["jax_version"],
+            "device": here["device"], "funnel_jax_version": __version__, "git_commit": _git_commit()}
+
+
+def _record_session(out: pathlib.Path, session: dict) -> None:
+    """Add ``session`` to the manifest's ``"made"`` record, whose ``wall_s`` is the sum over its sessions.
+
+    Under the directory's manifest lock, as the chunk records are, so that shards finishing together keep
+    each other's records.
+    """
+    with integrity._mutex(out):  # the lock integrity.record_chunk takes
+        doc = integrity.read_manifest(out) or {}
+        made = doc.get("made") if isinstance(doc.get("made"), dict) else {}
+        sessions = [*made.get("sessions", []), session]
+        doc["made"] = {"wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in sessions), 1), "sessions": sessions}
+        write_text_atomic(json.dumps(doc, indent=2) + "\n", out / MANIFEST)
 
 
 def stray_chunks(out: pathlib.Path, n: int) -> list[str]:
@@ -158,11 +228,16 @@ def _git_commit() -> str:
 
 
 def _metadata(spec: SweepSpec) -> dict:
+    """The parquet metadata of each chunk this process writes: the spec, the code, JAX and the machine."""
     here = process_info()
     return {"sweep_spec": spec.text, "spec_sha256": spec.digest, "funnel_jax_version": __version__,
             "git_commit": _git_commit(), "jax_version": here["jax_version"],
-            "device": here["device"], "dtype": spec.cfg.dtype,
-            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            "device": here["device"], "machine": _machine(), "dtype": spec.cfg.dtype,
+            "created_utc": _utc_now()}
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
 class LocalExecutor:
@@ -244,6 +319,7 @@ def run_sweep(
 
 
 def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -> SweepResult:
+    started, clock = _utc_now(), time.perf_counter()
     if not inside.all():
         log(f"warning: {int((~inside).sum())} of {len(plan)} runs start outside the funnel "
             "(|ξ_i(0)| ≥ ϱ0); see the _initially_inside column")
@@ -264,7 +340,7 @@ def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -
         todo = stack.enter_context(integrity.claim(out, decide))
         skipped = found["good"]
         if todo:  # with nothing to do, a dataset is left exactly as it is (its manifest too)
-            integrity.write_manifest(out, _manifest(spec))
+            integrity.write_manifest(out, _manifest(spec, integrity.read_manifest(out)))
             recorded = (integrity.read_manifest(out) or {}).get("chunks", {})
             for j in skipped:  # intact chunks from before checksums: record them now
                 if str(j) not in recorded:
@@ -293,6 +369,13 @@ def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -
                     on_runs(int(finished + sum(partial.values())), total)
 
             watch = progress or on_runs is not None
+
+            def record() -> None:  # a session that wrote chunks is recorded however it ends; a resume adds its own
+                if done:
+                    kind = "local" if isinstance(runner, LocalExecutor) else type(runner).__name__
+                    _record_session(out, _session(spec, started, time.perf_counter() - clock, done, kind))
+
+            stack.callback(record)
             with contextlib.closing(runner.run(spec, list(jobs.items()), on_progress if watch else None)) as chunks:
                 for j, metrics, where in chunks:
                     if j in written:
