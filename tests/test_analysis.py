@@ -68,3 +68,24 @@ def test_gain_map_leads_with_the_outcome_and_never_paints_a_diverged_run_safe():
     assert set(np.asarray(mesh.get_array()).ravel().tolist()) == {float(CLASSES.index("diverged"))}
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert "safe (0)" in labels and "diverged (4)" in labels
+
+
+def test_a_map_of_a_dataset_without_a_check_says_not_checked_not_zero_unverified():
+    df = _df()
+    left, diverged = int(df.violated.sum()), int((df.diverged & ~df.violated).sum())
+    fig = fig_gain_maps(df, "k1", "k2")
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert not [t for t in labels if t.startswith(("unverified", "undecidable"))], labels
+    assert labels[:3] == [f"safe ({len(df) - left - diverged})", f"left funnel ({left})", f"diverged ({diverged})"]
+    assert labels[3].startswith(f"not checked ({len(df)})")
+    assert "not checked" in fig._suptitle.get_text() and "verified" not in fig._suptitle.get_text()
+
+
+def test_a_map_of_a_checked_dataset_keeps_every_class_and_its_verified_share():
+    df = _df().assign(max_ratio=0.5, fine_max_ratio=0.5, verdict_changed=False, chaotic=False)
+    df["verified"] = df.index % 3 != 0
+    df.loc[0, "verdict_changed"] = True
+    fig = fig_gain_maps(df, "k1", "k2")
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "unverified (1)" in labels and "undecidable (0)" in labels and not [t for t in labels if "not checked" in t]
+    assert "verified 66.7 % of runs" in fig._suptitle.get_text()

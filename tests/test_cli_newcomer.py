@@ -209,7 +209,7 @@ def test_dry_run_estimates_compilation_apart(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "compiling ≈" in out and "computing ≈" in out
     total = float(out.split("estimated time ≈ ")[1].split()[0])
-    assert total >= 10.0  # the compilation dominates a 20 s quick sweep
+    assert total >= 10.0  # the compilation dominates the quick sweep (10 s of 64 runs)
     v = tmp_path / "verification.json"
     v.write_text(json.dumps({"cases": {
         "e": {"integrator": "euler", "control": "continuous", "plain_cold_s": 9.0, "plain_s": 1.0},

@@ -164,7 +164,8 @@ def test_output_directory_with_other_content_is_refused(tmp_path):
 def test_dry_run_prints_plan_and_writes_nothing(tmp_path):
     r = cli("sweep", os.path.join(REPO, "sweeps", "quick.toml"), "--dry-run", "--out", str(tmp_path / "q"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "64 runs" in r.stdout and "chunks: 2 of 32" in r.stdout and "estimated time" in r.stdout
+    assert "64 runs" in r.stdout and "chunks: 1 of 64" in r.stdout and "estimated time" in r.stdout
+    assert "verification: every run again at dt / 2" in r.stdout  # the quick map is checked
     assert not (tmp_path / "q").exists()
 
 

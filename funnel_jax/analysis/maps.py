@@ -111,6 +111,8 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
     left the funnel, diverged, undecidable, unverified): one panel says whether a cell is safe, so
     a run that diverges without leaving the funnel is never painted safe. The time maps stand
     beside it. Cells holding a run whose verification did not pass are hatched on every panel.
+    A dataset without verification columns (no ``[verify]`` table) is labelled *not checked*, in
+    the legend and the title, instead of showing zero undecidable and unverified runs.
 
     Args:
       df: sweep dataset (one row per run).
@@ -165,9 +167,35 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
     if verified:
         title = (title + "; " if title else "") + (f"verified {100 * verified_fraction(df):.1f} % of runs "
                                                    "(hatched: a cell with a run not verified)")
+    else:
+        _say_not_checked(axes[0], len(df))
+        title = (title + "; " if title else "") + "not checked (no [verify] table: one integration, no finer one)"
     if title:
         fig.suptitle(title)
     return fig
+
+
+NOT_CHECKED = "not checked"
+
+
+def _say_not_checked(ax, n_runs: int) -> None:
+    """Relabel an outcome legend for a dataset without verification columns: its runs are *not checked*.
+
+    Without a finer integration no run can be found undecidable or unverified, so those two entries
+    (each "(0)") would read as a result; they become one entry saying that none of the runs was checked.
+    """
+    from matplotlib.patches import Patch
+
+    from funnel_jax.analysis.outcomes import CLASSES
+
+    legend = ax.get_legend()
+    if legend is None:
+        return
+    keep = [(h, t.get_text()) for h, t in zip(legend.legend_handles, legend.get_texts())
+            if not t.get_text().startswith((CLASSES[3], CLASSES[4]))]
+    handles = [h for h, _ in keep] + [Patch(facecolor="white", edgecolor="0.4", hatch="..")]
+    labels = [t for _, t in keep] + [f"{NOT_CHECKED} ({n_runs}):\nno [verify] table"]
+    ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="runs")
 
 
 def shrink_spec(spec, max_per_axis: int = 3, tf: float | None = 2.0):
