@@ -5,11 +5,10 @@ import time
 import jax
 import pyarrow.parquet as pq
 import pytest
+from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 from funnel_jax.sweep import parse_spec, run_sweep
 from funnel_jax.sweep.execute import _machine, _vector_width
-
-from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 XEON = """processor	: 0
 vendor_id	: GenuineIntel
