@@ -657,3 +657,71 @@ def test_real_boat_comparison_table():
                           f"{ok[df.verified].sum()}/{df.verified.sum()}", f"{df.diverged.mean():.0%}"], r[0]
     v = [ds(f"comparison/{r[0]}").verified.mean() for r in rows]
     says(BOAT, "and a chaos probe,", rf"probe, {NUM}{DASH}{NUM} % verified", min(v), max(v), scale=100)
+
+
+def test_real_boat_the_goal_is_met_by_low_gains_and_learning_rates():
+    sets = [asv_set(label) for label in list(ASV_SETS)[3:5]] + [asv_set(list(ASV_SETS)[6])]
+    assert all(safe(s).all() for s in sets)
+    med = [s.time_saturated.median() for s in sets]
+    pct, lo, hi = written(BOAT, "with a thruster saturated for", rf"for {NUM} % of the run \(a median {NUM}{DASH}{NUM} s of 1800 s\)")
+    same(pct, min(med) / 1800, 100)
+    same(pct, max(med) / 1800, 100)
+    same(lo, min(med))
+    same(hi, max(med))
+    peak = [s.max_abs_tau_cmd_u.median() for s in sets]
+    says(BOAT, "The commanded thrust still peaks at", rf"at {NUM}{DASH}{NUM} N", round(min(peak), -1), round(max(peak), -1))
+
+
+# ---- docs/results/simulation-a.md and the Otter's summary ------------------------------------------------
+
+
+def test_simulation_a_table_is_the_summary():
+    summary = pd.read_csv(RESULTS / "paper" / "summary.csv").set_index(["plant", "controller"])
+    rows = table_rows("docs/results/simulation-a.md", "| plant | controller | diverged at |")
+    assert len(rows) == len(summary)
+    for r in rows:
+        m = summary.loc[(r[0], r[1])]
+        assert (r[2] == "no") == (not m.diverged) and (r[3] == "no") == (not m.violated), r[:2]
+        if m.diverged:
+            same(re.findall(NUM, r[2])[0], m.divergence_time)
+            same(re.findall(NUM, r[3])[0], m.first_violation_time)
+        same(r[4], m.max_ratio)
+        if m.converged:
+            t1, t2 = re.findall(NUM, r[5])
+            same(t1, m.conv_time_1)
+            same(t2, m.conv_time_2)
+    v = pd.read_csv(RESULTS / "paper" / "verified.csv").set_index(["plant", "controller"])
+    for r in table_rows("docs/results/simulation-a.md", "| plant | controller | status |")[:3]:
+        m = v.loc[(r[0], r[1])]
+        assert r[2] == m.verify_status, r[:2]
+        if m.diverged:
+            a, b = re.findall(NUM, r[3])
+            same(a, m.divergence_time)
+            same(b, m.fine_divergence_time)
+        else:
+            a, b = re.findall(NUM, r[5])
+            same(a, m.conv_time)
+            same(b, m.fine_conv_time)
+    design = summary.loc["design-model"]
+    assert not design.violated.any() and design.converged.all() and (design[["conv_time_1", "conv_time_2"]] < 1).all().all()
+
+
+def test_the_otter_table_is_its_summary():
+    s = pd.read_csv(RESULTS / "otter" / "summary.csv")
+    s = s[s.thrust_limits == "real"].set_index(["controller", "m_hat"])
+    rows = {r[0]: r for r in table_rows(BOAT, "| law | D̂ | thrust | left the funnel at |")}
+    for law in ("paper", "lookahead"):
+        left, div, ratio = (re.findall(NUM, rows_for) for rows_for in
+                            [r[3:6] for r in table_rows(BOAT, "| law | D̂ | thrust | left the funnel at |")
+                             if r[0] == law and r[2] == "real"][0])
+        for i, m_hat in enumerate(("paper", "otter")):
+            m = s.loc[(law, m_hat)]
+            same(left[i], m.first_violation_time)
+            same(div[i], m.divergence_time)
+            same(ratio[i], m.max_ratio)
+    assert set(rows) >= {"paper", "lookahead", "pid (baseline)", "los (baseline)"}
+    for law, key in (("pid (baseline)", "pid"), ("los (baseline)", "los")):
+        m = s.loc[(key, "paper")]
+        same(re.findall(NUM, rows[law][3])[0], m.first_violation_time)
+        assert rows[law][4] == "never" and not m.diverged
+        same(re.findall(NUM, rows[law][5])[0], m.max_ratio)
