@@ -208,8 +208,9 @@ def test_dry_run_estimates_compilation_apart(tmp_path, monkeypatch, capsys):
     assert run_cli(["sweep", str(REPO / "sweeps" / "quick.toml"), "--dry-run", "--out", str(tmp_path / "q")]) == 0
     out = capsys.readouterr().out
     assert "compiling ≈" in out and "computing ≈" in out
-    total = float(out.split("estimated time ≈ ")[1].split()[0])
-    assert total >= 10.0  # the compilation dominates the quick sweep (10 s of 64 runs)
+    number, unit = out.split("estimated time ≈ ")[1].split()[:2]
+    total = float(number) * {"s": 1, "min": 60, "h": 3600}[unit]
+    assert total >= 10.0  # the compilation dominates the quick sweep (10 s of 64 runs, and their check)
     v = tmp_path / "verification.json"
     v.write_text(json.dumps({"cases": {
         "e": {"integrator": "euler", "control": "continuous", "plain_cold_s": 9.0, "plain_s": 1.0},
