@@ -1,8 +1,9 @@
 """Parameter pytrees of one closed-loop run: plant, controller, scenario and the task's metrics.
 
-:class:`Params` has six groups (the last two, sensor and actuator, for the sampled loop only). Three belong to the selected components and take their
-parameter class (the defaults here are the paper's: the vessel of Table 1, the funnel law of
-Table 2, Simulation A of Section 5.1; another plant or controller brings its own class, see
+:class:`Params` has six groups (the last two, sensor and actuator, for the sampled loop only).
+Three belong to the selected components and take their parameter class (the defaults here are
+the paper's: the vessel of Table 1, the funnel law of Table 2, Simulation A of Section 5.1;
+another plant or controller brings its own class, see
 :func:`funnel_jax.sim.components.default_params`). :class:`MetricParams` is the task's: the funnel
 ν(t) of eq (10) that every law is measured against, and the metric thresholds.
 
@@ -24,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from funnel_jax.domains import NONNEG, POS
 from funnel_jax.model.actuators import ActuatorParams
 from funnel_jax.model.controllers.funnel import ControllerParams
-from funnel_jax.domains import NONNEG, POS
 from funnel_jax.model.plants.vessel import VesselParams
-from funnel_jax.model.pytrees import defaults_like, leaf_axes  # noqa: F401  (the batch-axis helpers' base)
+from funnel_jax.model.pytrees import defaults_like, leaf_axes
 from funnel_jax.model.scenarios.simulation_a import ScenarioParams
 from funnel_jax.model.sensors import SensorParams
 
@@ -36,7 +37,7 @@ Array = jax.Array
 
 
 class MetricParams(NamedTuple):
-    """The task: the performance funnel of eq (10) and the thresholds of the per-run metrics (docs/reference/metrics.md).
+    """The task: the performance funnel of eq (10) and the per-run metrics' thresholds (docs/reference/metrics.md).
 
     Attributes:
       rho_0: funnel initial width ϱ0, eq (10), m.

@@ -22,5 +22,6 @@ if _cache:
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 
-import funnel_jax  # noqa: E402,F401  (enables jax_enable_x64)
 from crash_rerun import pytest_handlecrashitem, pytest_terminal_summary  # noqa: E402,F401  (a dead worker's test runs again once)
+
+import funnel_jax  # noqa: E402,F401  (enables jax_enable_x64)

@@ -12,7 +12,10 @@ def as_dicts(params: fj.Params):
     The oracle keeps the paper's Table 2 grouping: the funnel ϱ0, ϱ∞, β (the task's,
     params.metrics) are in its controller dict.
     """
-    to = lambda nt: {k: np.asarray(v, dtype=np.float64) for k, v in nt._asdict().items()}  # noqa: E731
+
+    def to(nt):
+        return {k: np.asarray(v, dtype=np.float64) for k, v in nt._asdict().items()}
+
     funnel = {k: np.asarray(getattr(params.metrics, k), dtype=np.float64) for k in ("rho_0", "rho_inf", "beta")}
     return to(params.vessel), {**to(params.controller), **funnel}, to(params.scenario)
 

@@ -12,7 +12,7 @@ code is scalar, with explicit loops, and cites the paper's equation numbers.
 State layouts
 -------------
 plant state      s = [x, y, psi, u, v, r]          (u, v, r = u_r, v_r, r)
-controller state I (2,), theta (2, 9), rho (2,)
+controller state integral I (2,), theta (2, 9), rho (2,)
 closed loop      X = [s(6), I(2), theta.ravel()(18), rho(2)]  -> (28,)
                  (theta row-major: X[8:17] = theta of axis 1, X[17:26] = axis 2)
 
@@ -244,7 +244,7 @@ def plant_derivative(t, s, tau, vessel, sc, plant="vessel", layout="sectors"):
     _check("plant", plant, PLANTS)
     m_u, m_v, m_r = vessel["m_u"], vessel["m_v"], vessel["m_r"]
     d_u, d_v, d_r = vessel["d_u"], vessel["d_v"], vessel["d_r"]
-    psi, u, v, r = float(s[2]), float(s[3]), float(s[4]), float(s[5])
+    u, v, r = float(s[3]), float(s[4]), float(s[5])
     tau_u, tau_r = float(tau[0]), float(tau[1])
     kin, dyn = disturbances(t, sc)
     tdu, tdv, tdr = float(dyn[0]), float(dyn[1]), float(dyn[2])
@@ -317,12 +317,12 @@ def _funnel_gain(xi_i, nu):
 
 
 
-def controller(t, meas, I, theta, rho, ctrl, variant="paper", sc=None):
+def controller(t, meas, integral, theta, rho, ctrl, variant="paper", sc=None):
     """Funnel backstepping fuzzy-adaptive controller, eqs (8)-(11), (18)-(26), (38).
 
     meas: dict with x, y, psi, u, r, xdot, ydot (v is never used; r is the
     estimate of psidot; xdot, ydot are the GNSS velocity of eq (1)).
-    I (2,), theta (2, 9), rho (2,).
+    integral (2,), theta (2, 9), rho (2,).
 
     The reference p_d, pdot_d (eqs 64-65) is taken from meas["p_d"],
     meas["pdot_d"] when present, otherwise computed with ``reference(t, sc)``
@@ -338,7 +338,7 @@ def controller(t, meas, I, theta, rho, ctrl, variant="paper", sc=None):
     psi, r = float(meas["psi"]), float(meas["r"])
     p = np.array([float(meas["x"]), float(meas["y"])])
     pdot = np.array([float(meas["xdot"]), float(meas["ydot"])])
-    I = np.asarray(I, dtype=np.float64).reshape(2)
+    integral = np.asarray(integral, dtype=np.float64).reshape(2)
     theta = np.asarray(theta, dtype=np.float64).reshape(2, 9)
     rho = np.asarray(rho, dtype=np.float64).reshape(2)
 
@@ -365,7 +365,7 @@ def controller(t, meas, I, theta, rho, ctrl, variant="paper", sc=None):
     xidot = -r * (_S @ xi) + RT @ (pdot - pdot_d)
 
     nu = funnel_width(t, ctrl)                                       # eq (10)
-    l = float(ctrl["l"])
+    l = float(ctrl["l"])  # noqa: E741  (the exponent l of eqs 18-21, as the paper writes it)
     width = float(ctrl["mf_width"])
 
     tau = np.zeros(2)
@@ -393,7 +393,7 @@ def controller(t, meas, I, theta, rho, ctrl, variant="paper", sc=None):
 
         # Eq (11): S_i = xi_i + zeta_i * int g_i xi_i ;  x1 = S, x2 = Sdot.
         dI[i] = g * xi[i]
-        x1[i] = xi[i] + zeta * I[i]
+        x1[i] = xi[i] + zeta * integral[i]
         x2[i] = xidot[i] + zeta * g * xi[i]
 
         # Eq (38): z_i = x2 + k1 x1^(2l-1)   (signed power).
@@ -455,9 +455,9 @@ def measurements(t, s, sc, plant="vessel", layout="sectors"):
                 r=float(s[5]), xdot=float(pdot[0]), ydot=float(pdot[1]))
 
 
-def pack_state(s, I, theta, rho):
+def pack_state(s, integral, theta, rho):
     return np.concatenate([np.asarray(s, dtype=np.float64).reshape(6),
-                           np.asarray(I, dtype=np.float64).reshape(2),
+                           np.asarray(integral, dtype=np.float64).reshape(2),
                            np.asarray(theta, dtype=np.float64).reshape(18),
                            np.asarray(rho, dtype=np.float64).reshape(2)])
 
@@ -477,9 +477,9 @@ def initial_state(sc):
 def closed_loop_derivative(t, X, vessel, ctrl, sc, plant="vessel", variant="paper",
                            layout="sectors"):
     """dX/dt of the closed loop and the controller's output dict."""
-    s, I, theta, rho = unpack_state(X)
+    s, integral, theta, rho = unpack_state(X)
     meas = measurements(t, s, sc, plant, layout)
-    out = controller(t, meas, I, theta, rho, ctrl, variant, sc=sc)
+    out = controller(t, meas, integral, theta, rho, ctrl, variant, sc=sc)
     ds = plant_derivative(t, s, out["tau"], vessel, sc, plant, layout)
     dX = pack_state(ds, out["dI"], out["dtheta"], out["drho"])
     return dX, out

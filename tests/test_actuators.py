@@ -1,5 +1,4 @@
 """Actuator models (funnel_jax.model.actuators): lag step response, rate limit, saturation, the stagewise output."""
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -55,7 +54,10 @@ def _rate_limited_lag_numpy(tau0, target, t_a, rate, s_end, h=1e-5):
 
     tau, out = np.array(tau0, float), []
     for _ in range(int(round(s_end / h))):
-        k1 = f(tau); k2 = f(tau + h / 2 * k1); k3 = f(tau + h / 2 * k2); k4 = f(tau + h * k3)
+        k1 = f(tau)
+        k2 = f(tau + h / 2 * k1)
+        k3 = f(tau + h / 2 * k2)
+        k4 = f(tau + h * k3)
         ramp = tau + np.clip(target - tau, -rate * h, rate * h)
         tau = np.where(lagged, tau + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), ramp)
         out.append(tau.copy())
@@ -78,7 +80,8 @@ def test_lag_exact_solves_the_rate_limited_lag():
     np.testing.assert_allclose(np.asarray(lag_exact(jnp.asarray(target), jnp.asarray(tau0), p, 0.0)), tau0)
     # saturation first: the target is the clipped command
     ps = p._replace(tau_sat=np.full(4, 6.0))
-    np.testing.assert_allclose(np.asarray(lag_exact(jnp.asarray(target), jnp.asarray(tau0), ps, 50.0)), [6.0, 6.0, -6.0, 5.0])
+    np.testing.assert_allclose(np.asarray(lag_exact(jnp.asarray(target), jnp.asarray(tau0), ps, 50.0)),
+                               [6.0, 6.0, -6.0, 5.0])
 
 
 def test_lag_exact_agrees_with_the_held_step_where_that_is_exact():

@@ -11,8 +11,8 @@ import pathlib
 import shutil
 
 import pytest
-
 from bad_input_table import DS, ROWS
+
 from funnel_jax.cli.main import main
 
 

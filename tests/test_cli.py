@@ -36,7 +36,8 @@ def test_simulate_writes_parquet_prints_metrics_and_plots(tmp_path):
     meta = pq.read_schema(out).metadata
     assert json.loads(meta[b"run_config"])["tf"] == 2.0
     # The same run through the library gives the same metrics.
-    lib = fj.simulate(fj.Params(controller=fj.ControllerParams(k1=np.array([6.0, 7.0])), metrics=fj.MetricParams(beta=0.1)),
+    lib = fj.simulate(fj.Params(controller=fj.ControllerParams(k1=np.array([6.0, 7.0])),
+                                metrics=fj.MetricParams(beta=0.1)),
                       fj.RunConfig(tf=2.0, log_interval=0.5)).metrics
     assert metrics["iae_1"] == pytest.approx(float(lib["iae_1"]), rel=1e-10)
     assert len(list((tmp_path / "figs").glob("*.png"))) == 7
@@ -92,7 +93,8 @@ def test_overrides_and_values():
     [
         (["--address", "auto"], False, "--address is for --executor ray"),
         (["--executor", "dask"], False, "invalid choice: 'dask'"),
-        (["--executor", "ray"], True, "the Ray executor needs Ray, which is not installed: pip install 'funnel-jax[ray]'"),
+        (["--executor", "ray"], True,
+         "the Ray executor needs Ray, which is not installed: pip install 'funnel-jax[ray]'"),
     ],
 )
 def test_sweep_executor_options_are_checked_before_anything_runs(tmp_path, args, block_ray, message):
@@ -102,8 +104,8 @@ def test_sweep_executor_options_are_checked_before_anything_runs(tmp_path, args,
     code = (f"import sys; sys.modules['ray'] = None if {block_ray} else sys.modules.get('ray'); "
             "from funnel_jax.cli.main import main; sys.exit(main(sys.argv[1:]))")
     env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    r = subprocess.run([sys.executable, "-c", code, *argv], check=False, cwd=tmp_path, env=env, capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run([sys.executable, "-c", code, *argv], check=False, cwd=tmp_path, env=env, capture_output=True,
+                       text=True, timeout=600)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []
 

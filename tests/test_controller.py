@@ -3,17 +3,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_numpy as ref
+from helpers import as_dicts, random_params
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import funnel_jax as fj
-import reference_numpy as ref
 from funnel_jax import registry
 from funnel_jax.model.controllers.base import Measurement, Reference
 from funnel_jax.model.controllers.funnel import ControllerState, funnel_gain, fuzzy_regressor, memberships
-from funnel_jax.params import funnel_width
 from funnel_jax.model.scenarios.simulation_a import reference
-from helpers import as_dicts, random_params
+from funnel_jax.params import funnel_width
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 
@@ -30,7 +30,8 @@ def test_fuzzy_regressor_is_normalised_and_in_unit_interval(x1, x2, width):
 def test_fuzzy_regressor_matches_oracle_and_memberships_saturate():
     rng = np.random.default_rng(0)
     for x1, x2 in rng.normal(0, 2, (100, 2)):
-        np.testing.assert_allclose(np.asarray(fuzzy_regressor(x1, x2, 0.5)), ref.fuzzy_regressor(x1, x2, 0.5), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(fuzzy_regressor(x1, x2, 0.5)), ref.fuzzy_regressor(x1, x2, 0.5),
+                                   rtol=1e-12)
     mu = np.asarray(memberships(jnp.array([-3.0, -1.0, 0.0, 1.0, 3.0]), 0.5))
     np.testing.assert_allclose(mu[0], [1, 1, np.exp(-2), np.exp(-8), np.exp(-32)])  # μ_N, eq (24)
     np.testing.assert_allclose(mu[2], mu[0][::-1])  # μ_P mirrors μ_N, eq (26)
@@ -60,7 +61,8 @@ def test_funnel_gain_limits():
 
 
 def _meas_state(rng, scd):
-    s = np.array([rng.normal(0, 20), rng.normal(0, 20), rng.uniform(-4, 4), rng.normal(0, 1), rng.normal(0, 1), rng.normal(0, 0.5)])
+    s = np.array([rng.normal(0, 20), rng.normal(0, 20), rng.uniform(-4, 4), rng.normal(0, 1), rng.normal(0, 1),
+                  rng.normal(0, 0.5)])
     return s
 
 
@@ -74,13 +76,13 @@ def test_controller_matches_numpy_oracle(variant):
         s = _meas_state(rng, scd)
         pdot = ref.earth_velocity(t, s, scd)
         meas_d = dict(x=s[0], y=s[1], psi=s[2], u=s[3], r=s[5], xdot=pdot[0], ydot=pdot[1])
-        I, theta, rho = rng.normal(0, 2, 2), rng.normal(0, 3, (2, 9)), rng.uniform(0, 3, 2)
-        want = ref.controller(t, meas_d, I, theta, rho, cd, variant=variant, sc=scd)
+        integral, theta, rho = rng.normal(0, 2, 2), rng.normal(0, 3, (2, 9)), rng.uniform(0, 3, 2)
+        want = ref.controller(t, meas_d, integral, theta, rho, cd, variant=variant, sc=scd)
         meas = Measurement(s[0], s[1], s[2], s[3], s[5], pdot[0], pdot[1])
         nu = funnel_width(np.float64(t), params.metrics)  # the task's funnel, given to the law with the reference
         law = registry.controllers.get(variant)
         out, d = law.apply(np.float64(t), meas, Reference(*reference(np.float64(t), params.scenario), nu),
-                           ControllerState(I, theta, rho), params.controller)
+                           ControllerState(integral, theta, rho), params.controller)
         for got, key in [(out.tau, "tau"), (out.xi, "xi"), (out.xi_dot, "xidot"), (nu, "nu"),
                          (out.signals["s"], "x1"), (out.signals["s_dot"], "x2"), (d.integral, "dI"),
                          (d.theta, "dtheta"), (d.rho, "drho")]:

@@ -39,8 +39,9 @@ def _pytest_with_the_plugin(tmp_path, cases: str) -> subprocess.CompletedProcess
     """``cases`` as a test file in tmp_path, run by pytest on two xdist workers with crash_rerun loaded."""
     (tmp_path / "test_cases.py").write_text(cases)
     env = {**os.environ, "PYTHONPATH": str(TESTS)}
-    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "crash_rerun", "-p", "no:cacheprovider",
-                           "-W", "ignore::pytest.PytestUnraisableExceptionWarning", str(tmp_path / "test_cases.py")],
+    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "crash_rerun",
+                           "-p", "no:cacheprovider", "-W", "ignore::pytest.PytestUnraisableExceptionWarning",
+                           str(tmp_path / "test_cases.py")],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
 
 

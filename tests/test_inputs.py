@@ -51,7 +51,8 @@ def test_the_digital_profile_refuses_a_setting_that_would_make_it_another_loop(r
 
 
 def test_a_control_period_that_is_not_a_whole_number_of_plant_steps_is_refused():
-    with pytest.raises(InputError, match=r"sensor.control_period = 0.0015 s must be 0 or a whole multiple .* dt = 0.001"):
+    with pytest.raises(InputError,
+                       match=r"sensor.control_period = 0.0015 s must be 0 or a whole multiple .* dt = 0.001"):
         build_run({}, {"sensor.control_period": 0.0015}, "digital")
     with pytest.raises(InputError, match="stepsize='pi' needs control='continuous'"):  # a continuous-only option
         build_run({"integrator": "tsit5", "stepsize": "pi"}, {}, "digital")

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.model.controllers.base import ControlOutput, Controller, Measurement, Reference, trig_of, vessel_position
+from funnel_jax.model.controllers.base import (
+    Controller,
+    ControlOutput,
+    Measurement,
+    Reference,
+    trig_of,
+    vessel_position,
+)
 from funnel_jax.model.controllers.los import LOSParams, LOSState, los
 from funnel_jax.model.layout import stack
 from funnel_jax.sim.components import default_params
@@ -136,7 +143,8 @@ def test_limits_off_and_the_old_gains_are_the_old_law():
     new = LOSParams(**OFF, **OLD_GAINS)
     old_apply, new_apply = jax.jit(old_los().apply), jax.jit(los().apply)
     for _ in range(20):
-        x, y, psi, u, r = rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-7, 7), rng.uniform(-1, 3), rng.normal()
+        x, y, psi, u, r = (rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-7, 7), rng.uniform(-1, 3),
+                           rng.normal())
         integ = jnp.asarray(rng.normal(size=2) * 10)
         meas = Measurement(*(jnp.float64(a) for a in (x, y, psi, u, r, rng.normal(), rng.normal())))
         ref = Reference(jnp.asarray(rng.uniform(-20, 20, 2)), jnp.asarray(rng.normal(size=2)))

@@ -2,19 +2,21 @@
 import jax
 import numpy as np
 import pytest
+import reference_numpy as ref
+from helpers import as_dicts, environment, in_simulation_a, random_params
 
 import funnel_jax as fj
-import reference_numpy as ref
 from funnel_jax.model.plants.base import PlantState, earth_velocity
 from funnel_jax.model.plants.vessel import design_model_derivative, vessel_derivative
 from funnel_jax.model.scenarios.simulation_a import reference
-from helpers import as_dicts, environment, in_simulation_a, random_params
 
-PLANT_DERIVATIVES = {"vessel": in_simulation_a(vessel_derivative), "design-model": in_simulation_a(design_model_derivative)}
+PLANT_DERIVATIVES = {"vessel": in_simulation_a(vessel_derivative),
+                     "design-model": in_simulation_a(design_model_derivative)}
 
 
 def _random_state(rng):
-    return np.array([rng.normal(0, 40), rng.normal(0, 40), rng.uniform(-7, 7), rng.normal(0, 2), rng.normal(0, 1), rng.normal(0, 1)])
+    return np.array([rng.normal(0, 40), rng.normal(0, 40), rng.uniform(-7, 7), rng.normal(0, 2), rng.normal(0, 1),
+                     rng.normal(0, 1)])
 
 
 @pytest.mark.parametrize("plant", ["vessel", "design-model"])
@@ -32,8 +34,14 @@ def test_plant_matches_numpy_oracle_on_random_states(plant, layout):
 
 def _flow(plant, s, tau, t, h, params, layout):
     """RK4 step of the plant with constant τ (float64)."""
-    f = lambda tt, ss: np.array(PLANT_DERIVATIVES[plant](tt, PlantState(*ss), tau, params.vessel, params.scenario, layout))  # noqa
-    k1 = f(t, s); k2 = f(t + h / 2, s + h / 2 * k1); k3 = f(t + h / 2, s + h / 2 * k2); k4 = f(t + h, s + h * k3)
+
+    def f(tt, ss):
+        return np.array(PLANT_DERIVATIVES[plant](tt, PlantState(*ss), tau, params.vessel, params.scenario, layout))
+
+    k1 = f(t, s)
+    k2 = f(t + h / 2, s + h / 2 * k1)
+    k3 = f(t + h / 2, s + h / 2 * k2)
+    k4 = f(t + h, s + h * k3)
     return s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
@@ -52,8 +60,10 @@ def _xi_ddot(plant, s, tau, t, params, L, layout, h=1e-3):
 def _input_matrix(plant, s, t, params, L=0.0, layout="sectors"):
     cols = []
     for j in range(2):
-        e = np.zeros(2); e[j] = 50.0
-        cols.append((_xi_ddot(plant, s, e, t, params, L, layout) - _xi_ddot(plant, s, -e, t, params, L, layout)) / 100.0)
+        e = np.zeros(2)
+        e[j] = 50.0
+        cols.append((_xi_ddot(plant, s, e, t, params, L, layout) - _xi_ddot(plant, s, -e, t, params, L, layout))
+                    / 100.0)
     return np.stack(cols, axis=1)
 
 
@@ -108,7 +118,9 @@ def test_earth_velocity_does_not_depend_on_tau_and_matches_oracle():
     _, _, scd = as_dicts(params)
     for _ in range(20):
         s, t = _random_state(rng), rng.uniform(0, 1800)
-        got = np.asarray(earth_velocity(PlantState(*s), environment(np.float64(t), PlantState(*s), params.scenario, "sectors")))
+        got = np.asarray(earth_velocity(PlantState(*s),
+                                        environment(np.float64(t), PlantState(*s), params.scenario, "sectors")))
         np.testing.assert_allclose(got, ref.earth_velocity(t, s, scd), rtol=1e-12, atol=1e-13)
-        g = jax.grad(lambda tau: PLANT_DERIVATIVES["vessel"](t, PlantState(*s), tau, params.vessel, params.scenario, "sectors").x)(np.zeros(2))
+        g = jax.grad(lambda tau: PLANT_DERIVATIVES["vessel"](t, PlantState(*s), tau, params.vessel, params.scenario,
+                                                             "sectors").x)(np.zeros(2))
         np.testing.assert_array_equal(np.asarray(g), 0.0)

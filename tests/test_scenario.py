@@ -1,12 +1,12 @@
 """Reference path (eqs 64-65), zones, currents and disturbances against the NumPy oracle."""
 import numpy as np
 import pytest
-
 import reference_numpy as ref
-from funnel_jax.params import ScenarioParams
-from funnel_jax.model.scenarios.simulation_a import current_body, disturbances, reference, zone_index
 from helpers import as_dicts
+
 import funnel_jax as fj
+from funnel_jax.model.scenarios.simulation_a import current_body, disturbances, reference, zone_index
+from funnel_jax.params import ScenarioParams
 
 
 @pytest.mark.parametrize("t_switch", [200.0, 1400.0])
@@ -47,7 +47,8 @@ def test_zones_are_sectors_and_currents_match_oracle():
         for layout in ("sectors", "uniform", "none"):
             np.testing.assert_allclose(np.asarray(current_body(np.float64(t), x, y, sc, layout)),
                                        ref.current_body(t, x, y, scd, layout), atol=1e-14)
-    assert [int(zone_index(np.cos(a), np.sin(a))) for a in np.radians([0, 90, 180, -90, 44, 46, -46])] == [0, 1, 2, 3, 0, 1, 3]
+    assert ([int(zone_index(np.cos(a), np.sin(a))) for a in np.radians([0, 90, 180, -90, 44, 46, -46])]
+            == [0, 1, 2, 3, 0, 1, 3])
 
 
 def test_disturbances_are_the_papers():

@@ -30,7 +30,8 @@ def test_sample_mean_and_variance_of_the_injected_noise_match_sigma_and_bias():
     n = 40_000
     got = _measure_many(SIG, n)
     truth = np.array([TRUE.x, TRUE.y, TRUE.x_dot, TRUE.y_dot, TRUE.psi, TRUE.r, TRUE.u])
-    sigma = np.array([SIG.sigma_p, SIG.sigma_p, SIG.sigma_v, SIG.sigma_v, SIG.sigma_psi, SIG.sigma_yaw_rate, SIG.sigma_u])
+    sigma = np.array([SIG.sigma_p, SIG.sigma_p, SIG.sigma_v, SIG.sigma_v, SIG.sigma_psi, SIG.sigma_yaw_rate,
+                      SIG.sigma_u])
     bias = np.array([*SIG.bias_p, *SIG.bias_v, SIG.bias_psi, SIG.bias_yaw_rate, SIG.bias_u])
     err = got[:, :7] - truth
     # mean within 4 standard errors; variance within 4 standard errors of a normal sample variance (√(2/n))

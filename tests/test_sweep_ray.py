@@ -12,7 +12,8 @@ from funnel_jax.sweep import load_dataset
 pytest.importorskip("ray")
 pytest.importorskip("funnel_jax.sweep.ray_executor")
 
-from helpers import SMALL_SWEEP as SMALL, interrupt_sweep  # noqa: E402  (9 runs in 3 chunks, the last padded)
+from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
+from helpers import interrupt_sweep
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IN_PROCESS = os.path.join(REPO, "tests", "ray_in_process.py")
@@ -50,7 +51,8 @@ def test_ctrl_c_on_the_driver_cancels_keeps_finished_chunks_and_resume_completes
     rc, err, written = interrupt_sweep(cmd, tmp_path / "ds", cwd=tmp_path, env=env)
     assert rc == 130 and "--resume" in err, err
     assert 2 <= len(written) < 9 and not list((tmp_path / "ds").glob(".*tmp"))
-    r = subprocess.run(cmd + ["--resume"], check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(cmd + ["--resume"], check=False, cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=600)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["chunks_skipped"] >= len(written)
     df = load_dataset(tmp_path / "ds")
@@ -63,5 +65,6 @@ def test_an_unusable_ray_address_is_an_error_before_anything_is_written(tmp_path
     r = subprocess.run([sys.executable, "-m", "funnel_jax.cli.main", "sweep", spec, "--out", str(tmp_path / "ds"),
                         "--executor", "ray", "--address", "no-port-here"], check=False, cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=600)
-    assert r.returncode == 2 and "funnel-jax: error: cannot start or reach a Ray cluster at 'no-port-here'" in r.stderr, r.stderr
+    assert (r.returncode == 2
+            and "funnel-jax: error: cannot start or reach a Ray cluster at 'no-port-here'" in r.stderr), r.stderr
     assert list(tmp_path.iterdir()) == []

@@ -49,9 +49,9 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from funnel_jax.analysis import fig_gain_maps, load_dataset
+    from funnel_jax.analysis.plots import plt
     from funnel_jax.sim.preflight import check_input_dir, check_output_file
     from funnel_jax.sweep.integrity import read_manifest
-    from funnel_jax.analysis.plots import plt
 
     if args.x == args.y:
         raise UsageError(f"--x and --y are both {args.x!r}: a map needs two different swept columns")
@@ -69,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     swept = list(manifest.get("columns", []))
     for flag, c in (("--x", args.x), ("--y", args.y)):
         if c not in swept:
-            raise UsageError(f"{flag} {c!r} is not a swept column of {args.dataset} (swept: {', '.join(swept) or 'none'})")
+            raise UsageError(
+                f"{flag} {c!r} is not a swept column of {args.dataset} (swept: {', '.join(swept) or 'none'})")
         v = df[c].to_numpy(float)
         if len(np.unique(v)) < 2:
             raise UsageError(f"{flag} {c!r} takes a single value in {args.dataset}; a map needs at least two")

@@ -101,7 +101,10 @@ def _verified(metrics: dict, cfg: RunConfig, args) -> dict:
     v = Verification(refine=args.verify_refine, integrator=args.verify_integrator)
     quick = cfg.replace(log_interval=cfg.tf)  # metrics only
     params = default_params(cfg)
-    rows = lambda m: {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
+
+    def rows(m):
+        return {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}
+
     probe = run_rollout(perturbed(params, v.chaos), quick).metrics
     fine = run_rollout(params, v.fine_config(quick)).metrics
     c = compare(rows(metrics), rows(fine), rows(probe), cfg, v)
@@ -134,9 +137,10 @@ def _held_settings(out: pathlib.Path) -> tuple[float | None, list] | None:
 
     try:
         rows = pd.read_csv(csv)[["plant", "controller"]].values.tolist()
-    except Exception:  # noqa: BLE001 (an unreadable summary is not ours to replace either)
+    except Exception:  # an unreadable summary is not ours to replace either
         rows = None
-    m = re.search(r"reproduce --tf ([0-9.eE+-]+)", (out / "summary.md").read_text()) if (out / "summary.md").exists() else None
+    md = out / "summary.md"
+    m = re.search(r"reproduce --tf ([0-9.eE+-]+)", md.read_text()) if md.exists() else None
     return (float(m[1]) if m else None), rows
 
 
@@ -223,9 +227,9 @@ def run(args: argparse.Namespace) -> int:
         v = pd.DataFrame(checked, columns=VERIFIED_COLUMNS)
         write_text_atomic(v.to_csv(index=False), out / "verified.csv")
         body += (f"\n## Beside it, the converged answer\n\nEach variant again with {args.verify_integrator} at dt = "
-                 f"{1e3 * base.dt / args.verify_refine:g} ms (*fine*) and, at Euler 1 ms, from an initial state moved by "
-                 "1e-10 (chaos probe); status as in funnel_jax.sim.verify (docs/guide/verification.md). verified.csv has "
-                 "every column.\n\n" + _markdown(checked, VERIFIED_TABLE_COLUMNS))
+                 f"{1e3 * base.dt / args.verify_refine:g} ms (*fine*) and, at Euler 1 ms, from an initial state moved "
+                 "by 1e-10 (chaos probe); status as in funnel_jax.sim.verify (docs/guide/verification.md). "
+                 "verified.csv has every column.\n\n" + _markdown(checked, VERIFIED_TABLE_COLUMNS))
     write_text_atomic(header + body, out / "summary.md")
     print(json.dumps(rows, indent=1, default=str))
     return 0

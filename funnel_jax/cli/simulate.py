@@ -5,7 +5,7 @@ example:
   funnel-jax simulate --controller lookahead --params results/tune_lookahead/best.toml   # gains from `funnel-jax tune`
   funnel-jax simulate --params sweeps/example_params.toml     # a hand-written [controller] / [run] fragment
   funnel-jax simulate --controller lookahead --tf 20 --verify --verify-integrator rk4   # verdicts checked at dt/2
-  funnel-jax simulate --controller lookahead --profile asv-small --tf 300   # sampled at 50 Hz, noisy sensors, thruster limits
+  funnel-jax simulate --controller lookahead --profile asv-small --tf 300   # 50 Hz, noisy sensors, thruster limits
 
 Writes results/simulate/trajectory.parquet unless --out is given. A --params file's [run] table (the
 best.toml of `funnel-jax tune` has one) sets the run: the tuning's controller, plant, horizon, …; an option

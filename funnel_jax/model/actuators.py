@@ -103,7 +103,8 @@ def lag_exact(tau_cmd: Array, tau_a: Array, p: ActuatorParams, s) -> Array:
     knee = jnp.where(lagged, rate * t_a, 0.0)  # |e| where the lag's own rate falls below the limit
     s1 = jnp.where(limited, jnp.maximum(a - knee, 0.0) / rate, 0.0)  # end of the ramp
     ramp = a - rate * s
-    tail = jnp.where(lagged, jnp.where(limited, jnp.minimum(a, knee), a) * jnp.exp(-jnp.maximum(s - s1, 0.0) / t_a), 0.0)
+    tail = jnp.where(lagged,
+                     jnp.where(limited, jnp.minimum(a, knee), a) * jnp.exp(-jnp.maximum(s - s1, 0.0) / t_a), 0.0)
     return target - sign * jnp.where(s < s1, ramp, tail)
 
 

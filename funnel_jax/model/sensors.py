@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.model.controllers.base import Measurement
 from funnel_jax.domains import ANY, NONNEG
+from funnel_jax.model.controllers.base import Measurement
 from funnel_jax.model.fastmath import heading_trig
 
 Array = jax.Array
@@ -85,11 +85,13 @@ class SensorParams(NamedTuple):
         """Cross-field rules: an integer seed; the GNSS period a whole multiple of T_c."""
         seed = np.asarray(sp.seed, np.float64)
         if np.any(seed != np.round(seed)):
-            return f"sensor.seed = {seed[seed != np.round(seed)].flat[0] if seed.ndim else float(seed):g} must be a whole number"
+            first = seed[seed != np.round(seed)].flat[0] if seed.ndim else float(seed)
+            return f"sensor.seed = {first:g} must be a whole number"
         tc, tg = np.broadcast_arrays(np.asarray(sp.control_period, np.float64), np.asarray(sp.gnss_period, np.float64))
         on = (tg > 0) & (tc > 0)
         ratio = np.where(on, tg / np.where(tc > 0, tc, 1.0), 1.0)
-        if np.any(np.abs(ratio - np.round(ratio)) > 1e-9 * np.maximum(ratio, 1.0)) or np.any(on & (np.round(ratio) < 1)):
+        if (np.any(np.abs(ratio - np.round(ratio)) > 1e-9 * np.maximum(ratio, 1.0))
+                or np.any(on & (np.round(ratio) < 1))):
             return "sensor.gnss_period must be 0 or a whole multiple (≥ 1) of sensor.control_period"
         return None
 
@@ -119,7 +121,10 @@ def normals(seed: Array, j: Array, n: int, dtype) -> Array:
     shape = jnp.broadcast_shapes(seed.shape, j.shape)
     sd = jnp.broadcast_to(seed, shape).reshape(-1).astype(jnp.uint32)
     jj = jnp.broadcast_to(j, shape).reshape(-1).astype(jnp.uint32)
-    draw = lambda a, b: jax.random.normal(jax.random.fold_in(jax.random.PRNGKey(a), b), (n,), dtype)  # noqa: E731
+
+    def draw(a, b):
+        return jax.random.normal(jax.random.fold_in(jax.random.PRNGKey(a), b), (n,), dtype)
+
     z = jax.vmap(draw)(sd, jj)  # (prod S, n)
     return jnp.moveaxis(z, 0, -1).reshape((n,) + shape)
 

@@ -43,7 +43,8 @@ def same_setting(a: Any, b: Any) -> bool:
     """Whether two run-setting values are the same setting (1 and 1.0 are; lists compare element-wise)."""
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return len(a) == len(b) and all(same_setting(x, y) for x, y in zip(a, b))
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
+    if (isinstance(a, (int, float)) and isinstance(b, (int, float))
+            and not isinstance(a, bool) and not isinstance(b, bool)):
         return float(a) == float(b) or (math.isnan(a) and math.isnan(b))
     return a == b
 

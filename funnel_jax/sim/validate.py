@@ -186,7 +186,10 @@ def apply_overrides(params: Params, overrides: dict[str, Any]) -> Params:
 
 
 def check_value(group: str, field: str, value, cls: type | None = None) -> None:
-    """Raise ParamError if any element of ``value`` is outside the field's domain (of ``cls``, default the paper's class)."""
+    """Raise ParamError if any element of ``value`` is outside the field's domain.
+
+    The domain is that of ``cls``, by default the paper's class of ``group``.
+    """
     arr = np.asarray(value, dtype=np.float64)
     dom = domain(GROUPS[group] if cls is None else cls, field)
     lo, hi, lo_in, hi_in = dom

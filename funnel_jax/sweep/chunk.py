@@ -59,7 +59,10 @@ def process_info() -> dict:
 
 
 def _segments(spec: SweepSpec) -> tuple:
-    """RunConfig with ~20 log intervals (progress and early-stop granularity) when they divide the steps (spec.segmented)."""
+    """RunConfig with ~20 log intervals when they divide the steps (spec.segmented).
+
+    The log intervals set the granularity of progress and early stop.
+    """
     return segmented(spec.cfg)
 
 

@@ -10,8 +10,8 @@ import pandas as pd
 
 from funnel_jax.config import STEP_SETTINGS
 from funnel_jax.params import Params, canonical_ndim
-from funnel_jax.sweep.spec import SpecError, SweepSpec, at_later_default, target
 from funnel_jax.sim.validate import ParamError, initially_inside, set_param, validate_params
+from funnel_jax.sweep.spec import SpecError, SweepSpec, at_later_default, target
 
 
 def plan_table(spec: SweepSpec) -> pd.DataFrame:
@@ -67,7 +67,8 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
 
 # Run settings and parameter groups of the sampled loop: left out of the hash while
 # at their defaults / unread, so every earlier dataset's _pset_hash stays what it was.
-SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal", "actuator_output": "held", "current_switch": "stage"}
+SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal", "actuator_output": "held",
+                    "current_switch": "stage"}
 SAMPLED_GROUPS = ("sensor", "actuator")
 # The error-controlled mode's settings (config.STEP_SETTINGS) are likewise left out while at their defaults.
 

@@ -138,8 +138,9 @@ class RayExecutor:
         board = _ProgressBoard.remote() if progress else None
         kill_dir = os.environ.get(KILL_HOOK) or None
         spec_ref = ray.put(spec)
-        chunk_of = {task.options(name=f"{spec.name}/chunk-{j:06d}", **opts).remote(spec_ref, rows, j, board, kill_dir): j
-                    for j, rows in jobs}
+        chunk_of = {
+            task.options(name=f"{spec.name}/chunk-{j:06d}", **opts).remote(spec_ref, rows, j, board, kill_dir): j
+            for j, rows in jobs}
         pending = list(chunk_of)
         failed: dict[int, str] = {}
         try:

@@ -51,8 +51,8 @@ from funnel_jax.sim.inputs import InputError, build_run
 from funnel_jax.sim.validate import ParamError, check_read, groups_of, resolve
 
 TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
-BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times", "params",
-             "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile",
+BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times",
+             "params", "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile",
              *STEP_SETTINGS}  # the error-controlled mode: stepsize = "pi" and its controller's settings
 AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs", "sobol"}
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
@@ -125,7 +125,10 @@ class SweepSpec:
 
     @property
     def parsed_digest(self) -> str:
-        """sha256 of the parsed spec (:func:`parsed_digest`): the same for texts that differ only in comments or layout."""
+        """sha256 of the parsed spec (:func:`parsed_digest`).
+
+        The same for texts that differ only in comments or layout.
+        """
         return parsed_digest(self.text)
 
     @property
@@ -223,7 +226,8 @@ def _sample(kind: str, arg: Any, k: int, where: str) -> np.ndarray:
             try:
                 return f(start, stop, num)[:, None]
             except FloatingPointError:
-                raise SpecError(f"{where}.{kind} = [{start:g}, {stop:g}, {num}]: the values overflow a float64") from None
+                raise SpecError(
+                    f"{where}.{kind} = [{start:g}, {stop:g}, {num}]: the values overflow a float64") from None
     if not isinstance(arg, dict):
         raise SpecError(f"{where}.{kind}: expected a table {{ low, high, n, seed }}")
     _unknown(arg, SAMPLER_KEYS, f"{where}.{kind}")

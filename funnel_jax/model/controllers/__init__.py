@@ -3,6 +3,6 @@
 ``base`` defines what a controller is (:class:`Controller`, :class:`Measurement`,
 :class:`Reference`, :class:`ControlOutput`); ``funnel`` is the paper's law and its variants.
 """
-from funnel_jax.model.controllers.base import ControlOutput, Controller, Measurement, Reference
+from funnel_jax.model.controllers.base import Controller, ControlOutput, Measurement, Reference
 
 __all__ = ["ControlOutput", "Controller", "Measurement", "Reference"]

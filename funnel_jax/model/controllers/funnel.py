@@ -23,8 +23,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.model.controllers.base import ControlOutput, Controller, Measurement, Reference, trig_of, vessel_position
 from funnel_jax.domains import NONNEG, POS, POS_OR_INF
+from funnel_jax.model.controllers.base import (
+    Controller,
+    ControlOutput,
+    Measurement,
+    Reference,
+    trig_of,
+    vessel_position,
+)
 from funnel_jax.model.layout import stack
 
 Array = jax.Array
@@ -70,7 +77,7 @@ class ControllerParams(NamedTuple):
     sigma_theta: Array = _pair(0.0005)
     alpha_rho: Array = _pair(0.1)
     sigma_rho: Array = _pair(0.1)
-    l: Array | float = 1.0
+    l: Array | float = 1.0  # noqa: E741  (the paper's exponent l of eqs 18-21; a public field name)
     l_floor: Array | float = 1e-6
     m_hat: Array = _pair(47.52, 13.38)
     mf_width: Array | float = 0.5
@@ -160,7 +167,10 @@ def _sum_rules(a: Array, axis: int = 1) -> Array:
     surrounding loop, while a reduce over a length-9 axis becomes a separate,
     slow library call (results/bench/NOTES.md).
     """
-    pick = lambda j: a[(slice(None),) * axis + (j,)]
+
+    def pick(j):
+        return a[(slice(None),) * axis + (j,)]
+
     total = pick(0)
     for j in range(1, a.shape[axis]):
         total = total + pick(j)

@@ -7,8 +7,9 @@ the along-track error:
   ψ_d = atan2(p_los - p),  p_los = p_d + Δ t̂,
   u_d = sat_[0, u_max](|ṗ_d| + k_s t̂ᵀ(p_d - p)).
 Heading command (a first-order reference filter with a saturated rate, as the reference
-models of Fossen's guidance chapter bound the desired velocity by a saturation element): ψ_d jumps where t̂ does (Simulation A's
-switch to the arc at T_c1 = 200 s turns it by about 1.7 rad in one step), so the loop tracks
+models of Fossen's guidance chapter bound the desired velocity by a saturation element): ψ_d
+jumps where t̂ does (Simulation A's switch to the arc at T_c1 = 200 s turns it by about 1.7 rad
+in one step), so the loop tracks
   ψ̇_c = sat_[-r_max, r_max](k_f wrap(ψ_d - ψ_c)),  ψ_c(0) = ψ_c0,
 a heading that turns at no more than r_max, and uses ψ̇_c as the yaw-rate feed-forward.
 Loops (no model beyond the nominal inertias m̂_u, m̂_r; no v_r):
@@ -16,18 +17,19 @@ Loops (no model beyond the nominal inertias m̂_u, m̂_r; no v_r):
   τ_r = m̂_r (k_pψ e_ψ + k_dψ (ψ̇_c - r) + k_iψ ∫e_ψ dt),  e_ψ = ψ_c - ψ wrapped to (-π, π],
   τ = sat_[-τ_max, τ_max](τ).
 Anti-windup by conditional integration (Åström & Hägglund, Advanced PID Control, ISA 2006,
-on integrator windup; Fossen's PID autopilots are given integrator anti-windup too): an integral stops while its
-τ_i is beyond ±τ_max,i in the direction its error would push it further, and the heading
-integral also stops while |e_ψ| > e_int,max (a large turn is the proportional term's job;
+on integrator windup; Fossen's PID autopilots are given integrator anti-windup too): an integral
+stops while its τ_i is beyond ±τ_max,i in the direction its error would push it further, and the
+heading integral also stops while |e_ψ| > e_int,max (a large turn is the proportional term's job;
 integrating it winds the integral up by ∫e_ψ dt, which the loop then overshoots to unwind).
 
 Speed. The hull's sway-yaw coupling (eqs 2b, 2c: the Munk moment (m_u - m_v) u v, with
 m_v ≈ 2.2 m_u) destabilises yaw as u grows. Linearised about a straight run at speed u with
 this heading PD (states ψ, v, r; damping d_v, d_r of the vessel), the closed loop is unstable
-above u = 1.06 m/s for k_pψ = k_dψ = 1 (1/s², 1/s) and above u = 1.81 m/s for k_pψ = k_dψ = 4. After Simulation A's switch the vessel falls behind
-p_d, the along-track term drives u_d to u_max, and with the old defaults (gains 1, u_max = 2 m/s)
-the hull spins at |r| ≈ 2-3 rad/s whether or not the command is filtered; so the defaults are
-k_pψ = k_dψ = 4 and u_max = 1.5 m/s, inside that bound (the arc needs 0.79 m/s).
+above u = 1.06 m/s for k_pψ = k_dψ = 1 (1/s², 1/s) and above u = 1.81 m/s for k_pψ = k_dψ = 4.
+After Simulation A's switch the vessel falls behind p_d, the along-track term drives u_d to
+u_max, and with the old defaults (gains 1, u_max = 2 m/s) the hull spins at |r| ≈ 2-3 rad/s
+whether or not the command is filtered; so the defaults are k_pψ = k_dψ = 4 and u_max = 1.5 m/s,
+inside that bound (the arc needs 0.79 m/s).
 
 The old law (before the filter, the anti-windup and these defaults): k_f = inf takes ψ_c = ψ_d
 with no feed-forward (ψ̇_c := 0: τ_r's damping is -k_dψ r), and e_int,max = inf integrates at
@@ -46,8 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.model.controllers.base import ControlOutput, Controller, trig_of, vessel_position
 from funnel_jax.domains import ANY, NONNEG, POS, POS_OR_INF
+from funnel_jax.model.controllers.base import Controller, ControlOutput, trig_of, vessel_position
 from funnel_jax.model.layout import stack
 
 Array = jax.Array
@@ -143,8 +145,10 @@ def los() -> Controller:
         psi_c, psi_c_dot = heading_command(psi_d, x.psi_c, p)
         e_psi = wrap(psi_c - meas.psi)
         e_u = u_d - meas.u
-        tau_unsat = stack([p.m_hat[0] * (p.kp_u * e_u + p.ki_u * x.integral[0]),
-                           p.m_hat[1] * (p.kp_psi * e_psi + p.kd_psi * (psi_c_dot - meas.r) + p.ki_psi * x.integral[1])])
+        tau_unsat = stack([
+            p.m_hat[0] * (p.kp_u * e_u + p.ki_u * x.integral[0]),
+            p.m_hat[1] * (p.kp_psi * e_psi + p.kd_psi * (psi_c_dot - meas.r) + p.ki_psi * x.integral[1]),
+        ])
         tau = jnp.clip(tau_unsat, -p.tau_max, p.tau_max)
         on = integrating(stack([e_u, e_psi]), tau_unsat, p.tau_max)
         on = stack([on[0], on[1] & (jnp.abs(e_psi) <= p.e_psi_int_max)])

@@ -20,8 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.model.controllers.base import ControlOutput, Controller, trig_of
 from funnel_jax.domains import NONNEG, POS, POS_OR_INF
+from funnel_jax.model.controllers.base import Controller, ControlOutput, trig_of
 from funnel_jax.model.layout import stack
 
 Array = jax.Array

@@ -36,8 +36,8 @@ import jax.numpy as jnp
 
 from funnel_jax import registry
 from funnel_jax.domains import ANY, NONNEG, POS, POS_OR_INF
-from funnel_jax.model.layout import stack
 from funnel_jax.model.environment import Environment
+from funnel_jax.model.layout import stack
 from funnel_jax.model.plants.base import Plant, PlantState, earth_velocity, initial_plant_state
 
 Array = jax.Array
@@ -227,7 +227,10 @@ def otter_derivative(
 
 
 def otter() -> Plant:
-    """Fossen's Otter as plant ``otter``; τ is allocated to the propellers and saturated inside (otter_delivered_tau)."""
+    """Fossen's Otter as plant ``otter``.
+
+    τ is allocated to the propellers and saturated inside (otter_delivered_tau).
+    """
     return Plant(OtterParams(), initial_plant_state, otter_derivative)
 
 

@@ -1,4 +1,4 @@
-"""Plants: the underactuated vessel of eqs (1)-(2) (``vessel``) and the controller's design model (eq 5, ``design-model``).
+"""Plants ``vessel`` (the underactuated vessel of eqs 1-2) and ``design-model`` (the controller's design model, eq 5).
 
 Both share the state layout :class:`~funnel_jax.model.plants.base.PlantState` and the parameters
 :class:`VesselParams` (Table 1).

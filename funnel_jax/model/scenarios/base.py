@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 
 import jax
 
-from funnel_jax.model.environment import Disturbances, Environment  # noqa: F401  (a scenario's)
+from funnel_jax.model.environment import Disturbances, Environment
 
 Array = jax.Array
 

@@ -12,10 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from funnel_jax import registry
 from funnel_jax.domains import ANY, NONNEG, POS
 from funnel_jax.model.layout import stack
 from funnel_jax.model.scenarios.base import Disturbances, Scenario, Target
-from funnel_jax import registry
 
 Array = jax.Array
 
@@ -136,7 +136,8 @@ def current_body(t: Array, x: Array, y: Array, sc: ScenarioParams, layout: str) 
         return jnp.zeros(2, dtype=jnp.result_type(t))
     z = zone_index(x, y) if layout == "sectors" else 0
     w = sc.current_freq * t
-    return sc.current_scale * stack([_zone_value(sc.current_u, z) * jnp.cos(w), _zone_value(sc.current_v, z) * jnp.sin(w)])
+    return sc.current_scale * stack([_zone_value(sc.current_u, z) * jnp.cos(w),
+                                     _zone_value(sc.current_v, z) * jnp.sin(w)])
 
 
 def _zone_value(table: Array, z) -> Array:
