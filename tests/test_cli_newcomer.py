@@ -51,7 +51,7 @@ def run_cli(argv):
 
 
 def _best_toml(tmp_path) -> pathlib.Path:
-    from funnel_jax.sweep.tune import TuneResult, best_toml, parse_tune_spec
+    from funnel_jax.tune import TuneResult, best_toml, parse_tune_spec
 
     spec = parse_tune_spec(TUNE, default_name="t")
     res = TuneResult(pd.DataFrame(), {"k1": np.array([7.5, 9.0])}, 0.5, 1.0)

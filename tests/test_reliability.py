@@ -195,12 +195,14 @@ learning_rate = 0.1
 
 
 def test_tune_saves_its_state_every_step_and_resume_continues_exactly(tmp_path):
-    import funnel_jax.sweep.tune as tune
+    import funnel_jax.tune as tune
+    import funnel_jax.tune.loop as loop
+    from funnel_jax.sweep import SpecError
 
     spec = tune.parse_tune_spec(TUNE)
     state = tmp_path / tune.STATE_FILE
     lines, copies = [], []
-    real = tune._save_state
+    real = loop._save_state
 
     def save_and_copy(path, spec, step, *a):
         real(path, spec, step, *a)
@@ -208,11 +210,11 @@ def test_tune_saves_its_state_every_step_and_resume_continues_exactly(tmp_path):
         if step == 2:  # as if interrupted after two steps
             shutil.copy(path, tmp_path / "after2.npz")
 
-    tune._save_state = save_and_copy
+    loop._save_state = save_and_copy
     try:
         ref = tune.run_tune(spec, log=lines.append, state_path=state, log_every=1)
     finally:
-        tune._save_state = real
+        loop._save_state = real
     assert copies == [1, 2, 3]  # after every update
     assert [l.split(":")[0] for l in lines] == ["step 0/3", "step 1/3", "step 2/3", "step 3/3"]
     shutil.copy(tmp_path / "after2.npz", state)
@@ -221,7 +223,7 @@ def test_tune_saves_its_state_every_step_and_resume_continues_exactly(tmp_path):
     pd.testing.assert_frame_equal(res.history, ref.history, check_exact=True)
     assert res.best_loss == ref.best_loss
     other = tune.parse_tune_spec(TUNE.replace("learning_rate = 0.1", "learning_rate = 0.2"))
-    with pytest.raises(tune.SpecError, match="another tuning spec"):
+    with pytest.raises(SpecError, match="another tuning spec"):
         tune.run_tune(other, state_path=state, resume=True)
 
 

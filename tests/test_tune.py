@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.sweep.tune import (
+from funnel_jax.tune import (
     apply_values, best_toml, initial_u, make_loss, parse_tune_spec, run_tune, to_unconstrained, to_value,
 )
 from funnel_jax.sim.validate import apply_overrides
@@ -55,7 +55,7 @@ def test_gradient_matches_central_finite_differences():
 
 @pytest.mark.slow  # the finite-difference check above covers the gradient in the quick set
 def test_forward_mode_gives_the_reverse_mode_gradient():
-    from funnel_jax.sweep.tune import value_and_grad
+    from funnel_jax.tune import value_and_grad
 
     spec = parse_tune_spec(SPEC.replace("tf = 1.0", "tf = 0.5").replace("block_steps = 100", "block_steps = 50"))
     u = initial_u(spec)
@@ -68,7 +68,7 @@ def test_forward_mode_gives_the_reverse_mode_gradient():
 
 
 def test_auto_mode_picks_forward_for_few_parameters_and_reverse_for_many():
-    from funnel_jax.sweep.tune import FORWARD_MAX_PARAMS, auto_mode, value_and_grad
+    from funnel_jax.tune import FORWARD_MAX_PARAMS, auto_mode, value_and_grad
 
     assert parse_tune_spec(SPEC).gradient == "auto"  # tune's default
     few = {"k1": np.zeros(2), "beta": np.zeros(())}

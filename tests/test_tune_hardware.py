@@ -10,7 +10,7 @@ import funnel_jax as fj
 from funnel_jax.model.actuators import ActuatorParams
 from funnel_jax.model.sensors import SensorParams
 from funnel_jax.sweep import SpecError
-from funnel_jax.sweep.tune import initial_u, loss_terms, make_loss, parse_tune_spec
+from funnel_jax.tune import initial_u, loss_terms, make_loss, parse_tune_spec
 
 # Table 2's gains on the vessel, sampled at 100 Hz with noise: the command (|τ_c,u| 700-3000 N,
 # |τ_c,r| 30-400 N m over the 0.3 s) crosses these limits, so all three terms have a slope.

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from funnel_jax.sweep.tune import initial_u, make_loss, parse_tune_spec
+from funnel_jax.tune import initial_u, make_loss, parse_tune_spec
 
 SPEC = """
 name = "t"

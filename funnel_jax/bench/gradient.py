@@ -1,7 +1,7 @@
 """The gradient section of ``funnel-jax bench``: autodiff through the rollout against finite differences.
 
 Problem (the tuning hot path, as ``funnel-jax tune`` runs it): the tuning loss of
-:mod:`funnel_jax.sweep.tune` (default weights) of the ``lookahead`` law on the vessel,
+:mod:`funnel_jax.tune.loss` (default weights) of the ``lookahead`` law on the vessel,
 Simulation A with the water current scaled to 0 (see FD_STEP: with the sector currents the
 loss is only piecewise smooth, and finite differences of it are ill-posed; the current is still
 computed, so a step costs the same), Euler at dt = 1 ms, over a robust batch of B runs whose initial
@@ -9,7 +9,7 @@ headings ψ0 are spread over [0, π/2] (all with ξ1(0) < L, see sweeps/tune_loo
 differentiated with respect to n = 3, 6 or 12 parameters in tune's unconstrained
 coordinates, checkpointed as tune does (one block of ≈ √N steps per log interval).
 
-- funnel_jax: ``jax.value_and_grad`` of :func:`funnel_jax.sweep.tune.make_loss` (the batch
+- funnel_jax: ``jax.value_and_grad`` of :func:`funnel_jax.tune.loss.make_loss` (the batch
   path: lock-step, trailing layout, split over the host devices), compiled ahead of
   time; timed as a whole (forward, recomputation and backward).
 - the peer a user would otherwise write: central finite differences with the Numba
@@ -26,15 +26,13 @@ import math
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax.bench import pack
 from funnel_jax.bench.timing import memory_mb
 from funnel_jax.sim.devices import compiler_options
-from funnel_jax.sweep.tune import (
-    apply_values, auto_mode, initial_u, loss_terms, make_loss, parse_tune_spec, robust_params, total, value_and_grad, values,
-)
+from funnel_jax.tune.loss import auto_mode, loss_terms, make_loss, robust_params, total, value_and_grad
+from funnel_jax.tune.spec import apply_values, initial_u, parse_tune_spec, values
 
 DT = 1e-3
 # Central-difference step in tune's unconstrained coordinates, and why the current is off.

@@ -5,7 +5,7 @@ import json
 import pathlib
 
 from funnel_jax.sim.io import write_text_atomic
-from funnel_jax.sweep.tune import FORWARD_MAX_PARAMS
+from funnel_jax.tune.loss import FORWARD_MAX_PARAMS
 
 
 def best_peer(cases: list[dict], controller: str, integrator: str = "euler") -> dict | None:

@@ -48,7 +48,7 @@ def _figures(spec, res, out: pathlib.Path) -> None:
 
     from funnel_jax.sim.driver import run as run_rollout
     from funnel_jax.sim.io import trajectory_frame
-    from funnel_jax.sweep.tune import apply_values
+    from funnel_jax.tune import apply_values
 
     h = res.history
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from funnel_jax.sim.io import metrics_dict, write_parquet_atomic, write_text_atomic
     from funnel_jax.sim.preflight import check_memory, check_output_dir, sweep_chunk_bytes
     from funnel_jax.sweep.spec import SpecError
-    from funnel_jax.sweep.tune import STATE_FILE, apply_values, best_toml, parse_tune_spec, run_tune
+    from funnel_jax.tune import STATE_FILE, apply_values, best_toml, parse_tune_spec, run_tune
 
     path = pathlib.Path(args.spec)
     text = read_spec(args.spec)

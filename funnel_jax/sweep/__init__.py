@@ -1,6 +1,6 @@
-"""Declarative parameter sweeps (TOML spec → plan → chunked, resumable runs → parquet dataset) and gradient tuning.
+"""Declarative parameter sweeps: TOML spec → plan → chunked, resumable runs → parquet dataset.
 
-May import the contract, ``model`` and ``sim``; never ``analysis``, ``bench`` or ``cli``.
+May import the contract, ``model`` and ``sim``; never ``tune``, ``analysis``, ``study``, ``bench`` or ``cli``.
 """
 from funnel_jax.sweep.execute import (
     ChunksFailed,
