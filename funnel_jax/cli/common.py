@@ -243,11 +243,12 @@ class PlainProgress:
         else:
             t1, d1 = self._first
             rate = (done - d1) / (now - t1) if now > t1 and done > d1 else 0.0
-            left = f", ≈ {_duration((self.total - done) / rate)} left" if 0 < frac < 1 and rate > 0 else ""
+            left = f", ≈ {duration((self.total - done) / rate)} left" if 0 < frac < 1 and rate > 0 else ""
         self.log(f"funnel-jax: {self.what}: {frac:.0%} ({done:g} of {self.total:g} {self.unit}), "
-                 f"{_duration(spent)}{left}")
+                 f"{duration(spent)}{left}")
         self.finished = frac >= 1.0
 
 
-def _duration(s: float) -> str:
-    return f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"
+def duration(s: float) -> str:
+    """A duration of ``s`` seconds in words: minutes to a tenth from a minute on, else seconds to a tenth."""
+    return f"{s / 60:.1f} min" if s >= 60 else f"{s:.1f} s"

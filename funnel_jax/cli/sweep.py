@@ -23,7 +23,7 @@ import re
 import sys
 import time
 
-from funnel_jax.cli.common import PlainProgress, UsageError, read_spec
+from funnel_jax.cli.common import PlainProgress, UsageError, duration, read_spec
 
 EXECUTORS = ("local", "ray")  # funnel_jax.sweep.execute.EXECUTORS (checked by the tests)
 
@@ -117,22 +117,17 @@ def compile_estimate(integrator: str, control: str, verified: bool,
                   "machine; once per process")
 
 
-def _duration(secs: float) -> str:
-    return f"{secs / 60:.1f} min" if secs >= 60 else f"{secs:.1f} s"
-
-
 def run(args: argparse.Namespace) -> int:
     from funnel_jax.sim.preflight import PreflightError, check_memory, check_output_dir, sweep_chunk_bytes
     from funnel_jax.sweep.execute import (
         ChunksFailed,
         ExecutorError,
-        chunk_file,
         get_executor,
         n_chunks,
         run_sweep,
         shard_chunks,
     )
-    from funnel_jax.sweep.integrity import ChunksClaimed
+    from funnel_jax.sweep.integrity import ChunksClaimed, chunk_file
     from funnel_jax.sweep.plan import check_plan, plan_table
     from funnel_jax.sweep.spec import SpecError, parse_spec
 
@@ -175,8 +170,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
                       f"{_probes(v)}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
             comp, source = compile_estimate(cfg.integrator, cfg.control, spec.verify is not None)
-            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {_duration(comp + secs)} = compiling "
-                  f"≈ {_duration(comp)} + computing ≈ {_duration(secs)}")
+            print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {duration(comp + secs)} = compiling "
+                  f"≈ {duration(comp)} + computing ≈ {duration(secs)}")
             print(f"  compiling: {source}")
             print(f"  computing: at {rate:.3g} Euler run-steps/s, {step:.2g}× per {cfg.integrator}"
                   f"{' sampled' if cfg.control == 'sampled' else ''} step (chunks whose runs all diverge stop early)")

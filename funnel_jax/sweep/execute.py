@@ -42,10 +42,10 @@ from funnel_jax.sweep.chunk import (  # noqa: F401  (re-exported: the chunk / ex
     Executor,
     ExecutorError,
     Progress,
-    _segments,
     process_info,
     run_chunk,
 )
+from funnel_jax.sweep.integrity import chunk_file
 from funnel_jax.sweep.plan import check_plan, plan_table, pset_hashes
 from funnel_jax.sweep.spec import SpecError, SweepSpec, parsed_digest
 
@@ -66,10 +66,6 @@ class SweepResult:
     chunks_run: list[int]
     chunks_skipped: list[int]
     wall_s: float
-
-
-def chunk_file(out: pathlib.Path, j: int) -> pathlib.Path:
-    return out / f"chunk-{j:06d}.parquet"
 
 
 def n_chunks(spec: SweepSpec) -> int:

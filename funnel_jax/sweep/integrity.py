@@ -39,6 +39,7 @@ class ChunksClaimed(ValueError):
 
 
 def chunk_file(out: pathlib.Path, j: int) -> pathlib.Path:
+    """The file of chunk ``j`` in the dataset directory ``out`` (chunk-000003.parquet: sorted as the chunks)."""
     return out / f"chunk-{j:06d}.parquet"
 
 
