@@ -33,8 +33,8 @@ def test_builtin_names_for_help_are_the_registries_names():
 
 
 def test_cli_constants_mirror_the_library():
-    from funnel_jax.analysis import convergence
     from funnel_jax.cli import study, sweep
+    from funnel_jax.study import convergence
     from funnel_jax.sweep import execute
 
     assert sweep.EXECUTORS == execute.EXECUTORS
@@ -44,7 +44,7 @@ def test_cli_constants_mirror_the_library():
 
 # (jax and funnel_jax.sim.rollout come with funnel_jax/__init__.py itself: test_help_does_not_import_jax)
 HEAVY = ("pandas", "matplotlib", "optax", "pyarrow", "funnel_jax.sim.driver", "funnel_jax.sweep.execute",
-         "funnel_jax.sweep.tune", "funnel_jax.analysis.plots")
+         "funnel_jax.tune", "funnel_jax.study", "funnel_jax.analysis.plots")
 PROBE = """
 import sys
 from funnel_jax.cli.main import main
@@ -87,12 +87,13 @@ def test_bench_help_names_the_other_benches(capsys):
 
 
 def test_no_python_m_or_import_time_scripts_remain():
-    for d in ("analysis", "bench"):
-        for f in (REPO / "funnel_jax" / d).glob("*.py"):
+    for d in ("analysis", "study", "tune", "bench"):
+        for f in (REPO / "funnel_jax" / d).rglob("*.py"):
             assert '__name__ == "__main__"' not in f.read_text(), f
-    from funnel_jax.analysis import comparison, otter_study, verified  # importing runs nothing
+    from funnel_jax.analysis import comparison, verified  # importing runs nothing
+    from funnel_jax.study import otter
 
-    assert callable(otter_study.run) and callable(comparison.run) and callable(verified.run)
+    assert callable(otter.run) and callable(comparison.run) and callable(verified.run)
 
 
 def _without_line_3(text):
@@ -167,8 +168,10 @@ def test_work_precision_runs_the_bench_module_or_says_it_is_missing(tmp_path, mo
 
 
 def test_study_docstrings_name_the_new_commands():
-    for mod, cmd in (("analysis/convergence.py", "funnel-jax study convergence"), ("analysis/stiffness.py", "funnel-jax study stiffness"),
-                     ("analysis/otter_study.py", "funnel-jax study otter"), ("analysis/comparison.py", "funnel-jax study comparison"),
+    for mod, cmd in (("study/convergence.py", "funnel-jax study convergence"), ("study/stiffness.py", "funnel-jax study stiffness"),
+                     ("study/otter.py", "funnel-jax study otter"), ("analysis/comparison.py", "funnel-jax study comparison"),
+                     ("study/precision/__init__.py", "funnel-jax study precision"), ("analysis/laws.py", "funnel-jax study laws"),
+                     ("analysis/real_boat.py", "funnel-jax study real-boat"),
                      ("analysis/verified.py", "funnel-jax study verified"), ("bench/verification.py", "funnel-jax bench --verification"),
                      ("bench/ablation.py", "funnel-jax bench --ablation")):
         text = (REPO / "funnel_jax" / mod).read_text()
@@ -182,3 +185,25 @@ def test_the_comparison_table_names_each_datasets_own_check():
     assert integration(text) == "rk4 0.5 ms; every run again with rk4 0.05 ms, probe"
     assert "again with rk4 0.25 ms" in integration(text.replace("refine = 10", "refine = 2"))
     assert integration(text[:text.index("[verify]")]) == "rk4 0.5 ms"  # no check: nothing claimed
+
+
+@pytest.mark.parametrize("study, argv", [("verified", ["--results", "R"]), ("comparison", ["--results", "R"]),
+                                         ("laws", ["--results", "R", "--out", "O"]), ("real-boat", ["D", "--out", "O"])])
+def test_each_study_checks_the_files_it_names_before_it_reads_anything(study, argv, tmp_path, monkeypatch, capsys):
+    """The command takes the output names from the study module: each of them, made a directory, is refused."""
+    from funnel_jax.analysis import comparison, laws, real_boat, verified
+
+    monkeypatch.chdir(tmp_path)
+    for law in comparison.LAWS:  # comparison needs its datasets first (only their chunk files are looked for)
+        (tmp_path / "R" / comparison.FOLDER / law).mkdir(parents=True)
+        (tmp_path / "R" / comparison.FOLDER / law / "chunk-000000.parquet").write_text("")
+    (tmp_path / "D").mkdir()
+    files = {"verified": verified.outputs("R"), "comparison": comparison.outputs("R"), "laws": laws.outputs("O"),
+             "real-boat": real_boat.outputs("O")}[study]
+    assert files
+    for f in files:
+        f.mkdir(parents=True)
+        assert run_cli(["study", study, *argv]) == 2
+        err = capsys.readouterr().err
+        assert f"{f}: is a directory" in err, err
+        f.rmdir()

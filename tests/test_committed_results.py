@@ -80,7 +80,7 @@ def test_the_committed_precision_reports_describe_the_committed_datasets():
     import json
     import pathlib
 
-    from funnel_jax.analysis.precision import stale
+    from funnel_jax.study.precision import stale
 
     root = pathlib.Path(REPO) / "results"
     reports = sorted(root.glob("verified_precision*.json"))

@@ -1,8 +1,9 @@
-"""The convergence study's reduction against the reference (funnel_jax.analysis.convergence)."""
+"""The convergence study's reduction against the reference (funnel_jax.study.convergence)."""
 import numpy as np
 import pandas as pd
 
-from funnel_jax.analysis.convergence import REFERENCE, RTOL, against_reference, representative
+from funnel_jax.study import convergence
+from funnel_jax.study.convergence import REFERENCE, RTOL, against_reference, representative
 from funnel_jax.sweep import parse_spec
 
 
@@ -34,3 +35,26 @@ def test_representative_runs_span_the_plan():
     rows = representative(spec, 6)
     assert list(rows._run_id) == [0, 4, 8, 11, 15, 19]  # evenly spaced, first and last included
     assert rows.k1.iloc[0] == 1.0 and rows.k1.iloc[-1] == 10.0
+
+
+def test_a_group_runs_every_rung_and_the_probe_through_the_driver(monkeypatch):
+    """study_group hands each rung's config to the driver (a stand-in here) and labels the rows with it."""
+    spec = parse_spec('name = "s"\n[base]\ntf = 1.0\n[[axis]]\nname = "k1"\nlinspace = [1.0, 10.0, 3]\n')
+    seen = []
+
+    class Result:
+        def __init__(self, n, dt):
+            self.metrics = {"violated": np.zeros(n, bool), "diverged": np.zeros(n, bool), "converged": np.ones(n, bool),
+                            "first_violation_time": np.full(n, np.nan), "divergence_time": np.full(n, np.nan),
+                            "conv_time": np.full(n, 1000 * dt)}
+
+    def driver(params, cfg, segments, stop_when_all_diverged):
+        seen.append((cfg.integrator, cfg.dt))
+        return Result(3, cfg.dt)
+
+    monkeypatch.setattr(convergence, "run_rollout", driver)
+    df = convergence.study_group([spec], k=3, log=lambda s: None, ladder={"euler": (1e-3,), "rk4": (5e-4, 2.5e-4)},
+                                 reference=("rk4", 2.5e-4))
+    assert seen == [("euler", 1e-3), ("rk4", 5e-4), ("rk4", 2.5e-4), ("rk4", 2.5e-4)]  # the last: the probe
+    assert len(df) == 12 and df.probe.sum() == 3
+    assert (df.conv_time == 1000 * df.dt).all()  # each row carries its own rung's metrics

@@ -1,5 +1,6 @@
-"""The precision study of "verified" (funnel_jax.analysis.precision): the sampler, the criterion, the report, bad input."""
+"""The precision study of "verified" (funnel_jax.study.precision): the sampler, the criterion, the report, bad input."""
 import contextlib
+import importlib
 import json
 import pathlib
 import subprocess
@@ -9,9 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from funnel_jax.analysis import precision
 from funnel_jax.analysis.probability import wilson
 from funnel_jax.cli.main import main
+from funnel_jax.study import precision
+
+RUN = importlib.import_module("funnel_jax.study.precision.run")  # the module (precision.run is its function)
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 # (violated, diverged, converged) → rows: every verdict class, very unequal sizes
@@ -159,7 +162,7 @@ def fake_batches(calls, off: dict[int, float]):
 
 def test_the_study_reports_a_wrong_row_and_resumes_without_rerunning(results, monkeypatch):
     calls = []
-    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {0: 1.06, 3: 1.04}))
+    monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {0: 1.06, 3: 1.04}))
     precision.run(results, sample=8, confirm=2, seed=0, log=lambda s: None, machine="test machine")
     doc = json.loads((results / "verified_precision.json").read_text())
     assert [c[0] for c in calls] == ["truth", "confirm"] and calls[0][1] == 8
@@ -200,7 +203,7 @@ def test_a_dataset_checked_at_a_tenth_of_its_step_is_judged_at_a_twentieth(tmp_p
         steps.append((b.level, b.cfg.dt))
         return fake_batches([], {})(b, log)
 
-    monkeypatch.setattr(precision, "run_batch", run_batch)
+    monkeypatch.setattr(RUN, "run_batch", run_batch)
     precision.run(root, sample=3, confirm=1, log=lambda s: None)
     assert steps == [("truth", pytest.approx(1e-3 / 20)), ("confirm", pytest.approx(1e-3 / 40))]
     d = json.loads((root / "verified_precision.json").read_text())["datasets"]["tiny"]
@@ -213,7 +216,7 @@ def test_a_resume_of_some_datasets_keeps_the_others_and_the_earlier_call(results
 
     run_sweep(parse_spec(SPEC.replace('"tiny"', '"tiny2"')), results / "group" / "tiny2", executor=FakeExecutor())
     calls = []
-    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
+    monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {}))
     precision.run(results, sample=3, confirm=0, log=lambda s: None, command="first")
     assert calls == [("truth", 6)]  # one batch: the same truth settings
     precision.run(results, ["tiny"], sample=3, confirm=1, resume=True, log=lambda s: None, command="second")
@@ -230,7 +233,7 @@ def test_an_entry_of_a_dataset_made_again_since_is_marked_stale_until_re_run(res
     from funnel_jax.sweep import parse_spec, run_sweep
 
     run_sweep(parse_spec(SPEC.replace('"tiny"', '"tiny2"')), results / "tiny2", executor=FakeExecutor())
-    monkeypatch.setattr(precision, "run_batch", fake_batches([], {}))
+    monkeypatch.setattr(RUN, "run_batch", fake_batches([], {}))
     precision.run(results, sample=3, confirm=0, log=lambda s: None)
     shutil.rmtree(results / "tiny")  # the dataset made again from another spec
     run_sweep(parse_spec(SPEC.replace("tf = 1.0", "tf = 2.0")), results / "tiny", executor=FakeExecutor())
@@ -247,8 +250,8 @@ def test_an_entry_of_a_dataset_made_again_since_is_marked_stale_until_re_run(res
 
 def test_a_batch_that_does_not_fit_the_budget_is_named_not_run(results, monkeypatch):
     calls = []
-    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
-    monkeypatch.setattr(precision, "COMPILE_S", 1e6)
+    monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {}))
+    monkeypatch.setattr(RUN, "COMPILE_S", 1e6)
     precision.run(results, sample=4, confirm=0, budget_s=60, log=lambda s: None)
     assert calls == []
     md = (results / "verified_precision.md").read_text()
@@ -272,8 +275,8 @@ def cli(argv, capsys):
 def test_bad_input_is_named_before_any_compute(results, monkeypatch, capsys, argv, needle):
     def boom(*a, **k):
         raise AssertionError("computed")
-    monkeypatch.setattr(precision, "run_batch", boom)
-    monkeypatch.setattr(precision, "prepare", boom)
+    monkeypatch.setattr(RUN, "run_batch", boom)
+    monkeypatch.setattr(RUN, "prepare", boom)
     code, err = cli(["study", "precision", "--results", str(results), *argv], capsys)
     assert code == 2 and needle in err, err
     if argv[0] == "--datasets":
@@ -289,7 +292,7 @@ def test_no_verified_dataset_is_a_named_error(tmp_path, capsys):
 def test_help_imports_neither_jax_nor_the_heavy_modules():
     probe = ("import sys\nfrom funnel_jax.cli.main import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit as e:\n"
              "    assert e.code == 0, e.code\nmods = ('pandas', 'pyarrow', 'funnel_jax.sim.driver', "
-             "'funnel_jax.analysis.precision')\nprint('imported:', ' '.join(m for m in mods if m in sys.modules))\n")
+             "'funnel_jax.study.precision')\nprint('imported:', ' '.join(m for m in mods if m in sys.modules))\n")
     for argv in (["study", "--help"], ["study", "precision", "--help"]):
         r = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True, text=True, cwd=REPO, timeout=120)
         assert r.returncode == 0, r.stderr
@@ -336,7 +339,7 @@ def test_a_stagewise_truth_writes_its_own_report_and_reuses_only_the_continuous_
     sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001', 'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
     run_sweep(parse_spec(sampled), results / "tiny_s", executor=FakeExecutor())
     calls = []
-    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
+    monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {}))
     precision.run(results, sample=3, confirm=0, log=lambda s: None)
     held = (results / "verified_precision.json").read_text()
     assert sorted(calls) == [("truth", 3), ("truth", 3)]
@@ -360,7 +363,7 @@ def test_a_located_truth_writes_its_own_report_and_names_its_truth(results, monk
     sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001', 'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
     run_sweep(parse_spec(sampled), results / "tiny_s", executor=FakeExecutor())
     calls = []
-    monkeypatch.setattr(precision, "run_batch", fake_batches(calls, {}))
+    monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {}))
     precision.run(results, ["tiny_s"], sample=3, confirm=0, truth_output="stagewise", truth_switch="located",
                   log=lambda s: None)
     assert not (results / "verified_precision_stagewise.json").exists()

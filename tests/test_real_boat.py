@@ -75,6 +75,7 @@ values = [0.0, 1.0]
     assert all(0.0 <= r["sat_median"] <= 1.0 for r in rows)
     assert (tmp_path / "out" / "pareto.png").stat().st_size > 0
     assert "| k1=8/8 | 2 |" in (tmp_path / "out" / "summary.md").read_text()
+    assert sorted((tmp_path / "out").iterdir()) == sorted(real_boat.outputs(tmp_path / "out"))  # the files it names
     # A sweep not finished (here: its second chunk gone) is refused, not counted with too few seeds.
     (tmp_path / "tiny_boat" / "chunk-000001.parquet").unlink()
     with pytest.raises((ValueError, Exception), match="of the spec's 4 runs|chunk"):

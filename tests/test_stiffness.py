@@ -8,7 +8,7 @@ from jax.flatten_util import ravel_pytree
 import funnel_jax as fj
 from funnel_jax.sim.components import components
 from funnel_jax.sim.rollout import closed_loop, simulate
-from funnel_jax.analysis.stiffness import jacobian_eigenvalues, logged_states, max_stable_dt
+from funnel_jax.study.stiffness import jacobian_eigenvalues, logged_states, max_stable_dt
 
 
 def test_stable_steps_match_the_closed_forms():

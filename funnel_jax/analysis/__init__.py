@@ -1,8 +1,12 @@
-"""Reading datasets: maps, probability maps, plots, and the convergence and stiffness studies.
+"""Reading datasets: maps, probability maps, outcome classes, plots, and the studies that only read.
 
-May import everything below it (the contract, ``model``, ``sim``, ``sweep``); ``bench`` and
-``cli`` import it, never the other way. The names below are the map helpers of
-:mod:`funnel_jax.analysis.maps`, at the package's own path.
+The studies here (the verified fractions, the comparison table, every law at its tuned gains, the
+real boat) read datasets already written by ``funnel-jax sweep`` and ``tune``; the studies that run
+new simulations are in :mod:`funnel_jax.study`.
+
+May import everything below it (the contract, ``model``, ``sim``, ``sweep``); ``study``, ``bench``
+and ``cli`` import it, never the other way; ``tune`` never imports it. The names below are the map
+helpers of :mod:`funnel_jax.analysis.maps`, at the package's own path.
 """
 from funnel_jax.analysis.maps import (
     dataset_or_run,

@@ -2,7 +2,7 @@
 
     for c in paper no-funnel lookahead pid los; do funnel-jax sweep sweeps/comparison/$c.toml --out results/comparison/$c; done
     (RK4 at 0.5 ms, every run verified with RK4 at a tenth of the step and a chaos probe: funnel_jax.sim.verify)
-    funnel-jax study comparison [--results DIR]     # → results/comparison/summary.md
+    funnel-jax study comparison [--results DIR]     # → the table beside the datasets (:func:`outputs`)
 """
 from __future__ import annotations
 
@@ -13,6 +13,12 @@ from collections.abc import Callable
 import numpy as np
 
 LAWS = ("paper", "no-funnel", "lookahead", "pid", "los")
+FOLDER, REPORT = "comparison", "summary.md"  # RESULTS/FOLDER/<law>/ are the datasets, RESULTS/FOLDER/REPORT the table
+
+
+def outputs(results: str | pathlib.Path = "results") -> tuple[pathlib.Path]:
+    """The file :func:`run` writes below the results root ``results``: (the table,)."""
+    return (pathlib.Path(results) / FOLDER / REPORT,)
 
 
 def integration(spec_text: str) -> str:
@@ -26,7 +32,7 @@ def integration(spec_text: str) -> str:
 
 
 def run(results: str | pathlib.Path = "results", log: Callable[[str], None] = print) -> pathlib.Path:
-    """Read RESULTS/comparison/<law>/ for every law of :data:`LAWS`; write RESULTS/comparison/summary.md; its path.
+    """Read RESULTS/comparison/<law>/ for every law of :data:`LAWS`; write the table (:func:`outputs`); its path.
 
     Raises:
       FileNotFoundError: a law's dataset has no chunk files (run its sweep first).
@@ -35,7 +41,7 @@ def run(results: str | pathlib.Path = "results", log: Callable[[str], None] = pr
     from funnel_jax.sim.io import write_text_atomic
     from funnel_jax.sweep import load_dataset
 
-    here = pathlib.Path(results) / "comparison"
+    here = pathlib.Path(results) / FOLDER
     rows, how = [], {}
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "All-NaN slice")  # a law whose every run diverged has no ‖ξ‖ at 100 s
@@ -60,6 +66,6 @@ def run(results: str | pathlib.Path = "results", log: Callable[[str], None] = pr
         + ("; ".join(f"{law}: {h}" for law, h in how.items()) if len(set(how.values())) > 1 else next(iter(how.values())))
         + "; funnel_jax.sim.verify: *verified* is the fraction that passed every check, *safe verdict same* the fraction whose safe/unsafe "
         "verdict the finer step keeps).\n\n"
-        + "\n".join(lines) + "\n", here / "summary.md")
+        + "\n".join(lines) + "\n", outputs(results)[0])
     log("\n".join(lines))
     return path

@@ -12,8 +12,8 @@ starts at the gains the tuning started from and at the tuned ones (``sweeps/laws
 - the tracking IAE₁ + IAE₂, the effort ∫‖τ‖² dt, the fraction of starts converged into the ε band and the
   error norm at the horizon (medians).
 
-Writes ``OUT/asv_small.md``, ``OUT/asv_small.json`` and ``OUT/asv_small.png`` (the bars), ``OUT/asv_small_starts.png``
-(max |ξ|/ν over the grid of starts at the tuned gains).
+Writes the report, its table as JSON, the bars and a figure of max |ξ|/ν over the grid of starts at the tuned
+gains into OUT (:func:`outputs`; default RESULTS/comparison).
 """
 from __future__ import annotations
 
@@ -31,6 +31,18 @@ GAINS = ("start", "tuned")
 EXTRA = ("design",)  # gain sets shown where their grid exists (lookahead: the asv-small study's design)
 LABELS = {"start": "tuning start", "tuned": "tuned", "design": "asv-small design"}
 STUDY = "laws_asv_small"
+REPORT, TABLE, BARS, STARTS = "asv_small.md", "asv_small.json", "asv_small.png", "asv_small_starts.png"  # in OUT
+
+
+def out_dir(results: str | pathlib.Path = "results", out: str | pathlib.Path | None = None) -> pathlib.Path:
+    """Where the study writes: ``out``, or RESULTS/comparison beside the comparison table."""
+    return pathlib.Path(out) if out is not None else pathlib.Path(results) / "comparison"
+
+
+def outputs(out: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path, pathlib.Path, pathlib.Path]:
+    """The files the study writes into ``out``: (the report, the table as JSON, the bars, the starts' figure)."""
+    out = pathlib.Path(out)
+    return out / REPORT, out / TABLE, out / BARS, out / STARTS
 
 
 def eval_dir(results: pathlib.Path, law: str, gains: str) -> pathlib.Path:
@@ -153,7 +165,7 @@ def fig_starts(frames: dict[str, pd.DataFrame], title: str):
 
 def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None = None,
         laws: Sequence[str] = LAWS, log: Callable[[str], None] = print) -> pathlib.Path:
-    """Read the tunings and grids of :func:`missing`'s folders; write OUT/asv_small.{md,json,png}; the .md path.
+    """Read the tunings and grids of :func:`missing`'s folders; write OUT's files (:func:`outputs`); the report's path.
 
     Raises:
       FileNotFoundError: a tuning or grid not written (the message names the command that makes it).
@@ -162,7 +174,8 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
     from funnel_jax.sim.io import write_text_atomic
 
     results = pathlib.Path(results)
-    out = pathlib.Path(out) if out is not None else results / "comparison"
+    out = out_dir(results, out)
+    md_path, json_path, bars_path, starts_path = outputs(out)
     gone = missing(results, laws)
     if gone:
         raise FileNotFoundError(f"{gone[0][1]} is not written; make it first ({gone[0][0]})")
@@ -183,9 +196,9 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
                f"{len(frames[0])} starts (x0 × y0), tf = {tf:g} s of Simulation A, {spec.cfg.integrator} at "
                f"{spec.cfg.dt * 1e3:g} ms, every run verified")
     fig_bars(t, laws, "Every law at its tuning's start and at its tuned gains: " + setting).savefig(
-        out / "asv_small.png", dpi=130)
+        bars_path, dpi=130)
     fig_starts(tuned_frames, "At the tuned gains: max |ξ|/ν per start (× = not verified)").savefig(
-        out / "asv_small_starts.png", dpi=130)
+        starts_path, dpi=130)
     md = ["# Every law at its own tuned gains on the small ASV", "",
           f"Made by `funnel-jax study laws` (funnel_jax/analysis/laws.py) from the tunings `sweeps/{STUDY}/<law>.toml` "
           f"and the grids `sweeps/{STUDY}/eval_<law>_<gains>.toml`: {setting}. Each law was tuned with the same tuner, "
@@ -210,10 +223,10 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
         gains = ", ".join(f"{k} = {v}" for k, v in tu["best"].items())
         md.append(f"| {law} | {tu['steps']} | {tu['initial_loss']:.4g} → {tu['best_loss']:.4g} | {gains} | "
                   f"{tu['wall_s']:.0f} |")
-    md += ["", "![P(safe), saturation, IAE and effort per law](asv_small.png)", "",
-           "![max |ξ|/ν over the starts at the tuned gains](asv_small_starts.png)", ""]
+    md += ["", f"![P(safe), saturation, IAE and effort per law]({BARS})", "",
+           f"![max |ξ|/ν over the starts at the tuned gains]({STARTS})", ""]
     write_text_atomic(json.dumps({"table": json.loads(t.to_json(orient="records")), "tunings": tunings}, indent=1)
-                      + "\n", out / "asv_small.json")
-    path = write_text_atomic("\n".join(md) + "\n", out / "asv_small.md")
+                      + "\n", json_path)
+    path = write_text_atomic("\n".join(md) + "\n", md_path)
     log("\n".join(md[7:7 + len(t) + 2]))
     return path

@@ -1,4 +1,4 @@
-"""One outcome per run, and the map that leads with it: safe, left the funnel, diverged, undecidable, unverified.
+"""One outcome per run, and the map that leads with it: safe, left funnel, diverged, undecidable, unverified.
 
 A map of verdicts painted from one column at a time can show a failing run as safe: the "funnel
 violated" panel is green over runs that diverge without ever leaving the funnel first. An outcome

@@ -31,6 +31,13 @@ from funnel_jax.analysis.probability import Z95, min_seeds, wilson
 
 LEVEL = 0.95
 MAX_SATURATED = 0.10
+REPORT, TABLE, FIGURE = "summary.md", "summary.json", "pareto.png"  # the files written into OUT
+
+
+def outputs(out: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path, pathlib.Path]:
+    """The files :func:`run` writes into ``out``: (the report, the table as JSON, the Pareto figure)."""
+    out = pathlib.Path(out)
+    return out / REPORT, out / TABLE, out / FIGURE
 
 
 def hardware_table(df: pd.DataFrame, by: Sequence[str], tf: float, level: float = LEVEL,
@@ -162,7 +169,7 @@ def finished_dataset(path: str | pathlib.Path):
 
 
 def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Callable[[str], None] = print) -> pathlib.Path:
-    """Tables, a JSON and the Pareto figure of ``datasets`` → ``out``/summary.{md,json}, pareto.png.
+    """Tables, a JSON and the Pareto figure of ``datasets`` → ``out`` (:func:`outputs`).
 
     Raises:
       FileNotFoundError: a dataset without its spec or chunks.
@@ -171,6 +178,7 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
     from funnel_jax.sim.io import write_text_atomic
 
     out = pathlib.Path(out)
+    md_path, json_path, png_path = outputs(out)
     out.mkdir(parents=True, exist_ok=True)
     tables, md = [], ["# Gains for a real boat: P(safe) against thruster saturation", "",
                       "Made by `funnel-jax study real-boat` (funnel_jax/analysis/real_boat.py). Per gain set, over its noise "
@@ -197,15 +205,15 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
         md += [f"## {path.name}", "", f"{spec.description or spec.name}; tf = {tf:g} s.", "", _markdown(t, by), ""]
     fig = fig_pareto(allt, allt["label"].tolist(), "P(safe) against thruster saturation: "
                      + ", ".join(pathlib.Path(p).name for p in datasets))
-    fig.savefig(out / "pareto.png", dpi=130)
+    fig.savefig(png_path, dpi=130)
     best = allt[allt["pareto"]].sort_values("sat_median")
     md += ["## Pareto front (all datasets)", "",
            "The gain sets that no other beats on P(safe), median saturation and median IAE at once (ties allowed).", "",
            "| gain set | P(safe) [Wilson] | saturated median / p95 | IAE median (m s) | goal |", "|---|---|---|---|---|"]
     md += [f"| {r.label} | {r.p_safe:.3f} [{r.lo_safe:.3f}, {r.hi_safe:.3f}] | {100 * r.sat_median:.1f} / "
            f"{100 * r.sat_p95:.1f} % | {r.iae_median:.3g} | {'met' if r.goal else 'not met'} |" for r in best.itertuples()]
-    write_text_atomic("\n".join(md) + "\n", out / "summary.md")
-    write_text_atomic(json.dumps(json.loads(allt.to_json(orient="records")), indent=1) + "\n", out / "summary.json")
+    write_text_atomic("\n".join(md) + "\n", md_path)
+    write_text_atomic(json.dumps(json.loads(allt.to_json(orient="records")), indent=1) + "\n", json_path)
     return out
 
 

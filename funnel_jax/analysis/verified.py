@@ -1,6 +1,6 @@
 """How much of each committed map survived verification: one row per verified example dataset.
 
-    funnel-jax study verified [--results DIR]     # → results/verified.md
+    funnel-jax study verified [--results DIR]     # → a report below DIR (:func:`outputs`)
 
 Reads every dataset below results/ that has verification columns (funnel_jax.sim.verify; made by a spec
 with a [verify] table) and gives per dataset: the primary integration and the check, the count of each
@@ -16,6 +16,12 @@ from collections.abc import Callable
 import pandas as pd
 
 HERE = pathlib.Path("results")  # the default results root, relative to the repository root
+REPORT = "verified.md"  # written into the results root
+
+
+def outputs(results: str | pathlib.Path = HERE) -> tuple[pathlib.Path]:
+    """The file :func:`run` writes below the results root ``results``: (the report,)."""
+    return (pathlib.Path(results) / REPORT,)
 
 
 def describe(d: pathlib.Path, root: pathlib.Path = HERE) -> dict | None:
@@ -122,7 +128,7 @@ def edges(d: pathlib.Path, root: pathlib.Path = HERE) -> str | None:
 
 
 def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) -> pathlib.Path:
-    """Describe every verified dataset below RESULTS; write RESULTS/verified.md; its path.
+    """Describe every verified dataset below RESULTS; write the report (:func:`outputs`); its path.
 
     Raises:
       FileNotFoundError: no dataset below RESULTS carries verification columns.
@@ -162,6 +168,6 @@ def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) 
                  "is that bracket, one grid spacing, widened by the undecidable or unverified cells inside it. "
                  "*safe throughout* / *unsafe throughout*: no edge on the grid; *no edge*: safe cells below unsafe "
                  "ones, the region is not one interval along this axis.\n\n" + "\n".join(blocks))
-    path = write_text_atomic(text, root / "verified.md")
+    path = write_text_atomic(text, outputs(root)[0])
     log(text)
     return path

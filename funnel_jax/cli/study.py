@@ -1,14 +1,17 @@
 """Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison tables, the verified fractions and their precision.
 
+Each study writes its report (a table in markdown, with its figures and data) into the folder
+named below, and prints the report's path.
+
 example:
-  funnel-jax study convergence                       # every example sweep → results/convergence/convergence.{parquet,md,png}
+  funnel-jax study convergence                       # every example sweep → results/convergence
   funnel-jax study convergence /tmp/conv quick       # one sweep (sweeps/quick.toml) into /tmp/conv
-  funnel-jax study stiffness                         # → results/convergence/stiffness.{json,md}
-  funnel-jax study otter --tf 300 --out /tmp/otter   # the Otter with its thrust limits → summary.{md,csv}
-  funnel-jax study comparison                        # the tables of sweeps/comparison/*.toml → results/comparison/summary.md
-  funnel-jax study laws                              # every law at its own tuned gains on asv-small → results/comparison/asv_small.md
-  funnel-jax study verified                          # the verified fraction of every dataset → results/verified.md
-  funnel-jax study precision                         # how often "verified" is right → results/verified_precision.{md,json}
+  funnel-jax study stiffness                         # → results/convergence
+  funnel-jax study otter --tf 300 --out /tmp/otter   # the Otter with its thrust limits → /tmp/otter
+  funnel-jax study comparison                        # the table of sweeps/comparison/*.toml → results/comparison
+  funnel-jax study laws                              # every law at its own tuned gains on asv-small → results/comparison
+  funnel-jax study verified                          # the verified fraction of every dataset → results
+  funnel-jax study precision                         # how often "verified" is right → results
 """
 from __future__ import annotations
 
@@ -22,10 +25,11 @@ from funnel_jax.config import ACTUATOR_OUTPUTS, CURRENT_SWITCHES
 
 HELP = "the studies behind the committed results (convergence, stiffness, otter, comparison, laws, verified, precision)"
 
-LADDER_MS = {"euler": "1,0.5,0.25,0.125", "rk4": "2,1,0.5,0.25"}  # analysis.convergence.LADDER, in ms
+# The studies' defaults, restated so that --help imports none of them (checked by the tests):
+LADDER_MS = {"euler": "1,0.5,0.25,0.125", "rk4": "2,1,0.5,0.25"}  # study.convergence.LADDER, in ms
 SPECS = ("paper_gains", "lookahead", "model_mismatch", "funnel_shape", "initial_conditions",
-         "tuned_neighbourhood")  # analysis.convergence.SPECS (checked by the tests)
-# analysis.precision's DEFAULT_SAMPLE, DEFAULT_CONFIRM, DEFAULT_SEED, REFINE, CONFIRM_REFINE (checked by the tests)
+         "tuned_neighbourhood")  # study.convergence.SPECS
+# study.precision's DEFAULT_SAMPLE, DEFAULT_CONFIRM, DEFAULT_SEED, REFINE, CONFIRM_REFINE
 PRECISION = {"sample": 12, "confirm": 3, "seed": 0, "refine": 10, "confirm_refine": 20}
 PRECISION_BUDGET_MIN = 40.0
 
@@ -44,9 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     sp = add("convergence", _convergence, "verdicts and event times of each example sweep against dt",
              "Verdicts and event times of representative runs of each example sweep against dt (Euler and RK4 at a\n"
-             "ladder of steps, the finest RK4 the reference; funnel_jax.analysis.convergence).\n\n"
+             "ladder of steps, the finest RK4 the reference; funnel_jax.study.convergence): the rows, the table\n"
+             "and its figure into OUT.\n\n"
              "example:\n  funnel-jax study convergence\n  funnel-jax study convergence /tmp/conv quick lookahead\n"
-             "  funnel-jax study convergence results/convergence --from a/convergence.parquet b/convergence.parquet")
+             "  funnel-jax study convergence results/convergence --from A.parquet B.parquet   # rows of two earlier calls")
     sp.add_argument("out", nargs="?", default="results/convergence", help="output directory (default results/convergence)")
     sp.add_argument("specs", nargs="*", metavar="SPEC",
                     help=f"sweep names (sweeps/NAME.toml) or spec paths (default: {', '.join(SPECS)})")
@@ -54,25 +59,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sp.add_argument("--rk4", default=LADDER_MS["rk4"], metavar="MS,…", help=f"RK4 steps, ms (default {LADDER_MS['rk4']})")
     sp.add_argument("--reference", type=float, default=0.25, metavar="MS", help="the reference RK4 step, ms (default 0.25)")
     sp.add_argument("--from", dest="sources", nargs="+", metavar="PARQUET",
-                    help="skip the simulations: report the rows of these convergence.parquet files (e.g. the "
-                         "sweeps' groups run as separate processes) into OUT")
+                    help="skip the simulations: report the rows that earlier calls wrote (e.g. the sweeps' "
+                         "groups run as separate processes, each into its own OUT) into OUT")
 
     sp = add("stiffness", _stiffness, "eigenvalues of the closed loop's Jacobian along representative runs",
              "Eigenvalues of the closed loop's Jacobian along representative runs and the largest stable Euler\n"
-             "and RK4 steps (funnel_jax.analysis.stiffness).\n\nexample:\n  funnel-jax study stiffness\n"
+             "and RK4 steps (funnel_jax.study.stiffness): the result and its table into OUT.\n\nexample:\n  funnel-jax study stiffness\n"
              "  funnel-jax study stiffness /tmp/stiff")
     sp.add_argument("out", nargs="?", default="results/convergence", help="output directory (default results/convergence)")
 
     sp = add("otter", _otter, "Simulation A on the Otter with its real thrust limits, every case verified",
              "Simulation A on the Otter plant with its real thrust limits, for each controller and nominal inertia,\n"
-             "every case verified (funnel_jax.analysis.otter_study).\n\nexample:\n  funnel-jax study otter\n"
+             "every case verified (funnel_jax.study.otter): the table, as CSV and markdown, into --out.\n\nexample:\n  funnel-jax study otter\n"
              "  funnel-jax study otter --tf 300 --out /tmp/otter")
     sp.add_argument("--tf", type=float, default=1800.0, help="final time, s (default 1800, the paper's)")
     sp.add_argument("--out", default="results/otter", help="output directory (default results/otter)")
 
     sp = add("comparison", _comparison, "the table of the comparison sweeps: funnel laws against baselines",
              "The table of the comparison sweeps (sweeps/comparison/*.toml, one dataset per law in\n"
-             "RESULTS/comparison/<law>/) → RESULTS/comparison/summary.md (funnel_jax.analysis.comparison).\n\n"
+             "RESULTS/comparison/<law>/) → its table beside them (funnel_jax.analysis.comparison).\n\n"
              "example:\n  for c in paper no-funnel lookahead pid los; do\n"
              "    funnel-jax sweep sweeps/comparison/$c.toml --out results/comparison/$c; done\n"
              "  funnel-jax study comparison")
@@ -83,7 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "(sweeps/laws_asv_small/<law>.toml → RESULTS/laws_asv_small/tune_<law>/), then run on one verified grid of\n"
              "starts at the tuning's start and at the tuned gains (sweeps/laws_asv_small/eval_<law>_<gains>.toml →\n"
              "RESULTS/laws_asv_small/eval_<law>_<gains>/): P(safe), saturation, peak thrust, IAE, effort\n"
-             "→ OUT/asv_small.{md,json,png}, OUT/asv_small_starts.png (funnel_jax.analysis.laws).\n\n"
+             "→ the report, its table as JSON and two figures in OUT (funnel_jax.analysis.laws).\n\n"
              "example:\n  for law in pid los paper lookahead; do\n"
              "    funnel-jax tune sweeps/laws_asv_small/$law.toml --out results/laws_asv_small/tune_$law\n"
              "    for g in start tuned; do funnel-jax sweep sweeps/laws_asv_small/eval_${law}_$g.toml \\\n"
@@ -94,27 +99,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     sp = add("verified", _verified, "the verified fraction of every dataset with verification columns",
              "The verified fraction of every dataset below RESULTS that carries verification columns\n"
-             "→ RESULTS/verified.md (funnel_jax.analysis.verified).\n\nexample:\n  funnel-jax study verified")
+             "→ a report in RESULTS (funnel_jax.analysis.verified).\n\nexample:\n  funnel-jax study verified")
     sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
 
     sp = add("real-boat", _real_boat, "P(safe) against thruster saturation for candidate gain sets on a sampled loop",
              "Per gain set of each dataset (a sweep of gain sets x noise seeds on a sampled loop with an actuator):\n"
              "P(safe) with its Wilson 95 % interval, the time with a thruster saturated, the peak commanded thrust, the\n"
              "IAE and whether the design goal is met (lower bound >= 0.95, saturated <= 10 %), with the Pareto front of\n"
-             "P(safe) against saturation → OUT/summary.{md,json}, OUT/pareto.png (funnel_jax.analysis.real_boat).\n\n"
+             "P(safe) against saturation → the report, its table as JSON and the figure in OUT\n"
+             "(funnel_jax.analysis.real_boat).\n\n"
              "example:\n  funnel-jax sweep sweeps/asv_small_tuned.toml\n  funnel-jax study real-boat results/asv_small_tuned")
     sp.add_argument("datasets", nargs="+", metavar="DATASET", help="sweep output directories")
     sp.add_argument("--out", default="results/asv_small", help="output directory (default results/asv_small)")
 
     d = PRECISION
     sp = add("precision", _precision, 'how often a row labelled "verified" is right, against a 10x finer RK4 step',
-             f"The precision of \"verified\" (funnel_jax.analysis.precision): for every dataset below RESULTS with\n"
-             f"verification columns, a stratified sample of the rows labelled verified (strata: safe / left the funnel /\n"
+             f"The precision of \"verified\" (funnel_jax.study.precision): for every dataset below RESULTS with\n"
+             f"verification columns, a stratified sample of the rows labelled verified (strata: safe / left funnel /\n"
              f"diverged, each converged or not; a fixed seed) is re-run from the dataset's own spec with RK4 at\n"
              f"dt/{d['refine']} (the truth; a smaller subset also at dt/{d['confirm_refine']}: the truth's own error). A row is right\n"
              f"when its verdicts equal the truth's and each event time is within max(5 % |T_truth|, 2 primary steps).\n"
              f"Per dataset: the fraction right, its Wilson 95 % interval, the floor (>= 95 %) met or not\n"
-             f"→ RESULTS/verified_precision.{{md,json}}. Datasets of the same truth settings share one batch. Each\n"
+             f"→ a report and its JSON in RESULTS. Datasets of the same truth settings share one batch. Each\n"
              f"finished batch is saved: --resume continues, and --budget stops starting batches that would not fit.\n\n"
              f"example:\n  funnel-jax study precision --dry-run                 # the plan and its cost, nothing run\n"
              f"  funnel-jax study precision\n"
@@ -133,16 +139,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help=f"minutes: no batch starts that is estimated to end later (0: no limit; default "
                          f"{PRECISION_BUDGET_MIN:g}); the datasets left are named in the report")
     sp.add_argument("--resume", action="store_true",
-                    help="reuse the truths in RESULTS/verified_precision.json (same spec, seed and rows)")
+                    help="reuse the truths in the report's JSON in RESULTS (same spec, seed and rows)")
     sp.add_argument("--dry-run", action="store_true", help="print the plan and its cost estimate; run nothing")
     sp.add_argument("--truth-actuator-output", choices=ACTUATOR_OUTPUTS, default="held",
                     help="the truth's thrusters on sampled-loop datasets: held (as the datasets were made, the default) "
                          "or stagewise (each RK4 stage sees the output at its own time: the same model at RK4's order; "
-                         "→ RESULTS/verified_precision_stagewise.{md,json})")
+                         "a report of its own)")
     sp.add_argument("--truth-current-switch", choices=CURRENT_SWITCHES, default="stage",
                     help="the truth's crossings of a current zone on sampled-loop datasets: stage (each RK4 stage in "
                          "its own zone, as the datasets were made, the default) or located (each crossing located and "
-                         "the step split there; adds _located to the report's name)")
+                         "the step split there; a report of its own)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -178,8 +184,8 @@ def _convergence(args) -> int:
             if not path.is_file():
                 raise UsageError(f"SPEC {name!r}: no such spec file {path} (give a sweep name of sweeps/ or a "
                                  "path ending in .toml)")
-    from funnel_jax.analysis import convergence
     from funnel_jax.cli.common import read_spec
+    from funnel_jax.study import convergence
     from funnel_jax.sweep.spec import SpecError, parse_spec
 
     for name in [] if args.sources else (args.specs or SPECS):  # every spec parses before anything runs
@@ -203,7 +209,7 @@ def _stiffness(args) -> int:
     from funnel_jax.sim.preflight import check_output_dir
 
     check_output_dir(args.out, "OUT")
-    from funnel_jax.analysis import stiffness
+    from funnel_jax.study import stiffness
 
     _log(f"stiffness: {len(stiffness.CASES)} representative runs, then the Jacobian at every logged state")
     stiffness.run(args.out)
@@ -222,10 +228,10 @@ def _otter(args) -> int:
         fj.RunConfig(plant="otter", tf=args.tf, log_interval=args.tf / 20)
     except (ValueError, TypeError) as e:
         raise UsageError(f"--tf {args.tf:g}: {e}") from None
-    from funnel_jax.analysis import otter_study
+    from funnel_jax.study import otter
 
-    _log(f"otter: {len(otter_study.CASES)} cases of {args.tf:g} s, each verified (a run at dt / 2 and a chaos probe)")
-    path = otter_study.run(args.tf, args.out, log=_log)
+    _log(f"otter: {len(otter.CASES)} cases of {args.tf:g} s, each verified (a run at dt / 2 and a chaos probe)")
+    path = otter.run(args.tf, args.out, log=_log)
     print(path)
     return 0
 
@@ -243,8 +249,9 @@ def _comparison(args) -> int:
 
     root = pathlib.Path(args.results)
     check_input_dir(root, "--results")
-    _need_datasets(root / "comparison", comparison.LAWS, "study comparison")
-    check_output_file(root / "comparison" / "summary.md", "--results")
+    _need_datasets(root / comparison.FOLDER, comparison.LAWS, "study comparison")
+    for f in comparison.outputs(root):
+        check_output_file(f, "--results")
     comparison.run(root)
     return 0
 
@@ -255,9 +262,9 @@ def _laws(args) -> int:
 
     root = pathlib.Path(args.results)
     check_input_dir(root, "--results")
-    out = pathlib.Path(args.out) if args.out else root / "comparison"
-    for f in ("asv_small.md", "asv_small.json", "asv_small.png", "asv_small_starts.png"):
-        check_output_file(out / f, "--out")
+    out = laws.out_dir(root, args.out)
+    for f in laws.outputs(out):
+        check_output_file(f, "--out")
     try:
         laws.run(root, out, log=_log)  # checks every tuning and grid before it writes
     except (FileNotFoundError, ValueError) as e:
@@ -272,8 +279,8 @@ def _real_boat(args) -> int:
     for d in args.datasets:
         check_input_dir(pathlib.Path(d), "DATASET")
     out = pathlib.Path(args.out)
-    for f in ("summary.md", "summary.json", "pareto.png"):
-        check_output_file(out / f, "--out")
+    for f in real_boat.outputs(out):
+        check_output_file(f, "--out")
     try:
         real_boat.run(args.datasets, out, log=_log)
     except FileNotFoundError as e:  # a folder that is not a sweep's output (no _spec.toml, no chunks)
@@ -289,7 +296,8 @@ def _verified(args) -> int:
 
     root = pathlib.Path(args.results)
     check_input_dir(root, "--results")
-    check_output_file(root / "verified.md", "--results")
+    for f in verified.outputs(root):
+        check_output_file(f, "--results")
     try:
         verified.run(root)
     except FileNotFoundError as e:
@@ -302,7 +310,7 @@ def _precision(args) -> int:
 
     if not (math.isfinite(args.budget) and args.budget >= 0):
         raise UsageError(f"--budget {args.budget:g}: minutes must be a finite number ≥ 0 (0: no limit)")
-    from funnel_jax.analysis import precision
+    from funnel_jax.study import precision
 
     try:  # every option, then the names, before any dataset is read or run
         precision.check_options(args.sample, args.confirm, args.seed, args.budget * 60)
@@ -312,11 +320,11 @@ def _precision(args) -> int:
         raise UsageError(str(e)) from None
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
-    stem = precision.report_stem(args.truth_actuator_output, args.truth_current_switch)
-    for suffix in (".md", ".json"):
-        check_output_file(root / f"{stem}{suffix}", "--results")
-    if args.resume and not (root / f"{stem}.json").is_file():
-        _log(f"--resume: no {root / f'{stem}.json'} yet; starting afresh")
+    report = precision.outputs(root, args.truth_actuator_output, args.truth_current_switch)
+    for f in report:
+        check_output_file(f, "--results")
+    if args.resume and not report[1].is_file():
+        _log(f"--resume: no {report[1]} yet; starting afresh")
     from funnel_jax.bench.timing import machine
 
     m = machine()

@@ -13,8 +13,8 @@ into growth, and a run "diverges" because of the integrator, not the controller.
 the current's jumps at zone borders (they are not in ∂f/∂x) and says nothing about the region far from
 the trajectory; it is a local time scale, not a proof.
 
-``funnel-jax study stiffness [OUT]`` writes ``stiffness.json`` and ``stiffness.md`` for the
-representative runs of :data:`CASES` (default OUT: results/convergence).
+``funnel-jax study stiffness [OUT]`` writes the eigenvalue summary and its table for the representative
+runs of :data:`CASES` into OUT (:func:`outputs`; default results/convergence).
 """
 from __future__ import annotations
 
@@ -31,6 +31,14 @@ from funnel_jax.model.controllers.funnel import ControllerParams, ControllerStat
 from funnel_jax.params import Params
 from funnel_jax.sim.components import components
 from funnel_jax.sim.rollout import SimState, closed_loop, simulate
+
+RESULT, TABLE = "stiffness.json", "stiffness.md"  # the files written into OUT
+
+
+def outputs(out: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    """The files the study writes into ``out``: (the per-case result, the table)."""
+    out = pathlib.Path(out)
+    return out / RESULT, out / TABLE
 
 
 def logged_states(res, params: Params) -> SimState:
@@ -137,7 +145,7 @@ def ravel_rows(states: SimState) -> jax.Array:
 
 def table(result: dict) -> str:
     lines = ["# Stiffness of the closed loop along representative runs", "",
-             "Made by `funnel-jax study stiffness` (funnel_jax/analysis/stiffness.py: eigenvalues of ∂f/∂x of the "
+             "Made by `funnel-jax study stiffness` (funnel_jax/study/stiffness.py: eigenvalues of ∂f/∂x of the "
              "28-state closed loop at every logged state; the largest step that keeps every dt λ with Re λ < 0 inside "
              "the Euler / RK4 stability region).", "",
              "| run | stiffest \\|λ\\| (median / worst, 1/s) | worst λ (1/s) at t | Euler: max stable dt (median / worst) | "
@@ -152,12 +160,12 @@ def table(result: dict) -> str:
 
 
 def run(out: str | pathlib.Path = "results/convergence", log=print) -> pathlib.Path:
-    """The study of :data:`CASES` → OUT/stiffness.json and OUT/stiffness.md; the .md path."""
+    """The study of :data:`CASES` → OUT (:func:`outputs`); the table's path."""
     from funnel_jax.sim.io import write_text_atomic
 
-    out = pathlib.Path(out)
+    json_path, md_path = outputs(out)
     result = study()
-    write_text_atomic(json.dumps(result) + "\n", out / "stiffness.json")
-    path = write_text_atomic(table(result), out / "stiffness.md")
+    write_text_atomic(json.dumps(result) + "\n", json_path)
+    path = write_text_atomic(table(result), md_path)
     log(table(result))
     return path

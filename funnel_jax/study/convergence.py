@@ -7,9 +7,9 @@ A chaos probe of the reference (initial state moved by 1e-10, funnel_jax.sim.ver
 the reproducibility floor: where the loop is chaotic, no step brings event times closer to the
 reference than the probe does, and only verdicts and statistics of times are meaningful.
 
-``funnel-jax study convergence [OUT] [SPEC ...]`` writes ``convergence.parquet`` (one row per
-run × scheme × step), ``convergence.md`` and ``convergence.png`` into OUT (default
-results/convergence). This study chose the example sweeps' integration (docs/guide/verification.md).
+``funnel-jax study convergence [OUT] [SPEC ...]`` writes the rows (one per run × scheme × step), the
+table and the figure into OUT (:func:`outputs`; default results/convergence). This study chose the example
+sweeps' integration (docs/guide/verification.md).
 """
 from __future__ import annotations
 
@@ -19,16 +19,23 @@ import time
 import numpy as np
 import pandas as pd
 
-from funnel_jax.sim.driver import run
-from funnel_jax.sweep import parse_spec
-from funnel_jax.sweep.chunk import _segments
-from funnel_jax.sweep.plan import batch_params, plan_table
+from funnel_jax.sim.driver import run as run_rollout
 from funnel_jax.sim.verify import EVENT_TIMES, VERDICTS, perturbed
+from funnel_jax.sweep import parse_spec
+from funnel_jax.sweep.plan import batch_params, plan_table
+from funnel_jax.sweep.spec import segmented
 
 LADDER = {"euler": (1e-3, 5e-4, 2.5e-4, 1.25e-4), "rk4": (2e-3, 1e-3, 5e-4, 2.5e-4)}
 REFERENCE = ("rk4", 2.5e-4)
 SPECS = ("paper_gains", "lookahead", "model_mismatch", "funnel_shape", "initial_conditions", "tuned_neighbourhood")
 RTOL = 0.05  # the event-time tolerance of funnel_jax.sim.verify's default
+ROWS, TABLE, FIGURE = "convergence.parquet", "convergence.md", "convergence.png"  # the files written into OUT
+
+
+def outputs(out: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path, pathlib.Path]:
+    """The files the study writes into ``out``: (the rows, the table, the figure)."""
+    out = pathlib.Path(out)
+    return out / ROWS, out / TABLE, out / FIGURE
 
 
 def representative(spec, k: int = 6) -> pd.DataFrame:
@@ -38,8 +45,15 @@ def representative(spec, k: int = 6) -> pd.DataFrame:
     return plan.iloc[idx].reset_index(drop=True)
 
 
-def _joined(params_list, sizes):
-    """One batch of several batches' Params (every leaf broadcast to its batch, then concatenated)."""
+def join_params(params_list, sizes):
+    """One batch of several batches' Params (every leaf broadcast to its batch, then concatenated).
+
+    Args:
+      params_list: Params of the same structure, each batched (or broadcast) over its own runs.
+      sizes: the number of runs of each, in order.
+    Returns:
+      Params of sum(sizes) runs, every leaf batched; runs of several sweeps then share one driver call.
+    """
     import jax
     import jax.numpy as jnp
 
@@ -68,15 +82,15 @@ def study_group(specs, k: int = 6, log=print, ladder=None, reference=None) -> pd
     """
     ladder, reference = ladder or LADDER, reference or REFERENCE
     picks = [representative(s, k).assign(sweep=s.name) for s in specs]
-    params = _joined([batch_params(s, r) for s, r in zip(specs, picks)], [len(r) for r in picks])
+    params = join_params([batch_params(s, r) for s, r in zip(specs, picks)], [len(r) for r in picks])
     rows = pd.concat(picks, ignore_index=True)
-    base, segments = _segments(specs[0])
+    base, segments = segmented(specs[0].cfg)
     names = "+".join(s.name for s in specs)
     frames = []
 
     def one(cfg, p, label):
         t0 = time.perf_counter()
-        m = run(p, cfg, segments=segments, stop_when_all_diverged=True).metrics
+        m = run_rollout(p, cfg, segments=segments, stop_when_all_diverged=True).metrics
         out = rows.copy()
         for name in VERDICTS + EVENT_TIMES:
             out[name] = np.asarray(m[name])
@@ -180,7 +194,7 @@ def run(out: str | pathlib.Path = "results/convergence", specs: list[str] | tupl
         ladder: dict | None = None, reference: tuple[str, float] = REFERENCE, sources: list[str] | None = None,
         command: str = "funnel-jax study convergence", log=lambda s: print(s, flush=True)) -> int:
     """Run the study of ``specs`` (sweep names or spec paths; default :data:`SPECS`) into OUT, or, with
-    ``sources``, report the rows of those convergence.parquet files. ``command`` is named in convergence.md."""
+    ``sources``, report the rows of those files (:data:`ROWS` of earlier calls). ``command`` is named in the table."""
     from funnel_jax.sim.io import write_parquet_atomic
 
     ladder = dict(ladder or LADDER)
@@ -190,7 +204,7 @@ def run(out: str | pathlib.Path = "results/convergence", specs: list[str] | tupl
     out.mkdir(parents=True, exist_ok=True)
     if sources:
         df = pd.concat([pd.read_parquet(f) for f in sources], ignore_index=True)
-        write_parquet_atomic(df, out / "convergence.parquet")
+        write_parquet_atomic(df, outputs(out)[0])
         return _report(df, out, command)
     parsed = []
     for name in names:
@@ -204,15 +218,16 @@ def run(out: str | pathlib.Path = "results/convergence", specs: list[str] | tupl
         log(f"{' + '.join(s.name for s in group)}: {group[0].cfg.tf:g} s")
         frames.append(study_group(group, log=log, ladder=ladder, reference=reference))
         df = pd.concat(frames, ignore_index=True)
-        write_parquet_atomic(df, out / "convergence.parquet")  # finished groups survive an interrupt
+        write_parquet_atomic(df, outputs(out)[0])  # finished groups survive an interrupt
     return _report(df, out, command)
 
 
 def _report(df: pd.DataFrame, out: pathlib.Path, command: str) -> int:
     from funnel_jax.sim.io import write_text_atomic
 
+    _, md, png = outputs(out)
     res = against_reference(df)
-    write_text_atomic(table(res, command.strip()), out / "convergence.md")
-    figure(res, out / "convergence.png")
-    print(out / "convergence.md")
+    write_text_atomic(table(res, command.strip()), md)
+    figure(res, png)
+    print(md)
     return 0
