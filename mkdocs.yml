@@ -75,6 +75,7 @@ nav:
       - The model, and how the paper is read: reference/model.md
       - Metrics: reference/metrics.md
       - Numerics: reference/numerics.md
+      - Studies and tuning, their numbers: reference/studies.md
       - Command line: reference/cli.md
       - Bad input and crashes: reference/errors.md
       - Tests: reference/tests.md
@@ -88,6 +89,8 @@ nav:
       - The contract: api/contract.md
       - Model: api/model.md
       - Simulation: api/sim.md
-      - Sweeps and tuning: api/sweep.md
+      - Sweeps: api/sweep.md
+      - Tuning: api/tune.md
       - Analysis: api/analysis.md
+      - Studies: api/study.md
       - Benchmarks: api/bench.md

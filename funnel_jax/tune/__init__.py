@@ -53,6 +53,6 @@ __all__ = [
     "DEFAULT_BOUNDS", "FORWARD_MAX_PARAMS", "GRADIENT_MODES", "HARDWARE_METRICS", "HARDWARE_TERMS", "LOSS_KEYS",
     "RUN_ALWAYS", "RUN_IF_SET", "STATE_FILE", "TOP_KEYS", "TUNE_KEYS", "UNSUPPORTED_OPTIMIZERS", "LossWeights",
     "TuneResult", "TuneSpec", "apply_values", "auto_mode", "best_toml", "block_steps_for", "initial_u", "load_state",
-    "loss_config", "loss_terms", "make_loss", "parse_tune_spec", "robust_params", "run_table", "run_tune", "to_unconstrained",
-    "to_value", "total", "value_and_grad", "values",
+    "loss_config", "loss_terms", "make_loss", "parse_tune_spec", "robust_params", "run_table", "run_tune",
+    "to_unconstrained", "to_value", "total", "value_and_grad", "values",
 ]

@@ -21,8 +21,8 @@ The loss (docs/guide/tuning.md) is a weighted sum of time averages over the hori
   excess = ∫ Σ_i (max(|τ_c,i| − τ_sat,i, 0)/τ_sat,i)² dt, the commanded thrust beyond τ_sat (C¹);
   rate = ∫ Σ_i (τ̇_c,i / r_i)² dt, actuator rate use (r_i = ``rate_max_i``, or τ_sat,i/T_c where unlimited).
   Weights 0 by default, and a zero weight adds nothing (not even 0 · term), so that a loss without
-  hardware weights is the same program as one without the terms. A non-zero weight needs thrusters: [base] control = "sampled" with an actuator
-  that has limits (a SpecError otherwise; the continuous loop has none).
+  hardware weights is the same program as one without the terms. A non-zero weight needs thrusters:
+  [base] control = "sampled" with an actuator that has limits (a SpecError otherwise; the continuous loop has none).
 
 Over a batch of scenarios (robust axes), the per-run losses are reduced by their mean or a soft
 maximum T_s·log mean exp(L/T_s). The gradient is taken by forward or reverse mode (:func:`value_and_grad`).
