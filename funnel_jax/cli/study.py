@@ -1,7 +1,7 @@
 """Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison tables, the verified fractions and their precision.
 
 Each study writes its report (a table in markdown, with its figures and data) into the folder
-named below, and prints the report's path.
+named below.
 
 example:
   funnel-jax study convergence                       # every example sweep → results/convergence

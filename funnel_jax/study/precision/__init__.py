@@ -1,7 +1,7 @@
 """The precision of "verified": a stratified sample of each verified dataset re-run at a 10× finer RK4 step.
 
     funnel-jax study precision [--results DIR] [--sample N] [--confirm K] [--budget MIN] [--resume]
-                                                     # → RESULTS/verified_precision.{md,json}
+                                                     # → a report and its JSON in RESULTS
 
 A row's status *verified* (funnel_jax.sim.verify) rests on a check at dt / 2 and a chaos probe. This
 study measures how often that label is right. For every dataset below RESULTS with verification
@@ -17,7 +17,8 @@ columns it
 3. calls a row *right* when its committed verdicts equal the truth's and each event time is within
    max(5 % |T_truth|, 2 primary steps) of the truth's (:func:`funnel_jax.study.precision.judge.judge`);
 4. gives per dataset the fraction right with its Wilson 95 % interval against the floor of 95 %
-   (:mod:`funnel_jax.study.precision.report`, which writes the JSON and the markdown).
+   (:mod:`funnel_jax.study.precision.report`, which writes the JSON and the markdown and names them:
+   :func:`~funnel_jax.study.precision.report.outputs`).
 
 The names below are what callers use, at the package's own path (``run`` and ``judge`` are the functions;
 the modules of those names are ``funnel_jax.study.precision.run`` and ``.judge`` in ``sys.modules``). Each

@@ -2,7 +2,7 @@
 
 :func:`assess` turns a :class:`~funnel_jax.study.precision.sample.Job` into its entry of the JSON (one
 record per sampled row with its committed values, truth and confirmation, and the dataset's fraction right);
-:func:`markdown` writes RESULTS/verified_precision.md from that document, so that the report can be
+:func:`markdown` writes the report's markdown from that document, so that the report can be
 written again from the JSON alone. :func:`outputs` names the two files; :func:`stale` tells an entry
 whose dataset has been made again since.
 """
@@ -134,7 +134,7 @@ def _calls(calls: Sequence[Mapping]) -> str:
 
 
 def markdown(doc: dict) -> str:
-    """results/verified_precision.md from the JSON document."""
+    """The report's markdown from its JSON document (:func:`outputs`: the two files)."""
     s = doc["settings"]
     lines = ["# The precision of \"verified\": sampled verified rows against a finer RK4 step", "",
              f"Made by {_calls(doc['calls'])} (funnel_jax/study/precision/) on {doc['machine']}. The machine was "
@@ -156,13 +156,13 @@ def markdown(doc: dict) -> str:
                  "\"stagewise\"`): each RK4 stage sees the thrusters' output at its own time, the rate-limited lag "
                  "solved in closed form, where the datasets hold it over each step at its end value. The same model "
                  "as dt → 0, integrated at RK4's order instead of the held output's first order; "
-                 "`verified_precision.md` has the truth with held thrusters."
+                 f"`{report_stem()}.md` has the truth with held thrusters."
                  if s.get("truth_actuator_output", "held") == "stagewise" else "") + (
                  " Its zone crossings are **located** (`current_switch = \"located\"`): the current of Simulation A "
                  "jumps where the vessel crosses into another zone, and the truth locates each crossing and splits its "
                  "step there, where the datasets let each stage take its own zone (a jump integrated at first order, "
                  "an error of about 1e-6 m at each crossing that the loop amplifies). "
-                 "`verified_precision_stagewise.md` has the truth that integrates across the jumps."
+                 f"`{report_stem('stagewise')}.md` has the truth that integrates across the jumps."
                  if s.get("truth_current_switch", "stage") == "located" else ""), "",
              f"A row is **right** when its committed verdicts (violated, diverged, converged) equal the truth's and "
              f"each event time (first violation, divergence, convergence) is within max({s['time_rtol']:.0%} "

@@ -247,7 +247,7 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
         dry_run: bool = False, command: str = "funnel-jax study precision", machine: str | None = None,
         truth_output: str = "held", truth_switch: str = "stage",
         log: Callable[[str], None] = print) -> pathlib.Path | None:
-    """Measure the precision of "verified" per dataset; write RESULTS/verified_precision.{md,json}; the md's path.
+    """Measure the precision of "verified" per dataset; write the report and its JSON in RESULTS; the report's path.
 
     Args:
       results: the results root.
@@ -257,13 +257,12 @@ def run(results: str | pathlib.Path = HERE, names: Sequence[str] | None = None, 
       seed: the sampler's seed.
       budget_s: no batch starts whose estimated end is past this many seconds from the start (0: no limit);
         the datasets left are named in the report, and ``resume`` continues them.
-      resume: reuse the truths of an existing RESULTS/verified_precision.json (same spec, seed and rows).
+      resume: reuse the truths of the report's existing JSON (same spec, seed and rows).
       dry_run: print the plan and its cost estimate, run nothing (returns None).
       command: the command line the report names.
       machine: the machine the report names (default :func:`machine_line`).
       truth_output: the truth's thrusters on sampled-loop datasets (:func:`truth_config`); "stagewise"
-        writes RESULTS/verified_precision_stagewise.{md,json}
-        (:func:`~funnel_jax.study.precision.report.outputs`), so that both stand.
+        writes a report of its own (:func:`~funnel_jax.study.precision.report.outputs`), so that both stand.
       truth_switch: the truth's zone crossings there (:func:`truth_config`); "located" adds ``_located`` to the name.
     Raises:
       PrecisionError: a bad option or dataset name (before anything is run).
