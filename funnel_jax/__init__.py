@@ -24,7 +24,7 @@ _LAZY = {
     "default_params": "funnel_jax.sim.components",
     "RunConfig": "funnel_jax.config",
     **{n: "funnel_jax.model.controllers.base" for n in ("ControlOutput", "Controller", "Measurement", "Reference")},
-    "Integrator": "funnel_jax.sim.integrators",
+    **{n: "funnel_jax.sim.solvers.base" for n in ("Integrator", "Solver", "fixed_step")},
     "Plant": "funnel_jax.model.plants.base",
     "PlantState": "funnel_jax.model.plants.base",
     "Scenario": "funnel_jax.model.scenarios.base",

@@ -79,8 +79,8 @@ class RunConfig:
         need not set it yourself.
       stepsize: "constant" (the fixed-step rollout at ``dt``, the default) or "pi" (error-controlled
         steps, funnel_jax.sim.adaptive: each run its own step size, chosen by a PI controller,
-        funnel_jax.sim.stepsize; ``dt`` is then the first trial step). "pi" needs an integrator with
-        an error estimate (``bosh3``, ``tsit5``: funnel_jax.sim.solvers) and control = "continuous".
+        funnel_jax.sim.solvers.stepsize; ``dt`` is then the first trial step). "pi" needs an integrator with
+        an error estimate (``bosh3``, ``tsit5``, ``ros23``: funnel_jax.sim.solvers) and control = "continuous".
       rtol, atol: relative and absolute tolerance of the scaled step error (stepsize = "pi").
       dtmin: a run whose step would have to shrink below this stops with solver_status 1, s.
       dtmax: longest step, s (steps also end on the log, norm and switch times).
@@ -189,7 +189,7 @@ class RunConfig:
         if self.control != "continuous":
             raise ValueError(f"stepsize={self.stepsize!r} needs control='continuous' (the sampled loop's held "
                              f"command is not supported with error-controlled steps yet), not {self.control!r}")
-        if getattr(registry.integrators.get(self.integrator), "error_order", None) is None:
+        if integrator_of(self.integrator).error_order is None:
             raise ValueError(f"stepsize={self.stepsize!r} needs an integrator with an error estimate "
                              f"(bosh3, tsit5, ros23), not integrator={self.integrator!r}")
         if self.checkpoint or self.truncate_blocks:
@@ -214,6 +214,15 @@ class RunConfig:
     def replace(self, **changes) -> "RunConfig":
         """A copy with ``changes`` applied (validated)."""
         return dataclasses.replace(self, **changes)
+
+
+def integrator_of(name: str):
+    """The solver value of the integrator ``name`` (funnel_jax.sim.solvers.base.Solver), resolved once and cached.
+
+    The same value as ``components(cfg).integrator`` (funnel_jax.sim.components): the registry adapts a
+    plug-in's one-function Integrator when the name is first resolved.
+    """
+    return registry.integrators.get(name)
 
 
 def _whole(what: str, ratio: float) -> None:

@@ -11,7 +11,7 @@ builds a ``GradientTransformation`` and gymnax / brax ``make`` an environment::
 A name is found, in this order, among
 
 1. the registered names (the built-in components register themselves: every module of
-   ``funnel_jax.model.controllers`` / ``.plants`` / ``.scenarios`` and ``funnel_jax.sim.integrators``
+   ``funnel_jax.model.controllers`` / ``.plants`` / ``.scenarios`` and ``funnel_jax.sim.solvers``
    is imported on the first lookup);
 2. a module-qualified name ``package.module:factory`` (imported on use; no registration
    needed), e.g. ``--controller mypkg.ctrl:my_law``;
@@ -21,6 +21,10 @@ A name is found, in this order, among
 
 An unknown name raises :class:`UnknownComponent` (a ``ValueError``) naming the closest
 registered one; the CLI reports it with exit status 2.
+
+A registry may *adapt* what a factory returns, once, when the name is resolved: the integrators'
+turns a plug-in's one-function ``Integrator(increment, order)`` into the full solver value
+(funnel_jax.sim.solvers.base.as_solver), so that every caller reads the same value.
 """
 from __future__ import annotations
 
@@ -45,12 +49,15 @@ class Registry:
       kind: "controller", "plant", "scenario" or "integrator" (for messages).
       builtins: modules (or packages, whose every submodule is imported) holding the
         built-in components, imported on the first lookup.
+      adapt: ``"package.module:function"`` applied to what a factory returns (imported on first use),
+        or None: the value as the factory made it.
     """
 
-    def __init__(self, kind: str, builtins: tuple[str, ...]):
+    def __init__(self, kind: str, builtins: tuple[str, ...], adapt: str | None = None):
         self.kind = kind
         self.group = f"funnel_jax.{kind}s"
         self._builtins = builtins
+        self._adapt = adapt
         self._factories: dict[str, Callable[..., Any]] = {}
         self._loaded = False
 
@@ -89,8 +96,18 @@ class Registry:
         self.factory(name)
 
     def get(self, name: str, **opts) -> Any:
-        """The component ``name`` made with static options ``opts`` (cached: same name and options, same value)."""
+        """The component ``name`` made with options ``opts``, adapted (cached: same name and options, same value)."""
         return _make(self, name, tuple(sorted(opts.items())))
+
+    def adapted(self, name: str, value: Any) -> Any:
+        """What the factory of ``name`` returned, through this registry's ``adapt`` (ValueError naming ``name``)."""
+        if self._adapt is None:
+            return value
+        modname, _, attr = self._adapt.partition(":")
+        try:
+            return getattr(importlib.import_module(modname), attr)(value)
+        except ValueError as e:
+            raise ValueError(f"{self.kind} {name!r}: {e}") from None
 
     def accepts(self, name: str, option: str) -> bool:
         """Whether the factory of ``name`` takes the keyword option ``option``."""
@@ -116,7 +133,7 @@ class Registry:
 
 @functools.lru_cache(maxsize=None)
 def _make(reg: Registry, name: str, opts: tuple) -> Any:
-    return reg.factory(name)(**dict(opts))
+    return reg.adapted(name, reg.factory(name)(**dict(opts)))
 
 
 def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
@@ -139,6 +156,6 @@ def _import_qualified(name: str, kind: str) -> Callable[..., Any]:
 controllers = Registry("controller", ("funnel_jax.model.controllers",))
 plants = Registry("plant", ("funnel_jax.model.plants",))
 scenarios = Registry("scenario", ("funnel_jax.model.scenarios",))
-integrators = Registry("integrator", ("funnel_jax.sim.integrators", "funnel_jax.sim.solvers", "funnel_jax.sim.rosenbrock"))
+integrators = Registry("integrator", ("funnel_jax.sim.solvers",), adapt="funnel_jax.sim.solvers.base:as_solver")
 sensors = Registry("sensor", ("funnel_jax.model.sensors",))
 actuators = Registry("actuator", ("funnel_jax.model.actuators",))

@@ -112,10 +112,11 @@ ROS23 = textwrap.dedent("""
 
 
 def test_ros23_batches_stay_on_one_device_and_return(tmp_path):
-    """ros23's LU inside the loop hung when its batch was split over two host devices (devices.splittable)."""
-    from funnel_jax.sim.devices import splittable
+    """ros23's LU inside the loop hung when its batch was split over two host devices (its Solver.splittable)."""
+    from funnel_jax.sim.components import components
 
-    assert not splittable("ros23") and splittable("rk4") and splittable("tsit5")
+    split = lambda name: components(fj.RunConfig(integrator=name)).integrator.splittable  # noqa: E731
+    assert not split("ros23") and split("rk4") and split("tsit5")
     x = _run(2, tmp_path, ROS23)
     assert x.shape == (32,) and np.all(np.isfinite(x))
 

@@ -1,4 +1,4 @@
-"""Integrators (funnel_jax/sim/integrators.py): the observed order of every registered scheme.
+"""Integrators (funnel_jax/sim/solvers/): the observed order of every registered scheme, and the plug-in forms.
 
 Two checks: on a linear ODE with a known exact solution (nothing but the scheme's own
 ``increment``), and on the smooth closed loop (lookahead law, Table 2 gains, no current
@@ -17,7 +17,7 @@ from scipy.linalg import expm
 
 import funnel_jax as fj
 from funnel_jax import registry
-from funnel_jax.sim.integrators import axpy
+from funnel_jax.sim.solvers import Integrator, Solver, axpy, fixed_step
 from funnel_jax.sim.components import components
 from funnel_jax.sim.rollout import closed_loop, initial_state
 
@@ -92,6 +92,41 @@ def test_the_documented_integrator_from_outside_the_package(tmp_path):
         assert np.max(np.abs(final - _closed_loop_reference())) < 1e-4
     finally:
         sys.path.remove(str(tmp_path))
+
+
+def _plain_heun(f, t, x, dt, trig=None):
+    """Heun's step written as a plug-in would: no ``keep``."""
+    k1, out = f(t, x, trig)
+    k2, _ = f(t + dt, axpy(dt, k1, x))
+    return jax.tree_util.tree_map(lambda a, b: (a + b) / 2.0, k1, k2), out
+
+
+def test_a_plug_in_returning_the_one_function_integrator_is_wrapped_once(monkeypatch):
+    """A factory returning Integrator(increment, order) resolves to the full solver value, once, for every caller."""
+    made = []
+    monkeypatch.setitem(registry.integrators._factories, "plain-heun",
+                        lambda: made.append(1) or Integrator(_plain_heun, 2))
+    sv = registry.integrators.get("plain-heun")
+    assert isinstance(sv, Solver) and (sv.order, sv.stages, sv.error_order) == (2, 2, None)
+    assert sv.splittable and not sv.takes_keep and registry.integrators.get("heun").takes_keep
+    assert components(CFG.replace(integrator="plain-heun")).integrator is sv and made == [1]
+    # its step is the increment's, as fixed_step makes it, and Heun's own
+    y0 = {"x": jnp.array([1.0, 0.5]), "y": jnp.array(1.5)}
+    d, _ = _plain_heun(_linear, 0.2, y0, 0.1)
+    for st in (sv.step(_linear, 0.2, y0, 0.1), fixed_step(_plain_heun, 2).step(_linear, 0.2, y0, 0.1),
+               registry.integrators.get("heun").step(_linear, 0.2, y0, 0.1)):
+        assert st.error is None and st.dense is None
+        for a, b in zip(jax.tree_util.tree_leaves(st.x), jax.tree_util.tree_leaves(axpy(0.1, d, y0))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert fj.Integrator is Integrator and fj.fixed_step is fixed_step
+
+
+def test_a_factory_returning_something_else_is_refused_by_name(monkeypatch):
+    monkeypatch.setitem(registry.integrators._factories, "not-a-scheme", lambda: (lambda f, t, x, dt: None))
+    with pytest.raises(ValueError, match="integrator 'not-a-scheme': an integrator factory must return a Solver"):
+        registry.integrators.get("not-a-scheme")
+    with pytest.raises(ValueError, match="order=0 must be an integer"):
+        fixed_step(_plain_heun, 0)
 
 
 CFG = fj.RunConfig(plant="vessel", controller="lookahead", current_layout="none", tf=2.0, log_interval=2.0)

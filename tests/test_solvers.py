@@ -1,4 +1,4 @@
-"""Solvers with an error estimate (funnel_jax/sim/solvers.py), the PI controller (sim/stepsize.py) and RunConfig's fields.
+"""Solvers with an error estimate (funnel_jax/sim/solvers/), the PI controller (solvers/stepsize.py), RunConfig fields.
 
 On a forced harmonic oscillator with a known solution: each embedded pair has the order it
 declares, and so has its error estimate (err ~ h^error_order); FSAL hands the last stage on; the
@@ -11,8 +11,7 @@ import pytest
 
 import funnel_jax as fj
 from funnel_jax import registry
-from funnel_jax.sim import solvers as S
-from funnel_jax.sim import stepsize
+from funnel_jax.sim.solvers import erk, hermite, stepsize
 
 W = np.array([[0.0, 1.0], [-1.0, 0.0]])
 
@@ -31,9 +30,9 @@ def _slope(hs, errs):
     return float(np.polyfit(np.log(hs), np.log(errs), 1)[0])
 
 
-@pytest.mark.parametrize("name", S.PAIRS)
+@pytest.mark.parametrize("name", erk.PAIRS)
 def test_each_pair_has_its_order_and_so_has_its_error_estimate(name):
-    sv = S.solver(name)
+    sv = registry.integrators.get(name)
     step = jax.jit(lambda t, y, h, m: sv.step(_field, t, y, h, None, m))
     T, ns = 2.0, np.array([16, 32, 64, 128])
     glob, est, loc = [], [], []
@@ -53,9 +52,9 @@ def test_each_pair_has_its_order_and_so_has_its_error_estimate(name):
     assert np.all(np.array(est) > np.array(loc)), (est, loc)
 
 
-@pytest.mark.parametrize("name", S.PAIRS)
+@pytest.mark.parametrize("name", erk.PAIRS)
 def test_fsal_hands_the_last_stage_to_the_next_step(name):
-    sv = S.solver(name)
+    sv = registry.integrators.get(name)
     f = lambda t, y, trig=None: (_field(t, y)[0], {"y": y, "t": t})  # noqa: E731
     y0 = jnp.array([1.0, 0.0])
     m = sv.init(f, 0.0, y0)
@@ -72,17 +71,37 @@ def test_fsal_hands_the_last_stage_to_the_next_step(name):
 
 @pytest.mark.parametrize("name", ["euler", "heun", "midpoint", "rk4"])
 def test_fixed_step_schemes_through_the_solver_contract_are_unchanged(name):
-    integ = registry.integrators.get(name)
-    sv = S.solver(name)
+    sv = registry.integrators.get(name)
     y0 = jnp.array([0.7, -0.2])
-    incr, out = integ.increment(_field, 0.3, y0, 0.05)
+    incr, out = sv.increment(_field, 0.3, y0, 0.05)
     r = sv.step(_field, 0.3, y0, 0.05, None, sv.init(_field, 0.3, y0))
     assert r.error is None and r.dense is None and sv.error_order is None
     np.testing.assert_array_equal(np.asarray(r.x), np.asarray(y0 + 0.05 * incr))
     np.testing.assert_array_equal(np.asarray(r.out["y"]), np.asarray(out["y"]))
 
 
-@pytest.mark.parametrize("name", S.PAIRS)
+@pytest.mark.parametrize("name", ["euler", "heun", "midpoint", "rk4", *erk.PAIRS])
+def test_a_solver_declares_the_evaluations_of_f_its_step_makes(name):
+    """``stages`` (what the sweep's cost estimate and verify's read) counts f's calls: a fixed step's increment,
+    or an FSAL pair's first step with its init; and only ros23 (the LU inside the loop) stays on one device."""
+    sv = registry.integrators.get(name)
+    calls = []
+
+    def f(t, y, trig=None):
+        jax.debug.callback(lambda: calls.append(1))
+        return _field(t, y)
+
+    y0 = jnp.array([1.0, 0.0])
+    if sv.error_order is None:
+        sv.increment(f, 0.0, y0, 0.1)
+    else:
+        sv.step(f, 0.0, y0, 0.1, None, sv.init(f, 0.0, y0))
+    jax.effects_barrier()
+    assert len(calls) == sv.stages
+    assert sv.splittable and not registry.integrators.get("ros23").splittable
+
+
+@pytest.mark.parametrize("name", erk.PAIRS)
 def test_a_pair_as_a_fixed_step_integrator_is_its_propagated_solution(name):
     sv = registry.integrators.get(name)
     y0 = jnp.array([0.7, -0.2])
@@ -95,7 +114,7 @@ def test_hermite_is_exact_for_cubics():
     p = np.poly1d([0.7, -1.3, 0.4, 2.0])
     t0, h = 0.4, 0.9
     th = np.linspace(0, 1, 7)
-    got = S.hermite(th, h, p(t0), p(t0 + h), p.deriv()(t0), p.deriv()(t0 + h))
+    got = hermite(th, h, p(t0), p(t0 + h), p.deriv()(t0), p.deriv()(t0 + h))
     np.testing.assert_allclose(got, p(t0 + th * h), rtol=1e-13)
 
 
@@ -108,7 +127,7 @@ def test_pi_factors_shrink_on_rejection_and_never_grow_right_after_one():
 
 
 def test_the_pairs_are_selectable_by_name_and_the_mode_is_validated():
-    for name in S.PAIRS:
+    for name in erk.PAIRS:
         assert fj.RunConfig(integrator=name, stepsize="pi").integrator == name
     hash(fj.RunConfig(integrator="tsit5", stepsize="pi", rtol=1e-8))
     for bad, field in ((dict(stepsize="pi", integrator="rk4"), "stepsize"), (dict(stepsize="adaptive"), "stepsize"),
@@ -121,11 +140,11 @@ def test_the_pairs_are_selectable_by_name_and_the_mode_is_validated():
             fj.RunConfig(**bad)
 
 
-# ---- ros23: the linearly implicit Rosenbrock 2(3) (funnel_jax/sim/rosenbrock.py) ----
+# ---- ros23: the linearly implicit Rosenbrock 2(3) (funnel_jax/sim/solvers/rosenbrock.py) ----
 
 from typing import NamedTuple  # noqa: E402
 
-from funnel_jax.sim.rosenbrock import ros23  # noqa: E402
+from funnel_jax.sim.solvers.rosenbrock import ros23  # noqa: E402
 
 LAM = -1000.0  # a stiff eigenvalue: explicit RK4 needs h < 2.8 ms here, the steps below are up to 50 ms
 
@@ -192,7 +211,7 @@ def test_ros23_is_l_stable_where_an_explicit_step_explodes():
     s = _State(_Plant(jnp.asarray(1.0)), jnp.asarray(0.0))
     st = ros23().step(f, jnp.asarray(0.0), s, 1.0)
     assert abs(float(st.x.plant.x)) < 1e-5
-    rk4 = S.solver("rk4").step(f, jnp.asarray(0.0), s, 1.0)
+    rk4 = registry.integrators.get("rk4").step(f, jnp.asarray(0.0), s, 1.0)
     assert abs(float(rk4.x.plant.x)) > 1e20
 
 

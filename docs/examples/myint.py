@@ -2,7 +2,7 @@
 import jax
 
 from funnel_jax import registry
-from funnel_jax.sim.integrators import Integrator, axpy
+from funnel_jax.sim.solvers import axpy, fixed_step
 
 
 def _kutta3(f, t, x, dt, trig=None):
@@ -13,7 +13,7 @@ def _kutta3(f, t, x, dt, trig=None):
 
 
 def kutta3():
-    return Integrator(_kutta3, 3)
+    return fixed_step(_kutta3, 3)                # the full solver value: order 3, 3 stages, no error estimate
 
 
 registry.integrators.register("kutta3", kutta3)  # optional: `myint:kutta3` works without it

@@ -206,7 +206,7 @@ def _update(acc, t, k, out, X, p, weight, norm_steps):
 def _run_one(p, n_steps, dt, look, norm_steps, X, acc, rk4=False):
     """One run: Euler (or RK4) steps with divergence freezing (funnel_jax.sim.rollout.advance), then the final sample.
 
-    rk4: the classical RK4 step of funnel_jax.sim.integrators.rk4, the controller re-evaluated at every
+    rk4: the classical RK4 step of funnel_jax.sim.solvers.fixed.rk4, the controller re-evaluated at every
     stage and its states integrated with the plant's; the metrics read the first stage's output.
     """
     dX = np.zeros(N_STATE)

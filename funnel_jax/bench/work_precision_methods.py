@@ -38,9 +38,9 @@ from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
 from funnel_jax.sim import adaptive
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import components
-from funnel_jax.sim.devices import gather, jit, on_each_device, param_specs, split_batch, splittable
+from funnel_jax.sim.devices import gather, jit, on_each_device, param_specs, split_batch
 from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
-from funnel_jax.sim.solvers import hermite
+from funnel_jax.sim.solvers.base import hermite
 
 GRID_DT = 1e-3  # s: where diffrax's dense output is sampled for the metrics (the maps' step)
 KEYS = ("violated", "diverged", "converged", "first_violation_time", "divergence_time", "conv_time", "max_ratio")
@@ -162,7 +162,7 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
 _COMPILED: dict = {}  # the diffrax programs (its rtol and atol are arguments)
 
 
-SINGLE_DEVICE_DIFFRAX = frozenset({"Kvaerno5"})  # implicit: LU inside the loop, as ros23 (devices.SINGLE_DEVICE_INTEGRATORS)
+SINGLE_DEVICE_DIFFRAX = frozenset({"Kvaerno5"})  # implicit: LU inside the loop, as ros23 (its Solver.splittable)
 
 
 def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 100_000):
@@ -177,12 +177,12 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
     (funnel_jax.sim.devices.split_batch): its own program per device on its share of the runs, no
     communication. diffrax gets the same treatment (shard_map of its vmapped solve), so that all
     methods have the same cores. The implicit schemes (ros23, Kvaerno5) run on one device, as the
-    driver runs ros23 (funnel_jax.sim.devices.SINGLE_DEVICE_INTEGRATORS).
+    driver runs ros23 (``Solver.splittable`` False: funnel_jax.sim.solvers.rosenbrock).
     """
     key = (cfg, setting and setting[0], max_steps, id(params))
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     cfg = specialise(cfg, params)
-    splits = setting[0] not in SINGLE_DEVICE_DIFFRAX if kind == "diffrax" else splittable(cfg.integrator)
+    splits = setting[0] not in SINGLE_DEVICE_DIFFRAX if kind == "diffrax" else components(cfg).integrator.splittable
     params, m, n = split_batch(params, splits)
     split = lambda fn, *rest: fn if m is None else on_each_device(fn, m, (param_specs(params),) + rest)  # noqa: E731
     trim = lambda res: res if m is None else gather(res, n)  # noqa: E731

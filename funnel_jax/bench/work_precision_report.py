@@ -111,7 +111,7 @@ def _devices_line(machine: dict) -> str:
         return "- Devices: every method on one JAX device."
     return (f"- Devices: {len(devs)} JAX devices ({', '.join(devs)}); every method's batch is split over them (its "
             "program per device on its share of the runs, shard_map; diffrax's vmapped solve too), except ros23 and "
-            "diffrax's Kvaerno5, which run on one (funnel_jax.sim.devices.SINGLE_DEVICE_INTEGRATORS: an LU inside "
+            "diffrax's Kvaerno5, which run on one (funnel_jax.sim.solvers.rosenbrock, Solver.splittable: an LU inside "
             "the loop hung when split).")
 
 

@@ -163,12 +163,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
                   f"not yet written in {out}: {len(left)}")
             rate = _throughput(padded)
-            from funnel_jax import registry
+            from funnel_jax.sim.components import components
 
             # the bench's rate is Euler's with continuous control: another scheme or the sampled loop costs
             # what bench.verification measured per step; unmeasured, a scheme of s stages costs s× (rk4: 4)
             cfg = spec.cfg
-            step = _step_cost(cfg.integrator, cfg.control) or float(getattr(registry.integrators.get(cfg.integrator), "stages", registry.integrators.get(cfg.integrator).order))
+            step = _step_cost(cfg.integrator, cfg.control) or float(components(cfg).integrator.stages)
             secs = steps / rate * step * (spec.verify.cost(cfg) if spec.verify else 1.0)
             if spec.verify:
                 v = spec.verify

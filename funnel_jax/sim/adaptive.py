@@ -3,8 +3,8 @@
 The same closed loop as funnel_jax.sim.rollout (:func:`~funnel_jax.sim.rollout.closed_loop`), the
 same :class:`~funnel_jax.sim.rollout.LogRecord` rows at t = 0, Δ, …, tf and the same metric
 names, plus ``solver_status`` (metrics.STATUS_*), ``n_accepted`` and ``n_rejected``. The scheme is an
-embedded pair (funnel_jax.sim.solvers: bosh3, tsit5); its error estimate drives the PI
-controller of funnel_jax.sim.stepsize.
+embedded pair (funnel_jax.sim.solvers: bosh3, tsit5, ros23); its error estimate drives the PI
+controller of funnel_jax.sim.solvers.stepsize.
 
 Structure: an outer scan over the log intervals emits one row per interval start; inside it a
 while loop makes *attempts* until every run has reached the interval's end. A batch runs in
@@ -57,10 +57,10 @@ from funnel_jax.model.layout import trailing_params
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width, leaf_axes
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import Components, components
-from funnel_jax.sim.devices import gather, jit, mesh, on_each_device, param_specs, split_batch, splittable
+from funnel_jax.sim.devices import gather, jit, mesh, on_each_device, param_specs, split_batch
 from funnel_jax.sim.rollout import LogRecord, RolloutResult, SimState, closed_loop, in_blocks, initial_state
-from funnel_jax.sim.solvers import Solver, hermite, solver
-from funnel_jax.sim.stepsize import PIController, error_norm, factors, pi_controller
+from funnel_jax.sim.solvers.base import Solver, hermite
+from funnel_jax.sim.solvers.stepsize import PIController, error_norm, factors, pi_controller
 
 Array = jax.Array
 tree_map = jax.tree_util.tree_map
@@ -233,7 +233,7 @@ def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carr
         raise ValueError(f"funnel_jax.sim.adaptive runs stepsize='pi', not stepsize={cfg.stepsize!r}")
     dtype = jnp.dtype(cfg.dtype)
     comps = components(cfg)
-    sv = solver(cfg.integrator)
+    sv = comps.integrator
     bnd = 0 if axes is None else 1
     hot = params if axes is None else trailing_params(params)
     if axes is None:
@@ -442,7 +442,7 @@ def _concrete(params: Params) -> bool:
 
 def _on_devices(params: Params, cfg: RunConfig) -> RolloutResult:
     """The batch over every local device (as driver.run's fixed-step batches); on one inside a trace."""
-    placed, m, n = split_batch(params, splittable(cfg.integrator) and _concrete(params))
+    placed, m, n = split_batch(params, components(cfg).integrator.splittable and _concrete(params))
     return _run_jit(params, cfg) if m is None else gather(_sharded_jit(placed, cfg), n)
 
 

@@ -2,14 +2,17 @@
 
 :func:`components` turns the names of a RunConfig into one :class:`Components` value; the rollout
 resolves it once per trace and passes it down to every stage, so nothing below looks a name up
-again and no module keeps dispatch state.
+again and no module keeps dispatch state. The integrator is resolved to its solver value
+(funnel_jax.sim.solvers.base.Solver): its order, error order, stages, whether a batch may be split over
+the devices and whether its increment takes ``keep`` are attributes of that value, read where needed.
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 from funnel_jax import registry
-from funnel_jax.config import RunConfig
+from funnel_jax.config import RunConfig, integrator_of
 from funnel_jax.params import MetricParams, Params
 
 
@@ -17,7 +20,7 @@ class Components(NamedTuple):
     plant: object  # funnel_jax.model.plants.base.Plant
     controller: object  # funnel_jax.model.controllers.base.Controller
     scenario: object  # funnel_jax.model.scenarios.base.Scenario
-    integrator: object  # funnel_jax.sim.integrators.Integrator
+    integrator: object  # funnel_jax.sim.solvers.base.Solver
     sensor: object  # funnel_jax.model.sensors.Sensor
     actuator: object  # funnel_jax.model.actuators.Actuator
 
@@ -33,6 +36,7 @@ def controller_of(cfg: RunConfig):
     return registry.controllers.get(name, **opts)
 
 
+@functools.lru_cache(maxsize=None)
 def components(cfg: RunConfig) -> Components:
     """The plant, controller, scenario, integrator, sensor and actuator named by ``cfg`` (registry lookups, cached).
 
@@ -45,7 +49,7 @@ def components(cfg: RunConfig) -> Components:
         raise ValueError(f"current_switch='located' needs a scenario whose current depends on the position only "
                          f"through its zone (Scenario.current_by_zone); {cfg.scenario!r} does not declare it")
     return Components(registry.plants.get(cfg.plant), controller_of(cfg), scenario,
-                      registry.integrators.get(cfg.integrator), registry.sensors.get(cfg.sensor),
+                      integrator_of(cfg.integrator), registry.sensors.get(cfg.sensor),
                       registry.actuators.get(cfg.actuator))
 
 

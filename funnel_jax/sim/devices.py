@@ -27,18 +27,6 @@ AXIS = "batch"
 CPU_COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 
 
-# Schemes whose batches stay on one device. ros23 factorises W = I - h d J with LAPACK (jax.scipy.linalg.lu_factor)
-# inside its loop; split over two host devices with 16 runs on each, that program never returns (both devices idle,
-# every time; 8 per device, or 32 on one device, run; JAX 0.10.2 on the CPU). Until the cause is known these run
-# on one device.
-SINGLE_DEVICE_INTEGRATORS = frozenset({"ros23"})
-
-
-def splittable(integrator: str) -> bool:
-    """Whether a batch integrated with ``integrator`` may be split over the local devices."""
-    return integrator not in SINGLE_DEVICE_INTEGRATORS
-
-
 def compiler_options(backend: str | None = None) -> dict | None:
     """The compiler options funnel_jax uses on ``backend`` (default: JAX's default backend)."""
     return dict(CPU_COMPILER_OPTIONS) if (backend or jax.default_backend()) == "cpu" else None
@@ -107,7 +95,8 @@ def split_batch(params: Params, allowed: bool = True) -> tuple[Params, Mesh | No
     """(params padded and placed over the local devices, their mesh, the number of real runs).
 
     The mesh is None, and params come back as they are, for an unbatched run, a single device, or
-    ``allowed`` False (a scheme that must stay on one device: :func:`splittable`). Undo with :func:`gather`.
+    ``allowed`` False (a scheme that must stay on one device: ``Solver.splittable``, funnel_jax.sim.solvers).
+    Undo with :func:`gather`.
     """
     n = batch_size(params)
     if n is None or not allowed or len(jax.local_devices()) < 2:

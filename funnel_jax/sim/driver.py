@@ -23,7 +23,6 @@ from funnel_jax.sim.devices import (
     on_each_device,
     param_specs,
     split_batch,
-    splittable,
 )
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.sim.components import components
@@ -151,7 +150,8 @@ def run(
         if on_segment is not None:
             on_segment(1.0)
         return res
-    params, m, n_real = split_batch(params, splittable(cfg.integrator))  # over the devices (funnel_jax.sim.devices)
+    # over the devices (funnel_jax.sim.devices), unless the scheme must stay on one (Solver.splittable)
+    params, m, n_real = split_batch(params, components(cfg).integrator.splittable)
     n = cfg.n_logs
     seg = max(1, -(-n // max(1, segments)))
     carry = _init(params, cfg, batched, m)

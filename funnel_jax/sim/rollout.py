@@ -29,7 +29,7 @@ from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
 from funnel_jax.sim.devices import jit
 from funnel_jax.model.fastmath import heading_trig, libm_sincos
-from funnel_jax.sim.integrators import accepts_keep as _accepts_keep, axpy as _axpy, materialise
+from funnel_jax.sim.solvers.base import axpy as _axpy, materialise
 from funnel_jax.sim.zones import split_at_crossing
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.sim.metrics import (
@@ -112,15 +112,16 @@ def increment(
 ) -> tuple[SimState, ControlOutput]:
     """The step's increment Δ (new state = x + dt Δ) and the controller output at (t, x).
 
-    The scheme is the integrator ``cfg.integrator`` (funnel_jax.sim.integrators); trig:
+    The scheme is the resolved integrator ``comps.integrator`` (funnel_jax.sim.solvers); trig:
     (cos ψ, sin ψ) of x, as in closed_loop. The later stages of a multi-stage scheme get
     their heading's trig from heading_trig, as the first stage does, and every stage
-    derivative a later stage reads is materialised (the integrator's ``keep``,
-    funnel_jax.sim.integrators.materialise). A scheme without ``keep`` gets its later stages' states
-    materialised instead (slower: results/bench/NOTES.md, "RK stages").
+    derivative a later stage reads is materialised (the increment's ``keep``,
+    funnel_jax.sim.solvers.base.materialise). A scheme whose increment takes no ``keep``
+    (``Solver.takes_keep``) gets its later stages' states materialised instead (slower:
+    results/bench/NOTES.md, "RK stages").
     """
     integ = comps.integrator
-    with_keep = _accepts_keep(integ.increment)
+    with_keep = integ.takes_keep
 
     def field(at):
         def f(tt, xx, tr=None):

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
-from funnel_jax.sim.integrators import accepts_keep, axpy, materialise
+from funnel_jax.sim.solvers.base import axpy, materialise
 from funnel_jax.model.fastmath import heading_trig
 from funnel_jax.params import funnel_width
 from funnel_jax.model.sensors import steps_per_sample
@@ -169,7 +169,7 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
     # and are materialised, as the continuous loop's are (funnel_jax.sim.rollout.increment): the held,
     # stagewise-free path above keeps its libm trig and fusions, bit for bit as its datasets were made.
     inc = comps.integrator.increment
-    keep = {"keep": lambda k: materialise(t, k)} if accepts_keep(inc) else {}
+    keep = {"keep": lambda k: materialise(t, k)} if comps.integrator.takes_keep else {}
     dt = jnp.asarray(cfg.dt, jnp.result_type(t))
 
     def advance(x0, s0, h, at=None):

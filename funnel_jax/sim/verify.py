@@ -83,6 +83,7 @@ import numpy as np
 from funnel_jax import registry
 from funnel_jax.config import ACTUATOR_OUTPUTS, CURRENT_SWITCHES, RunConfig
 from funnel_jax.params import Params
+from funnel_jax.sim.components import components
 
 VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
@@ -237,8 +238,7 @@ class Verification:
 
     def cost(self, cfg: RunConfig) -> float:
         """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels)."""
-        stages = lambda name: _stages(registry.integrators.get(name))  # noqa: E731
-        fine = self.refine * stages(self.integrator or cfg.integrator) / stages(cfg.integrator)
+        fine = self.refine * components(self.fine_config(cfg)).integrator.stages / components(cfg).integrator.stages
         probes = len(self.chaos_times) if self.chaos > 0 else 0
         return 1.0 + probes + fine + (self.refine * fine if self.levels == 3 else 0)
 
@@ -246,13 +246,8 @@ class Verification:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
         if cfg.stepsize != "constant" or not self.same_scheme(cfg):
             return 1.0
-        p = registry.integrators.get(cfg.integrator).order
+        p = components(cfg).integrator.order
         return self.refine**p / (self.refine**p - 1.0)
-
-
-def _stages(integrator) -> int:
-    """Evaluations of the closed loop per step (a solver's ``stages``; euler … rk4: their order)."""
-    return int(getattr(integrator, "stages", integrator.order))
 
 
 def from_table(table) -> Verification:
@@ -484,7 +479,7 @@ def _three_level(a, b, c, tol, atol: float, cfg: RunConfig, v: Verification) -> 
 
     tol: the tolerance of each time; atol: the resolution (time_atol_steps primary steps).
     """
-    p = registry.integrators.get(cfg.integrator).order
+    p = components(cfg).integrator.order
     one_only = (np.isnan(a) != np.isnan(b)) | (np.isnan(b) != np.isnan(c))
     none = np.isnan(a) & np.isnan(b) & np.isnan(c)
     d1, d2 = np.abs(a - b), np.abs(b - c)

@@ -1,98 +1,34 @@
-"""Solvers as values: one step of a scheme, its local error estimate and its dense output.
+"""The explicit embedded Runge–Kutta pairs: one step, its local error estimate and its dense output.
 
-The fixed-step :class:`~funnel_jax.sim.integrators.Integrator` gives only an increment. A
-:class:`Solver` widens that contract the way diffrax's ``AbstractSolver.step`` does, so that a
-step-size controller (funnel_jax.sim.stepsize) and event location (funnel_jax.sim.adaptive) can
-use it::
-
-    state = solver.init(f, t, x, trig)                    # the solver's memory at (t, x)
-    st = solver.step(f, t, x, dt, trig, state, t_end=None)
-    st.x       # state at t + dt
-    st.error   # local error estimate (a state-shaped pytree), None for a scheme without one
-    st.out     # the output of f at (t, x): controller τ, ξ, ξ̇, …
-    st.dense   # Dense(f0, f1, out1) for cubic Hermite interpolation in the step, or None
-    st.state   # the memory for the next step, valid if this step is accepted
-
-``f(t, x, trig=None) -> (dx/dt, output)`` is the closed-loop field (funnel_jax.sim.rollout.closed_loop).
-The embedded pairs have the first-same-as-last property (FSAL): their last stage is
-f(t + dt, x_new), so an accepted step hands its f and output to the next step, which then
-costs one evaluation less, and the output at the step's end (ξ, ξ̇ for events) comes free.
-``t_end`` (default t + dt) is the time the stages with c = 1 are evaluated at: a step that
-ends on a discontinuity of f in t (a switch of the reference) passes the time just before it,
-so its stages see the left-hand piece; the caller then calls ``init`` again at the switch.
+Each pair is a :class:`~funnel_jax.sim.solvers.base.Solver` built from its tableau. The pairs have the
+first-same-as-last property (FSAL): their last stage is f(t + dt, x_new), so an accepted step hands its
+f and output to the next step, which then costs one evaluation less, and the output at the step's end
+(ξ, ξ̇ for events) comes free.
 
 Schemes (stages = f evaluations per step; FSAL pairs one fewer after the first):
 
-  euler, heun, midpoint, rk4   the fixed-step integrators through this contract (no error, no dense output)
   bosh3   Bogacki & Shampine 3(2), 4 stages FSAL (Bogacki & Shampine 1989, Appl. Math. Lett. 2(4) 321-325)
   tsit5   Tsitouras 5(4), 7 stages FSAL (Tsitouras 2011, Comput. Math. Appl. 62(2) 770-775)
-  ros23   the linearly implicit Rosenbrock 2(3) of ode23s, with an exact Jacobian (funnel_jax.sim.rosenbrock)
 
 tsit5 is the fifth-order pair rather than Dormand & Prince (1980): the same cost, smaller
 principal error coefficients (Tsitouras 2011, Table 3), and it is diffrax's recommended solver, so the
 work-precision comparison against diffrax runs the same scheme on both sides.
 
-The pairs are registered with :data:`funnel_jax.registry.integrators` too (their ``increment``
-is the propagated solution's), so ``RunConfig(integrator="tsit5")`` also runs the fixed-step
-rollout.
+The pairs are registered with :data:`funnel_jax.registry.integrators`; their ``increment`` is the
+propagated solution's, so ``RunConfig(integrator="tsit5")`` also runs the fixed-step rollout.
 """
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
+from funnel_jax.sim.solvers.base import Dense, FsalState, Solver, Step
 
 tree_map = jax.tree_util.tree_map
-
-
-class Dense(NamedTuple):
-    """What a step knows at both ends: enough for a cubic Hermite interpolant (HNW I, §II.6, eq 6.7)."""
-
-    f0: Any  # dx/dt at (t, x)
-    f1: Any  # dx/dt at (t + dt, x_new) (the FSAL stage)
-    out1: Any  # output of f at (t + dt, x_new): ξ, ξ̇ at the step's end
-
-
-class Step(NamedTuple):
-    """What one step returns."""
-
-    x: Any  # state at t + dt
-    error: Any  # local error estimate, state-shaped (None: the scheme has none)
-    out: Any  # output of f at (t, x)
-    dense: Dense | None
-    state: Any  # solver memory at (t + dt, x_new), for the next step if this one is accepted
-
-
-class FsalState(NamedTuple):
-    """An FSAL pair's memory: f and its output at the current point."""
-
-    k: Any  # dx/dt
-    out: Any  # output of f
-
-
-class Solver(NamedTuple):
-    """A scheme as a value; also an :class:`~funnel_jax.sim.integrators.Integrator` (``increment``, ``order``).
-
-    Attributes:
-      increment: ``increment(f, t, x, dt, trig) -> (Δ, output)``, the fixed-step contract.
-      order: order of the propagated solution.
-      init: ``init(f, t, x, trig=None) -> state`` (None for a scheme without memory).
-      step: see the module docstring.
-      error_order: k of err ~ dt^k (lower order + 1), the step-size controller's exponent; None without an estimate.
-      stages: f evaluations of one step (an FSAL pair reuses the last of an accepted step).
-    """
-
-    increment: Callable[..., tuple[Any, Any]]
-    order: int
-    init: Callable[..., Any]
-    step: Callable[..., Step]
-    error_order: int | None
-    stages: int
 
 
 class Tableau(NamedTuple):
@@ -127,11 +63,6 @@ def _dot(w, K, m: int):
     for j in range(1, m):
         s = s + w[j] * K[j]
     return s
-
-
-def _axpy(a, dx, x):
-    """x + a dx, leaf by leaf."""
-    return tree_map(lambda xi, di: xi + a * di, x, dx)
 
 
 def _erk(tab: Tableau) -> Solver:
@@ -181,23 +112,6 @@ def _erk(tab: Tableau) -> Solver:
     return Solver(increment, tab.order, init, step, tab.error_order, n + 1)
 
 
-def from_integrator(integ) -> Solver:
-    """A fixed-step Integrator through the Solver contract: no error estimate, no dense output, no memory."""
-    if isinstance(integ, Solver):
-        return integ
-
-    def step(f, t, x, dt, trig=None, state=None, t_end=None):
-        incr, out = integ.increment(f, t, x, dt, trig)
-        return Step(_axpy(dt, incr, x), None, out, None, None)
-
-    return Solver(integ.increment, integ.order, lambda f, t, x, trig=None: None, step, None, integ.order)
-
-
-def solver(name: str) -> Solver:
-    """The Solver of a registered integrator name (a fixed-step one wrapped by :func:`from_integrator`)."""
-    return from_integrator(registry.integrators.get(name))
-
-
 # Bogacki & Shampine (1989): third order, second-order embedded solution, FSAL.
 BOSH3 = Tableau(
     a=((1 / 2,), (0.0, 3 / 4), (2 / 9, 1 / 3, 4 / 9)),
@@ -240,13 +154,3 @@ PAIRS = ("bosh3", "tsit5")
 
 registry.integrators.register("bosh3", bosh3)
 registry.integrators.register("tsit5", tsit5)
-
-
-def hermite(theta, h, y0, y1, d0, d1):
-    """Cubic Hermite interpolant at θ ∈ [0, 1] of a step of length h from values y0, y1 and slopes d0, d1.
-
-    y(t0 + θ h) ≈ (1-θ) y0 + θ y1 + θ(θ-1)((1-2θ)(y1-y0) + (θ-1) h d0 + θ h d1)
-    (Hairer, Nørsett & Wanner, Solving ODEs I, §II.6, eq (6.7)); error O(h⁴).
-    """
-    return (1.0 - theta) * y0 + theta * y1 + theta * (theta - 1.0) * (
-        (1.0 - 2.0 * theta) * (y1 - y0) + (theta - 1.0) * h * d0 + theta * h * d1)

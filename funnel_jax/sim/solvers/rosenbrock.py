@@ -21,13 +21,18 @@ component and one for t), so J is the same field a fixed-step run integrates, it
 (|z|, the memberships' pieces, the current's zones) differentiated where they are smooth. F2 is the
 next step's F0 (FSAL), and F0, F2 with the states at both ends give the cubic Hermite dense output
 the error-controlled rollout locates its events on, as for the explicit pairs
-(funnel_jax.sim.solvers).
+(funnel_jax.sim.solvers.erk).
 
 The cost of a step is three evaluations of f plus the Jacobian: n + 1 tangents of the field (n = 28
 states for the paper's law) and an LU of an n × n matrix per run. It pays only where the explicit
 step is held far below what accuracy needs. On the paper law's runs it does not: their explicit steps
 are set by accuracy, and ros23 takes more steps than bosh3 at 4.5× the cost of each
 (results/bench/amd-epyc/stiff/work_precision.md; docs/reference/numerics.md).
+
+A batch integrated with ros23 stays on one device (``Solver.splittable`` False): split over two host
+devices with 16 runs on each, its program, which factorises W with LAPACK inside the loop, never returned
+(both devices idle, every time; 8 per device, or 32 on one device, ran; JAX 0.10.2 on the CPU). Until the
+cause is known it runs on one device.
 """
 from __future__ import annotations
 
@@ -38,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax import registry
-from funnel_jax.sim.solvers import Dense, FsalState, Solver, Step
+from funnel_jax.sim.solvers.base import Dense, FsalState, Solver, Step
 
 tree_map = jax.tree_util.tree_map
 
@@ -123,7 +128,7 @@ def ros23() -> Solver:
         st = step(f, t, x, dt, trig, FsalState(k0, out))
         return tree_map(lambda a, b: (a - b) / dt, st.x, x), out
 
-    return Solver(increment, 2, init, step, 3, 3)
+    return Solver(increment, 2, init, step, 3, 3, splittable=False)
 
 
 registry.integrators.register("ros23", ros23)
