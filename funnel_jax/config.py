@@ -53,15 +53,14 @@ class RunConfig:
         only with control = "sampled".
       actuator_output: what the plant sees of the actuator's output within one integration step
         (control = "sampled"). "held" (the default): the output at the step's end, held over the
-        step, as every committed sampled-loop dataset was made; the plant then sees a staircase and
-        the loop converges at first order in dt whatever the integrator. "stagewise": each stage of
+        step; the plant then sees a staircase and the loop converges at first order in dt whatever
+        the integrator. "stagewise": each stage of
         the integrator gets the output at its own time, from the actuator's closed form over the
         step (the same values at the step ends), so an RK scheme keeps its order between control
         samples. The same model as dt → 0; only the discretisation differs (funnel_jax.model.actuators).
       current_switch: where the integrator lets the water current change zone (fixed steps, either
-        loop; funnel_jax.sim.zones). "stage" (the default, as every committed dataset was made): each stage
-        takes the zone of its own position, so a step across a zone boundary integrates a jump (first
-        order in dt). "located": the zone of the step's start is held for the whole step; where the step
+        loop; funnel_jax.sim.zones). "stage" (the default): each stage takes the zone of its own
+        position, so a step across a zone boundary integrates a jump (first order in dt). "located": the zone of the step's start is held for the whole step; where the step
         ends in another zone, the crossing is located by bisection (40 halvings of the step, each an
         integrator step from the start) and the step is redone in two parts, the second in the new zone.
         Needs a scenario whose current depends on the position only through its zone
