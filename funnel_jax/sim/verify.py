@@ -1,8 +1,8 @@
 """Verification of a batch's verdicts: every run repeated at a finer integration, and a chaos probe.
 
 A map of where the controller is safe is only as true as the integration behind it
-(docs/guide/verification.md). With a :class:`Verification`, each run of a batch is simulated
-three ways:
+(docs/guide/verification.md, which gives the measurements behind each rule below). With a
+:class:`Verification`, each run of a batch is simulated three ways:
 
   primary  the run as configured (its numbers are never changed by verification);
   fine     the same run at dt / ``refine``, with the same or another (``integrator``) scheme;
@@ -11,26 +11,24 @@ three ways:
            one probe per time, each moving the state the run has at that time (t > 0: the
            position and heading at the first logged time ≥ t, by the same rule).
 
-The probe's size. ``chaos`` is relative to the state's scale. With ``chaos_size = "error"`` a probe after
-t = 0 is instead as large as the primary's own integration error at its time, per run: the relative
-distance between the primary's and the fine run's position and heading at that log time (at least
-``chaos``, at most 1e-3). A probe of rounding size asks whether the loop amplifies rounding; one of
-the error's size asks whether an error the primary already carries could move its events, which is
-what a verified time must survive (guide/verification.md, "Probes sized from the error").
+The probe's size: ``chaos`` is relative to the state's scale. With ``chaos_size = "error"`` a probe after
+t = 0 is as large as the primary's own integration error at its time, per run (the relative distance
+between the primary's and the fine run's position and heading at that log time, at least ``chaos``, at
+most 1e-3): a probe of rounding size asks whether the loop amplifies rounding, one of the error's size
+whether an error the primary already carries could move its events. A probe at t = 0 can be damped in
+the first seconds while one made later is amplified, hence the probes mid-run. Before a probe's time its
+run is the primary's, bit for bit.
 
-A perturbation at t = 0 can be damped in the first seconds while one made later is amplified:
-convergence times that flip between an early crossing and an excursion at a later reference
-switch were left alone by probes at t = 0 of 1e-6 and 1e-4 and flagged by probes of 1e-8 at 90,
-150 or 180 s (guide/verification.md). Before a probe's time its run is the primary's, bit for bit.
-
-The probe at t = 0 has the primary's shapes and settings and so reuses its compiled program; the fine run
-is a second program. A verified batch costs 1 + (number of probes) + refine × (fine stages / primary stages) plain ones. Per run, :func:`compare` gives the fine run's verdicts and event times, an
-estimate of each primary event time's error, and a status:
+The probe at t = 0 has the primary's shapes and settings and so reuses its compiled program; the fine
+run is a second program. A verified batch costs 1 + (number of probes) + refine × (fine stages / primary
+stages) plain ones. Per run, :func:`compare` gives the fine run's verdicts and event times, an estimate
+of each primary event time's error, and a status:
 
   verdict changed     a verdict (violated, diverged, converged) differs at the finer integration;
   chaotic             the probe changes a verdict or moves an event time beyond the tolerance:
                       the answer is not reproducible at all, only a statistical statement is;
-  time not converged  verdicts agree, an event time's estimated error exceeds the tolerance;
+  time not converged  verdicts agree, an event time's estimated error exceeds the tolerance (the
+                      class of a time that no step tried settles; its verdict is kept);
   verified            none of these.
 
 Error of an event time T (Richardson): with the same scheme of order p at steps h and h / r the
@@ -38,39 +36,30 @@ primary's error is ≈ |T_h − T_{h/r}| r^p / (r^p − 1); with another (finer)
 |T_h − T_fine|. It passes when ≤ max(time_rtol |T_fine|, time_atol_steps · h): event times are
 detected at step times, so a few steps' difference is resolution, not error.
 
-Two levels trust the scheme's order, and near a blow-up or a touch of ε the times are not in the
-asymptotic regime (a divergence time 560 → 575 → 584 → 588 s at 1, 0.5, 0.1, 0.05 ms with RK4: the
-two-level estimate with p = 4 is a quarter of the error). With ``levels = 3`` a third run at
-h / r² gives the *observed* order of each event time,
+Two levels trust the scheme's order, which near a blow-up or a touch of ε does not hold. With
+``levels = 3`` a third run at h / r² gives the *observed* order of each event time,
 
     p_obs = log(|T_h − T_{h/r}| / |T_{h/r} − T_{h/r²}|) / log r,
 
 and a time passes only where both differences are within the resolution (time_atol_steps · h), or where
-|p_obs − p| ≤ ``order_tol`` (the asymptotic regime, where Richardson's estimate holds) and that
-estimate is within the tolerance. Elsewhere the time is "time not converged", however small its
-two-level estimate: the error is not known. A verdict that differs at either finer level is
-"verdict changed".
+|p_obs − p| ≤ ``order_tol`` (the asymptotic regime, where Richardson's estimate holds) and that estimate
+is within the tolerance. Elsewhere the time is "time not converged": the error is not known. A verdict
+that differs at either finer level is "verdict changed".
 
 A check by another scheme (an Euler primary checked by RK4, held thrusters by stagewise ones, zone
 crossings integrated across by located ones) has no order of the primary to observe. Its third level
 is the fine scheme again at h / r², and it asks whether the check itself is settled: a time passes
 only where |T_{h/r} − T_{h/r²}| ≤ max(``settle_rtol`` |T_{h/r²}|, resolution) and the primary is within
-the time's tolerance of T_{h/r²}. On a loop that amplifies a 10⁻⁶ m error to decimetres within a
-minute, an event a minute or more after the last perturbation the check cannot resolve moves with the
-step whatever the scheme; the settle test is what refuses it (guide/verification.md, "Zone crossings").
+the time's tolerance of T_{h/r²}.
 
 Conditioning. Agreement between levels does not make a time well defined: where |ξ| grazes ν or ε
-(it comes within a hair of ε long after the convergence crossing, or hovers just inside the funnel
-before it leaves) every integration, however fine, puts the time somewhere else (a convergence time
-13.3 s at 1 ms and at 0.05 ms, 201 s at 0.1 ms). The metrics keep the near-event times with a
-margin δ = ``MetricParams.near_margin`` (default 1 %): the first t with |ξ_i| ≥ (1 − δ) ν and the last
-with |ξ_i| ≥ (1 − δ) ε. Where one lies farther from its event than the time's tolerance, an error
+every integration, however fine, puts the time somewhere else. The metrics keep the near-event times
+with a margin δ = ``MetricParams.near_margin`` (default 1 %): the first t with |ξ_i| ≥ (1 − δ) ν and the
+last with |ξ_i| ≥ (1 − δ) ε. Where one lies farther from its event than the time's tolerance, an error
 of δ in |ξ| would move the event by more than the tolerance: the time is "time not converged"
-(``time_conditioned`` False), whatever the levels say. The far-event times check the other side: the
-first t with |ξ_i| ≥ (1 + δ) ν and the last with |ξ_i| ≥ (1 + δ) ε. A convergence time set by an
-excursion only just past ε (205.5 s at 1 ms, where RK4 at a tenth and at a twentieth of the step both
-give 58 s) or a first violation by less than δ ν has its far time far away, or none (gap ∞), and is
-not verified either.
+(``time_conditioned`` False), whatever the levels say. The far-event times check the other side (the
+first t with |ξ_i| ≥ (1 + δ) ν, the last with |ξ_i| ≥ (1 + δ) ε): an event only just past its threshold
+has its far time far away, or none, and is not verified either.
 """
 from __future__ import annotations
 
