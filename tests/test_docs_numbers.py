@@ -354,8 +354,8 @@ def test_maps_initial_conditions_what_did_not_survive():
 def test_maps_lookahead_model_mismatch_funnel_shape_and_neighbourhood():
     la = ds("lookahead_verified")
     big = la[la.lookahead >= 0.28]  # "L ≥ 0.29 m": the grid's 0.287 m and up
-    says(MAPS, "(`lookahead`): ", rf"{NUM} of {NUM} runs with L ≥ 0.29 m are safe and verified",
-         (safe(big) & big.verified).sum(), len(big))
+    says(MAPS, "(`lookahead`): ", rf"{NUM} of {NUM} runs with\s+L ≥ 0.29 m are safe at both steps, and {NUM} of them verified",
+         (safe(big) & safe(big, "fine_")).sum(), len(big), (safe(big) & big.verified).sum())
     med = la.groupby("lookahead").conv_time.median()
     says(MAPS, "the convergence time falls from a median", rf"median {NUM} s \(L = 0.1 m\) to {NUM} s \(L = 4 m\)",
          med.iloc[0], med.iloc[-1])
@@ -368,9 +368,8 @@ def test_maps_lookahead_model_mismatch_funnel_shape_and_neighbourhood():
     assert len(blow) == 3 and set(blow.k1) == set(sorted(small.k1)[-3:])
     l017 = la[np.isclose(la.lookahead, 0.169381, rtol=1e-4)]
     late = l017[safe(l017) & l017.fine_diverged]
-    says(MAPS, "At L = 0.17 m three runs safe at 1 ms diverge after", rf"after {NUM}{DASH}{NUM} s",
-         late.fine_divergence_time.min(), late.fine_divergence_time.max())
-    assert len(late) == 3
+    says(MAPS, "At L = 0.17 m", rf"At L = 0.17 m {NUM} run safe at 1 ms diverges after {NUM} s at 0.5 ms",
+         len(late), late.fine_divergence_time.max())
     mm = ds("model_mismatch_verified")
     says(MAPS, "is safe against the fixed nominal D̂** (`model_mismatch`):", rf"{NUM} of {NUM}, all verified",
          safe(mm).sum(), len(mm))
