@@ -1,5 +1,4 @@
 """One command line: the study and bench subcommands, --help without the heavy modules, no `python -m` scripts."""
-import os
 import pathlib
 import re
 import shutil

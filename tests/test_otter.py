@@ -11,20 +11,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_numpy as ref
+from helpers import as_dicts, in_simulation_a
 from scipy import optimize
 
 import funnel_jax as fj
-import reference_numpy as ref
-from funnel_jax.model.plants.otter import (OtterParams, otter_coriolis, otter_delivered_tau,
-                              otter_mass_matrices, otter_nominal_inertia, otter_nu_dot, otter_thrust)
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.model.plants.base import PlantState
-from helpers import as_dicts
+from funnel_jax.model.plants.otter import (
+    OtterParams,
+    otter_coriolis,
+    otter_delivered_tau,
+    otter_mass_matrices,
+    otter_nominal_inertia,
+    otter_nu_dot,
+    otter_thrust,
+)
+from funnel_jax.model.plants.otter import otter_derivative as _otter_derivative
 
 G = 9.81
 IDX = [0, 1, 5]  # (u, v, r) in Fossen's 6-DOF ordering
-from funnel_jax.model.plants.otter import otter_derivative as _otter_derivative  # noqa: E402
-from helpers import in_simulation_a  # noqa: E402
 
 otter_derivative = in_simulation_a(_otter_derivative)  # called with Simulation A's environment
 

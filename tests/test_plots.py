@@ -7,14 +7,14 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import pytest  # noqa: E402
-from matplotlib.collections import PolyCollection  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
 
-from funnel_jax.analysis import plots  # noqa: E402
+from funnel_jax.analysis import plots
 
 THETA_COLS = [f"theta_{i}_{j}" for i in (1, 2) for j in range(1, 10)]
 ALL_COLS = (["t", "x", "y", "psi", "u", "v", "r", "x_d", "y_d", "xi_1", "xi_2", "nu",

@@ -2,8 +2,8 @@
 import math
 
 import numpy as np
-import pytest
 import pandas as pd
+import pytest
 
 from funnel_jax.analysis.probability import Z95, min_seeds, probability_table, wilson
 

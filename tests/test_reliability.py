@@ -11,12 +11,11 @@ import time
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 from funnel_jax.cli.main import main, parser
 from funnel_jax.sweep import load_dataset, parse_spec, run_sweep
 from funnel_jax.sweep.integrity import DatasetError
-
-from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -216,7 +215,7 @@ def test_tune_saves_its_state_every_step_and_resume_continues_exactly(tmp_path):
     finally:
         loop._save_state = real
     assert copies == [1, 2, 3]  # after every update
-    assert [l.split(":")[0] for l in lines] == ["step 0/3", "step 1/3", "step 2/3", "step 3/3"]
+    assert [line.split(":")[0] for line in lines] == ["step 0/3", "step 1/3", "step 2/3", "step 3/3"]
     shutil.copy(tmp_path / "after2.npz", state)
     res = tune.run_tune(spec, log=lines.append, state_path=state, resume=True)
     assert "resuming at step 2 of 3" in lines[-1]

@@ -31,7 +31,10 @@ def test_jacobian_of_the_closed_loop_matches_central_differences():
     np.testing.assert_allclose(np.asarray(states.ctrl.integral[0]), 0.0, atol=1e-15)
     x1 = jax.tree_util.tree_map(lambda a: a[1], states)
     flat, unravel = ravel_pytree(x1)
-    f = lambda v: ravel_pytree(closed_loop(jnp.asarray(1.0), unravel(v), params, cfg, components(cfg))[0])[0]
+
+    def f(v):
+        return ravel_pytree(closed_loop(jnp.asarray(1.0), unravel(v), params, cfg, components(cfg))[0])[0]
+
     jac = np.asarray(jax.jacfwd(f)(flat))
     h = 1e-6 * np.maximum(np.abs(np.asarray(flat)), 1.0)
     fd = np.stack([(np.asarray(f(flat.at[j].add(h[j]))) - np.asarray(f(flat.at[j].add(-h[j])))) / (2 * h[j])

@@ -7,11 +7,11 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
+from helpers import interrupt_sweep
 
 import funnel_jax as fj
 from funnel_jax.sweep import SpecError, batch_params, load_dataset, parse_spec, plan_table, run_sweep
-
-from helpers import SMALL_SWEEP as SMALL, interrupt_sweep  # noqa: E402  (9 runs in 3 chunks, the last padded)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -8,10 +8,17 @@ import numpy as np
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.tune import (
-    apply_values, best_toml, initial_u, make_loss, parse_tune_spec, run_tune, to_unconstrained, to_value,
-)
 from funnel_jax.sim.validate import apply_overrides
+from funnel_jax.tune import (
+    apply_values,
+    best_toml,
+    initial_u,
+    make_loss,
+    parse_tune_spec,
+    run_tune,
+    to_unconstrained,
+    to_value,
+)
 
 SPEC = """
 name = "t"

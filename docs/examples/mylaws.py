@@ -1,10 +1,14 @@
 # mylaws.py  (anywhere on PYTHONPATH)
 from typing import NamedTuple
-import numpy as np, jax.numpy as jnp
+
+import jax.numpy as jnp
+import numpy as np
+
 from funnel_jax import registry
-from funnel_jax.model.controllers.base import ControlOutput, Controller, trig_of
 from funnel_jax.domains import POS
+from funnel_jax.model.controllers.base import Controller, ControlOutput, trig_of
 from funnel_jax.model.layout import stack
+
 
 class PDParams(NamedTuple):
     kp: np.ndarray = np.array([1.0, 1.0])        # (2,) 1/s²

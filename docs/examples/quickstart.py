@@ -1,5 +1,6 @@
 # quickstart.py: one run, then a batch of 64 gains in one compiled call.
 import numpy as np
+
 import funnel_jax as fj
 
 cfg = fj.RunConfig(controller="lookahead", tf=60.0, log_interval=0.1)  # static: a change recompiles

@@ -121,9 +121,8 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
       mark: (x, y) point to mark, e.g. Table 2's gains.
       log: logarithmic axes.
     """
-    from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
-
     from funnel_jax.analysis.outcomes import fig_outcome_map
+    from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
 
     panels = [
         ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None, "no run violated the funnel"),

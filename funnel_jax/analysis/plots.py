@@ -33,11 +33,11 @@ import matplotlib
 if "matplotlib.pyplot" not in sys.modules:  # headless default; keep a caller's backend
     matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.collections import PolyCollection  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
 
 __all__ = [
     "ZONE_COLOURS",

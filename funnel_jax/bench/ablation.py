@@ -21,6 +21,7 @@ from collections.abc import Callable
 import jax
 
 from funnel_jax.bench.timing import batch_params, bench_config
+from funnel_jax.params import batch_axes
 from funnel_jax.sim.devices import (
     compiler_options,
     mesh,
@@ -29,7 +30,6 @@ from funnel_jax.sim.devices import (
     param_specs,
     shard_batch,
 )
-from funnel_jax.params import batch_axes
 from funnel_jax.sim.rollout import rollout, rollout_batch
 
 

@@ -73,7 +73,9 @@ def init_acc(n: int, n_norm: int) -> np.ndarray:
 
 def finalize(acc: np.ndarray, t_final: float, norm_times) -> dict[str, np.ndarray]:
     """The named metrics of funnel_jax.sim.metrics.finalize, from peer accumulators (B, n_acc)."""
-    g = lambda name, i=0: acc[:, ACC[name] + i]
+    def g(name, i=0):
+        return acc[:, ACC[name] + i]
+
     diverged = g("diverged") > 0.5
     m = {}
     for i in (0, 1):

@@ -48,11 +48,16 @@ class _Params:
     """Column views of P, looked up once (names as in funnel_jax.params)."""
 
     def __init__(self, P: np.ndarray, lookahead: bool):
-        g = lambda n, i=0: _p(P, n, i)
+        def g(n, i=0):
+            return _p(P, n, i)
+
         self.m_u, self.m_v, self.m_r = g("vessel.m_u"), g("vessel.m_v"), g("vessel.m_r")
         self.d_u, self.d_v, self.d_r = g("vessel.d_u"), g("vessel.d_v"), g("vessel.d_r")
         self.rho_0, self.rho_inf, self.beta = g("metrics.rho_0"), g("metrics.rho_inf"), g("metrics.beta")  # the task's funnel
-        pair = lambda n: (g("controller." + n, 0), g("controller." + n, 1))
+
+        def pair(n):
+            return g("controller." + n, 0), g("controller." + n, 1)
+
         self.zeta, self.k1, self.k2 = pair("zeta"), pair("k1"), pair("k2")
         self.delta_r, self.sigma_r = pair("delta_r"), pair("sigma_r")
         self.beta_th, self.sigma_th = pair("beta_theta"), pair("sigma_theta")
@@ -62,7 +67,10 @@ class _Params:
         self.L = g("controller.lookahead")
         mh = pair("m_hat")
         self.d_hat = (mh[0], mh[1] / self.L if lookahead else mh[1])
-        s = lambda n, i=0: g("scenario." + n, i)
+
+        def s(n, i=0):
+            return g("scenario." + n, i)
+
         self.v_line, self.t_c1, self.t_c2, self.w_c = s("v_line"), s("t_c1"), s("t_c2"), s("w_c")
         self.r_a, self.r_shrink, self.x_end, self.vy_end = s("r_a"), s("r_shrink"), s("x_end"), s("vy_end")
         self.cu = P[:, col("scenario.current_u"):col("scenario.current_u") + 4]
@@ -72,7 +80,10 @@ class _Params:
         self.kin = [s("kin_scale") * s("kin_amp", i) for i in range(3)]
         self.dyn = [s("dyn_scale") * s("dyn_amp", i) for i in range(3)]
         self.x0 = P[:, col("scenario.x0"):col("scenario.x0") + 6]
-        m = lambda n: g("metrics." + n)
+
+        def m(n):
+            return g("metrics." + n)
+
         self.eps = np.where(m("conv_eps") > 0, m("conv_eps"), 2.0 * self.rho_inf)
         self.blowup, self.margin, self.kappa, self.soft = m("blowup"), m("safety_margin"), m("safety_sharpness"), m("band_softness")
         self.lookahead = lookahead
@@ -148,7 +159,10 @@ def _update(A, t, k, tau, xi, nu, X, p: _Params, weight, norm_steps):
     ratio = a / nu
     outside = ratio >= 1.0
     new = A.copy()
-    sl = lambda n, k=2: slice(ACC[n], ACC[n] + k)
+
+    def sl(n, k=2):
+        return slice(ACC[n], ACC[n] + k)
+
     new[:, sl("max_ratio")] = np.maximum(A[:, sl("max_ratio")], ratio.T)
     fv = A[:, sl("first_violation")]
     new[:, sl("first_violation")] = np.where(outside.T & np.isnan(fv), t, fv)

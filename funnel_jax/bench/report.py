@@ -94,7 +94,10 @@ def gradient_table(g: dict) -> list[str]:
              "gradient run-steps/s (reverse / forward) | max rel. diff. to FD (rev / fwd) | compile s (rev / fwd) | "
              "XLA memory MB (rev / fwd) |",
              "|---:|---|---|" + "---:|" * 11]
-    f = lambda c, k, fmt: format(c[k], fmt) if k in c else ""
+
+    def f(c, k, fmt):
+        return format(c[k], fmt) if k in c else ""
+
     for c in g["cases"]:
         lines.append(f"| {c['n_params']} | {', '.join(c['params'])} | {c.get('auto_mode', '')} | {f(c, 'auto_s', '.3f')} | "
                      f"{f(c, 'auto_speedup', '.2f')} | {f(c, 'reverse_s', '.3f')} | {f(c, 'forward_s', '.3f')} | "

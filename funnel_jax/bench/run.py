@@ -18,6 +18,7 @@ import numpy as np
 
 import funnel_jax as fj
 from funnel_jax.bench import pack
+from funnel_jax.bench.timing import DT, LOG_STEPS, batch_params, bench_config, best_of, machine, memory_mb
 from funnel_jax.config import specialise
 from funnel_jax.sim.devices import (
     compiler_options,
@@ -28,8 +29,6 @@ from funnel_jax.sim.devices import (
     shard_batch,
 )
 from funnel_jax.sim.rollout import rollout, rollout_batch
-
-from funnel_jax.bench.timing import DT, LOG_STEPS, batch_params, bench_config, best_of, machine, memory_mb  # noqa: F401
 
 
 @dataclasses.dataclass
@@ -303,7 +302,7 @@ def device_sweep(batches, controllers=("lookahead", "paper"), dtypes=("float32",
                     return cases
                 try:
                     case = time_jax(ctrl, b, n_steps, dtype, repeats=2)
-                except Exception as e:  # noqa: BLE001 - out of device memory ends the sweep for this dtype
+                except Exception as e:  # out of device memory ends the sweep for this dtype
                     log(f"  {dtype} {ctrl} B={b}: {type(e).__name__}: {str(e)[:120]}")
                     break
                 d = dataclasses.asdict(case)

@@ -20,9 +20,9 @@ import jax
 
 import funnel_jax as fj
 from funnel_jax.bench.timing import batch_params, best_of, machine
+from funnel_jax.model.profiles import get as get_profile
 from funnel_jax.sim import driver
 from funnel_jax.sim.io import write_text_atomic
-from funnel_jax.model.profiles import get as get_profile
 from funnel_jax.sim.validate import apply_overrides
 from funnel_jax.sim.verify import Verification, run_verified
 

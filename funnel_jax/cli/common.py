@@ -44,7 +44,7 @@ def known_names(reg: registry.Registry) -> tuple[str, ...]:
 
     try:
         eps = {ep.name for ep in metadata.entry_points(group=reg.group)}
-    except Exception:  # noqa: BLE001 (a broken distribution's metadata must not break --help)
+    except Exception:  # a broken distribution's metadata must not break --help
         eps = set()
     return tuple(sorted(set(BUILTIN_NAMES.get(reg.kind, ())) | eps))
 

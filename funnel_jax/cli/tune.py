@@ -45,7 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _figures(spec, res, out: pathlib.Path) -> None:
     from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
-
     from funnel_jax.sim.driver import run as run_rollout
     from funnel_jax.sim.io import trajectory_frame
     from funnel_jax.tune import apply_values

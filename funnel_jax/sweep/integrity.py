@@ -108,7 +108,7 @@ def _content_problem(path: pathlib.Path, j: int, n_runs: int, chunk_size: int) -
 
     try:
         df = pq.read_table(path, columns=["_run_id", "_chunk"]).to_pandas()
-    except Exception as e:  # noqa: BLE001 (pyarrow raises several types for a damaged file)
+    except Exception as e:  # pyarrow raises several types for a damaged file
         return f"not a readable parquet file ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
     want = list(range(j * chunk_size, min((j + 1) * chunk_size, n_runs)))
     if df["_run_id"].tolist() != want or not (df["_chunk"] == j).all():

@@ -155,7 +155,8 @@ def parsed_digest(text: str) -> str | None:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
 
 
-def _unknown(keys, allowed, where: str) -> None:
+def unknown_keys(keys, allowed, where: str) -> None:
+    """Raise SpecError for the first of ``keys`` not in ``allowed`` (table ``where``), suggesting the closest one."""
     for k in keys:
         if k not in allowed:
             close = difflib.get_close_matches(k, sorted(allowed), n=1, cutoff=0.5)
@@ -230,7 +231,7 @@ def _sample(kind: str, arg: Any, k: int, where: str) -> np.ndarray:
                     f"{where}.{kind} = [{start:g}, {stop:g}, {num}]: the values overflow a float64") from None
     if not isinstance(arg, dict):
         raise SpecError(f"{where}.{kind}: expected a table {{ low, high, n, seed }}")
-    _unknown(arg, SAMPLER_KEYS, f"{where}.{kind}")
+    unknown_keys(arg, SAMPLER_KEYS, f"{where}.{kind}")
     for key in ("low", "high", "n"):
         if key not in arg:
             raise SpecError(f"{where}.{kind}: missing {key!r}")
@@ -256,7 +257,7 @@ def parse_axis(i: int, table: Any, params: Params | None = None) -> Axis:
     where = f"axis[{i}]"
     if not isinstance(table, dict):
         raise SpecError(f"{where}: expected a table ([[axis]])")
-    _unknown(table, AXIS_KEYS, where)
+    unknown_keys(table, AXIS_KEYS, where)
     if ("name" in table) == ("names" in table):
         raise SpecError(f"{where}: give exactly one of 'name' or 'names'")
     names = [table["name"]] if "name" in table else table["names"]
@@ -295,7 +296,7 @@ def parse_base(table: Any, where: str = "base") -> tuple[RunConfig, Params]:
     """
     if not isinstance(table, dict):
         raise SpecError(f"{where}: expected a table [{where}]")
-    _unknown(table, BASE_KEYS, where)
+    unknown_keys(table, BASE_KEYS, where)
     run = {k: v for k, v in table.items() if k not in ("params", "params_file", "profile")}
     run.setdefault("log_interval", run.get("tf", RunConfig.tf))
     if not isinstance(table.get("params", {}), dict):
@@ -322,7 +323,7 @@ def load_toml(text: str, allowed: set[str]) -> dict:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"not valid TOML: {e}") from None
-    _unknown(doc, allowed, "spec")
+    unknown_keys(doc, allowed, "spec")
     return doc
 
 

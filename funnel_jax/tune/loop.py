@@ -191,7 +191,7 @@ def run_table(spec: TuneSpec) -> dict[str, Any]:
         import tomllib
 
         profile = tomllib.loads(spec.text).get("base", {}).get("profile")
-    except Exception:  # noqa: BLE001 (the spec parsed once already; a profile is optional)
+    except Exception:  # the spec parsed once already; a profile is optional
         profile = None
     if isinstance(profile, str):
         run["profile"] = profile

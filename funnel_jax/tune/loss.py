@@ -111,7 +111,10 @@ def make_loss(spec: TuneSpec) -> Callable[[dict], tuple[jax.Array, dict]]:
 
     n_devices = len(jax.local_devices())
     base_b, n_real = pad_batch(base_b, n_devices) if n_devices > 1 else (base_b, batch_size(base_b))
-    run = lambda p: rollout_batch(p, cfg).metrics
+
+    def run(p):
+        return rollout_batch(p, cfg).metrics
+
     if n_devices > 1:
         m = mesh()
         run = on_each_device(run, m, (param_specs(base_b),))
@@ -143,7 +146,10 @@ def value_and_grad(loss: Callable[[dict], tuple[jax.Array, dict]], mode: str = "
     def forward(u):
         flat, unravel = jax.flatten_util.ravel_pytree(u)
         basis = jnp.eye(flat.size, dtype=flat.dtype)
-        push = lambda e: jax.jvp(lambda x: loss(unravel(x)), (flat,), (e,))
+
+        def push(e):
+            return jax.jvp(lambda x: loss(unravel(x)), (flat,), (e,))
+
         (value, aux), (dvalue, _) = jax.vmap(push, out_axes=((None, None), (0, 0)))(basis)
         return (value, aux), unravel(dvalue)
 

@@ -22,7 +22,16 @@ from funnel_jax.config import RunConfig
 from funnel_jax.params import Params
 from funnel_jax.sim.validate import ParamError, check_value, groups_of, set_param
 from funnel_jax.sweep.plan import batch_params, plan_table
-from funnel_jax.sweep.spec import Axis, SpecError, SweepSpec, _unknown, load_toml, parse_axis, parse_base, target
+from funnel_jax.sweep.spec import (
+    Axis,
+    SpecError,
+    SweepSpec,
+    load_toml,
+    parse_axis,
+    parse_base,
+    target,
+    unknown_keys,
+)
 
 TUNE_KEYS = {"params", "bounds", "optimizer", "learning_rate", "optimizer_args", "steps", "clip_norm",
              "block_steps", "checkpoint", "truncate_blocks", "max_bad_steps", "gradient"}
@@ -128,7 +137,7 @@ def _optimizer(name, lr: float, args) -> None:
     try:
         opt = f(lr, **args)
         opt.update({"u": jnp.zeros(2)}, opt.init({"u": jnp.zeros(2)}), {"u": jnp.zeros(2)})
-    except Exception as e:  # noqa: BLE001 (optax raises TypeError, ValueError, …)
+    except Exception as e:  # optax raises TypeError, ValueError, …
         raise SpecError(f"tune.optimizer_args: optax.{name}({args}) fails: {type(e).__name__}: {e}") from None
 
 
@@ -142,7 +151,7 @@ def parse_tune_spec(text: str, default_name: str = "tune") -> TuneSpec:
         raise SpecError(f"name: {name!r} must be letters, digits, '.', '_' or '-'")
     cfg, base = parse_base(doc.get("base", {}))
     tune = _table(doc, "tune")
-    _unknown(tune, TUNE_KEYS, "tune")
+    unknown_keys(tune, TUNE_KEYS, "tune")
     names = tune.get("params", ["k1", "k2", "beta"])
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise SpecError(f"tune.params = {names!r}: expected a non-empty list of parameter names")
@@ -153,7 +162,7 @@ def parse_tune_spec(text: str, default_name: str = "tune") -> TuneSpec:
     bounds_doc = tune.get("bounds", {})
     if not isinstance(bounds_doc, dict):
         raise SpecError("tune.bounds: expected a table, e.g. { k1 = [0.5, 64.0] }")
-    _unknown(bounds_doc, set(names), "tune.bounds")
+    unknown_keys(bounds_doc, set(names), "tune.bounds")
     bounds = {}
     for n in names:
         t = target(n, base)
@@ -195,7 +204,7 @@ def parse_tune_spec(text: str, default_name: str = "tune") -> TuneSpec:
     opt_args = tune.get("optimizer_args", {})
     _optimizer(opt, float(lr), opt_args)
     loss_doc = _table(doc, "loss")
-    _unknown(loss_doc, LOSS_KEYS, "loss")
+    unknown_keys(loss_doc, LOSS_KEYS, "loss")
     for k, v in loss_doc.items():
         if k == "reduce":
             if v not in ("mean", "softmax"):
