@@ -206,7 +206,8 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
           "(two noise seeds × the grid's four corners); the grids use a noise seed the tuning did not see.", "",
           "## At the grid of starts", "",
           "| law | gains | starts | safe | P(safe) [Wilson 95 %] | verdicts verified | saturated median / p95 | "
-          "peak τ_u cmd median / max (N) | IAE median (m s) | effort median (N² s) | converged | ‖ξ‖ at tf median (m) |",
+          "peak τ_u cmd median / max (N) | IAE median (m s) | effort median (N² s) | converged | "
+          "‖ξ‖ at tf median (m) |",
           "|" + "---|" * 12]
     for r in t.itertuples():
         md.append(f"| {r.law} | {LABELS[r.gains]} | {r.n} | {r.k_safe} | "
@@ -218,7 +219,8 @@ def run(results: str | pathlib.Path = "results", out: str | pathlib.Path | None 
            "*Saturated* is the time a commanded τ exceeds the thrusters' τ_sat. pid and los are told the limits "
            "(`tau_max`) and clip their own command there, with anti-windup, so their saturated time is 0 by "
            "construction and their peak command is the limit; the funnel laws have no such clip. *Effort* is "
-           "∫‖τ‖² dt of the commanded τ.", "", "## The tunings", "", "| law | steps | loss start → best | tuned gains | wall (s) |", "|---|---|---|---|---|"]
+           "∫‖τ‖² dt of the commanded τ.", "", "## The tunings", "",
+           "| law | steps | loss start → best | tuned gains | wall (s) |", "|---|---|---|---|---|"]
     for law, tu in tunings.items():
         gains = ", ".join(f"{k} = {v}" for k, v in tu["best"].items())
         md.append(f"| {law} | {tu['steps']} | {tu['initial_loss']:.4g} → {tu['best_loss']:.4g} | {gains} | "

@@ -125,7 +125,8 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
     from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
 
     panels = [
-        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None, "no run violated the funnel"),
+        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None,
+         "no run violated the funnel"),
         ("divergence_time", "divergence time [s]\n(white: never)", "magma", None, "no run diverged"),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)

@@ -119,8 +119,8 @@ def fig_outcome_map(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tup
     else:
         fig = ax.figure
     cmap, norm = ListedColormap(COLORS), BoundaryNorm(np.arange(len(CLASSES) + 1) - 0.5, len(CLASSES))
-    ax.pcolormesh(_cell_edges(xs, lx), _cell_edges(ys, ly), np.ma.masked_invalid(g.to_numpy(float)), cmap=cmap, norm=norm,
-                  shading="flat")
+    ax.pcolormesh(_cell_edges(xs, lx), _cell_edges(ys, ly), np.ma.masked_invalid(g.to_numpy(float)),
+                  cmap=cmap, norm=norm, shading="flat")
     ax.set_xscale("log" if lx else "linear")
     ax.set_yscale("log" if ly else "linear")
     ax.set_xlabel(x)

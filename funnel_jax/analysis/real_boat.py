@@ -134,8 +134,8 @@ def fig_pareto(table: pd.DataFrame, labels: Sequence[str], title: str = ""):
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
     key.axis("off")
-    key.text(0, 1, "\n".join(f"{i}  {lab}" for i, lab in enumerate(labels, 1)), va="top", fontsize=7, family="monospace",
-             transform=key.transAxes)
+    key.text(0, 1, "\n".join(f"{i}  {lab}" for i, lab in enumerate(labels, 1)), va="top", fontsize=7,
+             family="monospace", transform=key.transAxes)
     fig.tight_layout()
     return fig
 
@@ -168,7 +168,8 @@ def finished_dataset(path: str | pathlib.Path):
     return spec, df
 
 
-def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Callable[[str], None] = print) -> pathlib.Path:
+def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path,
+        log: Callable[[str], None] = print) -> pathlib.Path:
     """Tables, a JSON and the Pareto figure of ``datasets`` → ``out`` (:func:`outputs`).
 
     Raises:
@@ -181,11 +182,12 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
     md_path, json_path, png_path = outputs(out)
     out.mkdir(parents=True, exist_ok=True)
     tables, md = [], ["# Gains for a real boat: P(safe) against thruster saturation", "",
-                      "Made by `funnel-jax study real-boat` (funnel_jax/analysis/real_boat.py). Per gain set, over its noise "
-                      f"seeds: P(safe) = neither left the funnel nor diverged over the horizon, with its Wilson 95 % interval "
-                      f"({min_seeds(LEVEL)} seeds, all safe, are the fewest that can show a lower bound ≥ {LEVEL}); the time "
-                      "with either thruster axis saturated as a fraction of the horizon; the peak commanded thrust; "
-                      f"IAE₁ + IAE₂. Goal: lower bound ≥ {LEVEL} and 95th percentile of saturation ≤ {MAX_SATURATED:.0%}.", ""]
+                      "Made by `funnel-jax study real-boat` (funnel_jax/analysis/real_boat.py). Per gain set, over its "
+                      "noise seeds: P(safe) = neither left the funnel nor diverged over the horizon, with its Wilson "
+                      f"95 % interval ({min_seeds(LEVEL)} seeds, all safe, are the fewest that can show a lower "
+                      f"bound ≥ {LEVEL}); the time with either thruster axis saturated as a fraction of the horizon; "
+                      f"the peak commanded thrust; IAE₁ + IAE₂. Goal: lower bound ≥ {LEVEL} and 95th percentile of "
+                      f"saturation ≤ {MAX_SATURATED:.0%}.", ""]
     for path in datasets:
         path = pathlib.Path(path)
         spec, df = finished_dataset(path)
@@ -197,7 +199,8 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
         tables.append((path, spec, tf, by, t))
         log(f"real-boat: {path.name}: {len(t)} gain sets, {int(t['goal'].sum())} meet the goal")
     allt = pd.concat([t for *_, t in tables], ignore_index=True)
-    allt["pareto"] = pareto_front(allt["p_safe"].to_numpy(), allt["sat_median"].to_numpy(), allt["iae_median"].to_numpy())
+    allt["pareto"] = pareto_front(allt["p_safe"].to_numpy(), allt["sat_median"].to_numpy(),
+                                  allt["iae_median"].to_numpy())
     start = 0
     for path, spec, tf, by, t in tables:  # the Pareto column of each table is the front over all datasets
         t["pareto"] = allt["pareto"].to_numpy()[start:start + len(t)]
@@ -209,9 +212,11 @@ def run(datasets: Sequence[str | pathlib.Path], out: str | pathlib.Path, log: Ca
     best = allt[allt["pareto"]].sort_values("sat_median")
     md += ["## Pareto front (all datasets)", "",
            "The gain sets that no other beats on P(safe), median saturation and median IAE at once (ties allowed).", "",
-           "| gain set | P(safe) [Wilson] | saturated median / p95 | IAE median (m s) | goal |", "|---|---|---|---|---|"]
+           "| gain set | P(safe) [Wilson] | saturated median / p95 | IAE median (m s) | goal |",
+           "|---|---|---|---|---|"]
     md += [f"| {r.label} | {r.p_safe:.3f} [{r.lo_safe:.3f}, {r.hi_safe:.3f}] | {100 * r.sat_median:.1f} / "
-           f"{100 * r.sat_p95:.1f} % | {r.iae_median:.3g} | {'met' if r.goal else 'not met'} |" for r in best.itertuples()]
+           f"{100 * r.sat_p95:.1f} % | {r.iae_median:.3g} | {'met' if r.goal else 'not met'} |"
+           for r in best.itertuples()]
     write_text_atomic("\n".join(md) + "\n", md_path)
     write_text_atomic(json.dumps(json.loads(allt.to_json(orient="records")), indent=1) + "\n", json_path)
     return out

@@ -60,7 +60,8 @@ def integration_labels(spec_text: str) -> dict[str, str | None]:
         refine = int(v.get("refine", 2))
         out["checked with"] = (f"{v.get('integrator', integ)} {dt * 1e3 / refine:g}"
                                + (f" and {dt * 1e3 / refine ** 2:g}" if int(v.get("levels", 2)) == 3 else "") + " ms"
-                               + (", stagewise thrusters" if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
+                               + (", stagewise thrusters"
+                                  if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
                                + (", located zone crossings"
                                   if v.get("current_switch", base.get("current_switch")) == "located" else "")
                                + (_probes(v) if v.get("chaos", 1e-10) else ""))
@@ -138,7 +139,8 @@ def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) 
     root = pathlib.Path(results)
     rows = [r for d in sorted(p.parent for p in root.rglob("_manifest.json")) if (r := describe(d, root)) is not None]
     if not rows:
-        raise FileNotFoundError(f"no dataset below {root} has verification columns (a sweep spec with a [verify] table)")
+        raise FileNotFoundError(f"no dataset below {root} has verification columns "
+                                "(a sweep spec with a [verify] table)")
     t = pd.DataFrame(rows)
     cols = list(t.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]

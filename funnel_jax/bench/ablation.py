@@ -54,18 +54,22 @@ def ablation(batch: int = 1024, n_steps: int = 2000, controller: str = "paper") 
     one_dev = shard_batch(params, mesh(jax.local_devices()[:1]))
     rows = []
     general, lin = base.replace(l_is_one=False), base.replace(l_is_one=True)
-    rows.append(("vmap of the one-run rollout", *_rate(lambda p: jax.vmap(lambda q: rollout(q, general), in_axes=(batch_axes(p),))(p),
-                                                       one_dev, batch, n_steps)))
-    rows.append(("lock-step batch (shared clock)", *_rate(lambda p: rollout_batch(p, general), one_dev, batch, n_steps)))
+    rows.append(("vmap of the one-run rollout",
+                 *_rate(lambda p: jax.vmap(lambda q: rollout(q, general), in_axes=(batch_axes(p),))(p),
+                        one_dev, batch, n_steps)))
+    rows.append(("lock-step batch (shared clock)",
+                 *_rate(lambda p: rollout_batch(p, general), one_dev, batch, n_steps)))
     rows.append(("+ l = 1 specialised (no pow)", *_rate(lambda p: rollout_batch(p, lin), one_dev, batch, n_steps)))
     if jax.local_device_count() > 1:
         m = mesh()
         sharded = shard_batch(pad_batch(params, jax.local_device_count())[0], m)
         d = jax.local_device_count()
-        rows.append((f"+ batch over {d} host devices, jit partitioning", *_rate(lambda p: rollout_batch(p, lin), sharded, batch, n_steps)))
+        rows.append((f"+ batch over {d} host devices, jit partitioning",
+                     *_rate(lambda p: rollout_batch(p, lin), sharded, batch, n_steps)))
         spmd = on_each_device(lambda p: rollout_batch(p, lin), m, (param_specs(sharded),))
         rows.append((f"+ batch over {d} host devices, shard_map (driver.run)", *_rate(spmd, sharded, batch, n_steps)))
-        rows.append(("+ 512-bit vectors (devices.CPU_COMPILER_OPTIONS)", *_rate(spmd, sharded, batch, n_steps, compiler_options())))
+        rows.append(("+ 512-bit vectors (devices.CPU_COMPILER_OPTIONS)",
+                     *_rate(spmd, sharded, batch, n_steps, compiler_options())))
     return rows
 
 

@@ -136,7 +136,8 @@ def gradient_section(n_list=(3, 6, 12), batch: int = 64, n_steps: int = 10_000,
         have_numba = False
         log("numba not installed (pip install 'funnel-jax[bench]'): finite-difference peer skipped")
     out = {"problem": {"controller": "lookahead", "plant": "vessel", "integrator": "euler", "dt": DT,
-                       "batch": batch, "n_steps": n_steps, "robust_axis": "psi0 in [0, pi/2]", "current_scale": CURRENT_SCALE,
+                       "batch": batch, "n_steps": n_steps, "robust_axis": "psi0 in [0, pi/2]",
+                       "current_scale": CURRENT_SCALE,
                        "fd_step": FD_STEP, "devices": len(jax.local_devices())},
            "cases": [], "memory": []}
     for n in n_list:
@@ -154,9 +155,9 @@ def gradient_section(n_list=(3, 6, 12), batch: int = 64, n_steps: int = 10_000,
                 a, b = _flat(g, spec.names), _flat(g_fd, spec.names)
                 rel = float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-12 * np.max(np.abs(b)))))
                 if not (rel < FD_TOLERANCE and abs(L_fd - float(L)) <= 1e-9 * abs(L_fd)):
-                    raise AssertionError(f"n={n} ({mode}): autodiff and finite differences disagree: loss {float(L)} vs "
-                                         f"{L_fd}, gradient relative {rel:.2e} (autodiff {a.tolist()}, differences "
-                                         f"{b.tolist()})")
+                    raise AssertionError(f"n={n} ({mode}): autodiff and finite differences disagree: loss "
+                                         f"{float(L)} vs {L_fd}, gradient relative {rel:.2e} (autodiff {a.tolist()}, "
+                                         f"differences {b.tolist()})")
                 case.update({"loss_fd": L_fd, f"{mode}_grad_rel_diff": rel})
             best = math.inf
             for _ in range(repeats):
@@ -171,7 +172,8 @@ def gradient_section(n_list=(3, 6, 12), batch: int = 64, n_steps: int = 10_000,
                 t0 = time.perf_counter()
                 finite_differences(spec, u0, batch)
                 fd_best = min(fd_best, time.perf_counter() - t0)
-            case.update({"fd_s": fd_best, "fd_forward_batches": 2 * n + 1, "fd_run_steps_per_s": batch * n_steps / fd_best,
+            case.update({"fd_s": fd_best, "fd_forward_batches": 2 * n + 1,
+                         "fd_run_steps_per_s": batch * n_steps / fd_best,
                          **{f"{m}_speedup": fd_best / case[f"{m}_s"] for m in modes}})
         auto = auto_mode(initial_u(parse_tune_spec(spec_text(n, 1, 1))))
         if auto in modes:  # what tune's default gives: the same program as the mode it picks

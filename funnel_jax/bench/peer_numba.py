@@ -30,16 +30,22 @@ ALPHA_RHO, SIGMA_RHO = col("controller.alpha_rho"), col("controller.sigma_rho")
 L_EXP, L_FLOOR, M_HAT = col("controller.l"), col("controller.l_floor"), col("controller.m_hat")
 MF_W, LOOK, TAU_MAX = col("controller.mf_width"), col("controller.lookahead"), col("controller.tau_max")
 V_LINE, T_C1, T_C2, W_C = col("scenario.v_line"), col("scenario.t_c1"), col("scenario.t_c2"), col("scenario.w_c")
-R_A, R_SHRINK, X_END, VY_END = col("scenario.r_a"), col("scenario.r_shrink"), col("scenario.x_end"), col("scenario.vy_end")
-CUR_U, CUR_V, CUR_F, CUR_S = col("scenario.current_u"), col("scenario.current_v"), col("scenario.current_freq"), col("scenario.current_scale")
+R_A, R_SHRINK, X_END, VY_END = (col("scenario.r_a"), col("scenario.r_shrink"), col("scenario.x_end"),
+                                col("scenario.vy_end"))
+CUR_U, CUR_V, CUR_F, CUR_S = (col("scenario.current_u"), col("scenario.current_v"), col("scenario.current_freq"),
+                              col("scenario.current_scale"))
 DIST_F, DIST_P = col("scenario.dist_freq"), col("scenario.dist_phase")
-KIN_A, DYN_A, KIN_S, DYN_S = col("scenario.kin_amp"), col("scenario.dyn_amp"), col("scenario.kin_scale"), col("scenario.dyn_scale")
+KIN_A, DYN_A, KIN_S, DYN_S = (col("scenario.kin_amp"), col("scenario.dyn_amp"), col("scenario.kin_scale"),
+                              col("scenario.dyn_scale"))
 X0 = col("scenario.x0")  # x0, y0, psi0, u0, v0, r0 are consecutive
 CONV_EPS, BLOWUP = col("metrics.conv_eps"), col("metrics.blowup")
 S_MARGIN, S_SHARP, B_SOFT = col("metrics.safety_margin"), col("metrics.safety_sharpness"), col("metrics.band_softness")
-A_MAXR, A_FV, A_TO, A_TOA, A_LE = ACC["max_ratio"], ACC["first_violation"], ACC["time_outside"], ACC["time_outside_any"], ACC["last_exceed"]
-A_IAE, A_ISE, A_EFF, A_MT, A_MR, A_MV = ACC["iae"], ACC["ise"], ACC["effort"], ACC["max_tau"], ACC["max_r"], ACC["max_v"]
-A_DIV, A_DT, A_SAFE, A_BAND, A_NORM = ACC["diverged"], ACC["divergence_time"], ACC["safety"], ACC["band_time"], ACC["norm_at"]
+A_MAXR, A_FV, A_TO, A_TOA, A_LE = (ACC["max_ratio"], ACC["first_violation"], ACC["time_outside"],
+                                   ACC["time_outside_any"], ACC["last_exceed"])
+A_IAE, A_ISE, A_EFF, A_MT, A_MR, A_MV = (ACC["iae"], ACC["ise"], ACC["effort"], ACC["max_tau"], ACC["max_r"],
+                                        ACC["max_v"])
+A_DIV, A_DT, A_SAFE, A_BAND, A_NORM = (ACC["diverged"], ACC["divergence_time"], ACC["safety"], ACC["band_time"],
+                                       ACC["norm_at"])
 N_STATE = 28  # [x y ψ u v r | ∫(2) | θ̂ (2×9) | ρ̂ (2)]
 
 jit = numba.njit(cache=False, fastmath=False, error_model="numpy")
@@ -47,7 +53,10 @@ jit = numba.njit(cache=False, fastmath=False, error_model="numpy")
 
 @jit
 def _zone(x, y):
-    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.model.scenarios.simulation_a.zone_index)."""
+    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons.
+
+    As funnel_jax.model.scenarios.simulation_a.zone_index.
+    """
     if x == 0.0 and y == 0.0:
         return 2 if math.copysign(1.0, x) < 0.0 else 0
     if x > abs(y):

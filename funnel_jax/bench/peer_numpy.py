@@ -19,7 +19,10 @@ def _p(P: np.ndarray, name: str, i: int = 0) -> np.ndarray:
 
 
 def _zone(x, y):
-    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons (as funnel_jax.model.scenarios.simulation_a.zone_index)."""
+    """Current zone 0..3 of φ = atan2(y, x) by exact comparisons.
+
+    As funnel_jax.model.scenarios.simulation_a.zone_index.
+    """
     origin = (x == 0) & (y == 0)
     z1 = (x > np.abs(y)) | (origin & ~np.signbit(x))
     z3 = ((x < 0) & (np.abs(y) <= -x)) | (origin & np.signbit(x))
@@ -53,7 +56,8 @@ class _Params:
 
         self.m_u, self.m_v, self.m_r = g("vessel.m_u"), g("vessel.m_v"), g("vessel.m_r")
         self.d_u, self.d_v, self.d_r = g("vessel.d_u"), g("vessel.d_v"), g("vessel.d_r")
-        self.rho_0, self.rho_inf, self.beta = g("metrics.rho_0"), g("metrics.rho_inf"), g("metrics.beta")  # the task's funnel
+        # the task's funnel
+        self.rho_0, self.rho_inf, self.beta = g("metrics.rho_0"), g("metrics.rho_inf"), g("metrics.beta")
 
         def pair(n):
             return g("controller." + n, 0), g("controller." + n, 1)
@@ -85,7 +89,8 @@ class _Params:
             return g("metrics." + n)
 
         self.eps = np.where(m("conv_eps") > 0, m("conv_eps"), 2.0 * self.rho_inf)
-        self.blowup, self.margin, self.kappa, self.soft = m("blowup"), m("safety_margin"), m("safety_sharpness"), m("band_softness")
+        self.blowup, self.margin, self.kappa, self.soft = (m("blowup"), m("safety_margin"), m("safety_sharpness"),
+                                                           m("band_softness"))
         self.lookahead = lookahead
 
 

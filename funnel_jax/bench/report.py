@@ -35,15 +35,17 @@ def table(result: dict, command: str) -> str:
              f"NumPy {m['numpy']}, Numba {m['numba']}, Python {m['python']}.",
              f"Peak float64 rate assumed: {m['peak_f64_gflops']} GFLOP/s ({m['cores']} cores × {m['ghz']} GHz × "
              f"{m['simd_f64_lanes']} lanes × 2 FMA pipes × 2 flops).", "",
-             "Scenario: Simulation A, vessel plant, Euler and RK4 (the integration the maps use), dt = 1 ms; run b of a "
-             "batch has k1 = 6 + 4b/(B-1) on both axes. Each row is compared with the best peer of the same integrator.", ""]
+             "Scenario: Simulation A, vessel plant, Euler and RK4 (the integration the maps use), dt = 1 ms; run b "
+             "of a batch has k1 = 6 + 4b/(B-1) on both axes. Each row is compared with the best peer of the same "
+             "integrator.", ""]
     for ctrl in sorted({c["controller"] for c in result["cases"]}):
         fl = result["flops"][ctrl]
         peer = best_peer(result["cases"], ctrl)
         lines += [f"## controller `{ctrl}`", "",
                   f"One step (one run, incl. metrics and the divergence check): {fl['flops']} flops and "
                   f"{fl['transcendentals']} transcendental calls (" +
-                  ", ".join(f"{k} {v}" for k, v in sorted(fl.items()) if k not in ("flops", "transcendentals")) + ").", ""]
+                  ", ".join(f"{k} {v}" for k, v in sorted(fl.items()) if k not in ("flops", "transcendentals"))
+                  + ").", ""]
         if peer:
             lines.append(f"Euler ratios are to the best Euler peer, {peer['impl']} at batch {peer['batch']} "
                          f"({peer['run_steps_per_s']:.3g} run-steps/s).")
@@ -56,18 +58,21 @@ def table(result: dict, command: str) -> str:
             if cost:
                 lines.append(f"One RK4 step of {impl} costs {cost[0]:.2f} Euler steps (batch {cost[1]}).")
         lines.append("")
-        lines += ["| implementation | integrator | dtype | batch | steps timed | run-steps/s | ns/step (1 run) | × best peer | compile s | peak MB | % f64 peak | note |",
+        lines += ["| implementation | integrator | dtype | batch | steps timed | run-steps/s | ns/step (1 run) | "
+                  "× best peer | compile s | peak MB | % f64 peak | note |",
                   "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
         for c in [c for c in result["cases"] if c["controller"] == ctrl]:
             integ = c.get("integrator", "euler")
             ref = peer_rk4 if integ == "rk4" else peer
             ratio = c["run_steps_per_s"] / ref["run_steps_per_s"] if ref else float("nan")
             ns = f"{c['ns_per_step']:.0f}" if c.get("ns_per_step") else ""
-            lines.append(f"| {c['impl']} | {integ} | {c['dtype']} | {c['batch']} | {c['n_steps']} | {c['run_steps_per_s']:.3g} | {ns} | "
-                         f"{ratio:.2f} | {c['compile_s']:.2f} | {c['peak_mb']:.1f} | {c['pct_peak']:.2f} | {c['note']} |")
+            lines.append(f"| {c['impl']} | {integ} | {c['dtype']} | {c['batch']} | {c['n_steps']} | "
+                         f"{c['run_steps_per_s']:.3g} | {ns} | {ratio:.2f} | {c['compile_s']:.2f} | "
+                         f"{c['peak_mb']:.1f} | {c['pct_peak']:.2f} | {c['note']} |")
         agree = result["agreement"][ctrl]
         lines += ["", "Agreement with funnel_jax float64 before timing (16 runs, 2 s; max |a − b|/(1 + |b|)): " +
-                  "; ".join(f"{k}: state {v['state']:.1e}, {v['n_metrics']} metrics {v['metrics']:.1e}" for k, v in agree.items()) + ".",
+                  "; ".join(f"{k}: state {v['state']:.1e}, {v['n_metrics']} metrics {v['metrics']:.1e}"
+                            for k, v in agree.items()) + ".",
                   "float32 against float64 after 2 s (16 runs): " +
                   ", ".join(f"{k} {v:.2e}" for k, v in result["float32"][ctrl].items()) + ".", ""]
     if result.get("gradient"):
@@ -79,9 +84,10 @@ def gradient_table(g: dict) -> list[str]:
     """The gradient section: autodiff through the rollout against Numba finite differences."""
     p = g["problem"]
     lines = ["## gradient of the tuning loss", "",
-             f"`jax.value_and_grad` of funnel_jax.sweep.tune's loss (default weights) of `{p['controller']}` on the "
-             f"{p['plant']}, Simulation A (water current scaled by {p.get('current_scale', 1.0):g}: with the sector currents the loss "
-             "jumps at zone crossings and finite differences of it are ill-posed; a step costs the same), "
+             f"`jax.value_and_grad` of funnel_jax.tune's loss (default weights) of `{p['controller']}` on the "
+             f"{p['plant']}, Simulation A (water current scaled by {p.get('current_scale', 1.0):g}: with the sector "
+             "currents the loss jumps at zone crossings and finite differences of it are ill-posed; a step costs "
+             "the same), "
              f"{p['integrator']} dt = {p['dt'] * 1e3:g} ms, {p['batch']} runs "
              f"({p['robust_axis']}) × {p['n_steps']} steps, checkpointed as `tune` does (blocks of "
              f"{p.get('checkpoint_block_steps')} steps), on {p['devices']} device(s). Peer: central finite "
@@ -89,8 +95,10 @@ def gradient_table(g: dict) -> list[str]:
              "in tune's unconstrained coordinates. The two gradients are checked against each other before timing.", "",
              "Reverse mode is one backward pass whatever n; forward mode pushes n tangents through one forward "
              "pass. `tune`'s default, `gradient = \"auto\"`, takes forward mode up to "
-             f"{FORWARD_MAX_PARAMS} parameters and reverse mode above (columns *auto*: the mode it picks, its time).", "",
-             "| n | parameters | auto: mode | auto s | auto × FD | reverse s | forward s | Numba FD s (2n + 1 batches) | reverse × FD | forward × FD | "
+             f"{FORWARD_MAX_PARAMS} parameters and reverse mode above (columns *auto*: the mode it picks, its "
+             "time).", "",
+             "| n | parameters | auto: mode | auto s | auto × FD | reverse s | forward s | "
+             "Numba FD s (2n + 1 batches) | reverse × FD | forward × FD | "
              "gradient run-steps/s (reverse / forward) | max rel. diff. to FD (rev / fwd) | compile s (rev / fwd) | "
              "XLA memory MB (rev / fwd) |",
              "|---:|---|---|" + "---:|" * 11]
@@ -99,7 +107,8 @@ def gradient_table(g: dict) -> list[str]:
         return format(c[k], fmt) if k in c else ""
 
     for c in g["cases"]:
-        lines.append(f"| {c['n_params']} | {', '.join(c['params'])} | {c.get('auto_mode', '')} | {f(c, 'auto_s', '.3f')} | "
+        lines.append(f"| {c['n_params']} | {', '.join(c['params'])} | {c.get('auto_mode', '')} | "
+                     f"{f(c, 'auto_s', '.3f')} | "
                      f"{f(c, 'auto_speedup', '.2f')} | {f(c, 'reverse_s', '.3f')} | {f(c, 'forward_s', '.3f')} | "
                      f"{f(c, 'fd_s', '.3f')} | {f(c, 'reverse_speedup', '.2f')} | {f(c, 'forward_speedup', '.2f')} | "
                      f"{f(c, 'reverse_run_steps_per_s', '.3g')} / {f(c, 'forward_run_steps_per_s', '.3g')} | "

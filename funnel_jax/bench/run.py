@@ -65,7 +65,8 @@ def jax_compiled(controller: str, batch: int, n_steps: int, dtype: str = "float6
     params = batch_params(batch)
     cfg = specialise(bench_config(controller, n_steps, dtype, integrator), params)
     if batch == 1:
-        params = jax.tree_util.tree_map(lambda a: np.asarray(a)[0] if np.ndim(a) == 2 and a.shape[0] == 1 else a, params)
+        params = jax.tree_util.tree_map(lambda a: np.asarray(a)[0] if np.ndim(a) == 2 and a.shape[0] == 1 else a,
+                                        params)
         fn = jax.jit(lambda p: rollout(p, cfg))
     else:
         devs = devices if devices is not None else jax.local_devices()
@@ -87,8 +88,8 @@ def time_jax(controller: str, batch: int, n_steps: int, dtype: str = "float64", 
     jax.block_until_ready(compiled(params))  # first execution: allocation, thread start-up
     run_s = best_of(lambda: jax.block_until_ready(compiled(params)), repeats)
     n_dev = 1 if batch == 1 else len(devices if devices is not None else jax.local_devices())
-    return Case("funnel_jax", controller, dtype, batch, n_steps, t_compile, run_s, memory_mb(compiled), f"{n_dev} device(s)",
-                integrator)
+    return Case("funnel_jax", controller, dtype, batch, n_steps, t_compile, run_s, memory_mb(compiled),
+                f"{n_dev} device(s)", integrator)
 
 
 def jax_final(controller: str, batch: int, n_steps: int, dtype: str = "float64", integrator: str = "euler"):
@@ -98,7 +99,8 @@ def jax_final(controller: str, batch: int, n_steps: int, dtype: str = "float64",
     f = res.final
     parts = [np.asarray(a)[:, None] for a in f.plant]
     parts += [np.asarray(f.ctrl.integral), np.asarray(f.ctrl.theta).reshape(-1, 18), np.asarray(f.ctrl.rho)]
-    return np.concatenate(parts, -1)[:batch].astype(np.float64), {k: np.asarray(v)[:batch] for k, v in res.metrics.items()}
+    return (np.concatenate(parts, -1)[:batch].astype(np.float64),
+            {k: np.asarray(v)[:batch] for k, v in res.metrics.items()})
 
 
 # --- peers --------------------------------------------------------------------------------------
@@ -116,7 +118,8 @@ def _peer(impl: str, integrator: str = "euler"):
     return lambda P, n, ctrl, ns: peer_numba.rollout(P, n, DT, ctrl, ns, parallel=parallel, integrator=integrator)
 
 
-def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int = 1, integrator: str = "euler") -> Case:
+def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int = 1,
+              integrator: str = "euler") -> Case:
     run = _peer(impl, integrator)
     cfg = bench_config(controller, n_steps)
     P = pack.pack(batch_params(batch), batch)
@@ -141,7 +144,8 @@ def time_peer(impl: str, controller: str, batch: int, n_steps: int, repeats: int
 
 def peer_final(impl: str, controller: str, batch: int, n_steps: int, integrator: str = "euler"):
     cfg = bench_config(controller, n_steps)
-    X, A = _peer(impl, integrator)(pack.pack(batch_params(batch), batch), n_steps, controller, pack.norm_steps(cfg.norm_times, DT, n_steps))
+    X, A = _peer(impl, integrator)(pack.pack(batch_params(batch), batch), n_steps, controller,
+                                   pack.norm_steps(cfg.norm_times, DT, n_steps))
     return X, pack.finalize(A, cfg.tf, cfg.norm_times)
 
 
@@ -164,8 +168,8 @@ def agreement(impls, controller: str, batch: int = 16, n_steps: int = 2000,
         X, M = peer_final(impl, controller, batch, n_steps, integrator)
         first_call_s = time.perf_counter() - t0
         keys = [k for k in M if k in M0]
-        out[impl] = {"state": _rel_err(X, X0), "metrics": max(_rel_err(M[k], M0[k]) for k in keys), "n_metrics": len(keys),
-                     "first_call_s": first_call_s}
+        out[impl] = {"state": _rel_err(X, X0), "metrics": max(_rel_err(M[k], M0[k]) for k in keys),
+                     "n_metrics": len(keys), "first_call_s": first_call_s}
     return out
 
 
@@ -216,7 +220,8 @@ def _peer_case(name: str, controller: str, plan: Plan, log) -> Case:
         "numba": ("numba", 1, plan.peer_target_run_steps),
         "numba-prange": ("numba-prange", plan.peer_batch, plan.peer_target_run_steps * 5),
     }[name]
-    case = time_peer(impl, controller, batch, horizon(target, batch, lo=LOG_STEPS), plan.repeats)  # best of, as funnel_jax
+    # best of, as funnel_jax
+    case = time_peer(impl, controller, batch, horizon(target, batch, lo=LOG_STEPS), plan.repeats)
     case.impl = name
     log(f"  {name:13s} B={batch:6d}: {case.run_steps_per_s:10.3g} run-steps/s")
     return case
@@ -262,7 +267,8 @@ def run_bench(plan: Plan, log=print) -> dict:
         for dtype, batches in (("float64", plan.batches), ("float32", plan.float32_batches)):
             for b in batches:
                 case = time_jax(ctrl, b, horizon(plan.target_run_steps, b, lo=LOG_STEPS * 10), dtype, plan.repeats)
-                log(f"  funnel_jax {dtype} B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, compile {case.compile_s:.1f} s")
+                log(f"  funnel_jax {dtype} B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, "
+                    f"compile {case.compile_s:.1f} s")
                 result["cases"].append(dataclasses.asdict(case))
         if plan.rk4_batches:  # the maps' integration: RK4 at dt = 1 ms, an RK4 step ÷ an Euler step
             if "numba-prange" in peers:
@@ -271,9 +277,10 @@ def run_bench(plan: Plan, log=print) -> dict:
                 log(f"  numba-prange rk4 B={plan.peer_batch:6d}: {case.run_steps_per_s:10.3g} run-steps/s")
                 result["cases"].append(dataclasses.asdict(case))
             for b in plan.rk4_batches:
-                case = time_jax(ctrl, b, horizon(plan.target_run_steps / 4, b, lo=LOG_STEPS * 10), "float64", plan.repeats,
-                                integrator="rk4")
-                log(f"  funnel_jax rk4 B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, compile {case.compile_s:.1f} s")
+                case = time_jax(ctrl, b, horizon(plan.target_run_steps / 4, b, lo=LOG_STEPS * 10), "float64",
+                                plan.repeats, integrator="rk4")
+                log(f"  funnel_jax rk4 B={b:6d}: {case.run_steps_per_s:10.3g} run-steps/s, "
+                    f"compile {case.compile_s:.1f} s")
                 result["cases"].append(dataclasses.asdict(case))
     if plan.grad_n:
         from funnel_jax.bench.gradient import gradient_section
@@ -307,6 +314,7 @@ def device_sweep(batches, controllers=("lookahead", "paper"), dtypes=("float32",
                     break
                 d = dataclasses.asdict(case)
                 d["run_steps_per_s"] = case.run_steps_per_s
-                log(f"  {dtype} {ctrl} B={b:8d}: {case.run_steps_per_s:10.3g} run-steps/s (compile {case.compile_s:.1f} s)")
+                log(f"  {dtype} {ctrl} B={b:8d}: {case.run_steps_per_s:10.3g} run-steps/s "
+                    f"(compile {case.compile_s:.1f} s)")
                 cases.append(d)
     return cases

@@ -24,9 +24,13 @@ def batch_params(n: int) -> fj.Params:
 
 
 def bench_config(controller: str, n_steps: int, dtype: str = "float64", integrator: str = "euler") -> fj.RunConfig:
-    """The bench's RunConfig: Simulation A, ``controller``, ``integrator`` at :data:`DT`, ``n_steps`` steps, a row every LOG_STEPS."""
+    """The bench's RunConfig: Simulation A, ``controller``, ``integrator`` at :data:`DT`, ``n_steps`` steps.
+
+    A row is logged every LOG_STEPS steps.
+    """
     tf = n_steps * DT
-    return fj.RunConfig(controller=controller, dt=DT, tf=tf, log_interval=tf / max(1, n_steps // LOG_STEPS) if n_steps >= LOG_STEPS else tf,
+    return fj.RunConfig(controller=controller, dt=DT, tf=tf,
+                        log_interval=tf / max(1, n_steps // LOG_STEPS) if n_steps >= LOG_STEPS else tf,
                         dtype=dtype, integrator=integrator)
 
 

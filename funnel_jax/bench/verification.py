@@ -34,8 +34,8 @@ CASES = {  # name → (RunConfig fields, parameter overrides)
     "lookahead, euler 1 ms": (dict(integrator="euler", dt=1e-3), {}),
     "lookahead, rk4 1 ms": (dict(integrator="rk4", dt=1e-3), {}),
     "lookahead, rk4 0.5 ms": (dict(integrator="rk4", dt=5e-4), {}),
-    "lookahead, asv-small (sampled 50 Hz), euler 1 ms": (dict(integrator="euler", dt=1e-3, **get_profile("asv-small").run),
-                                                         get_profile("asv-small").params),
+    "lookahead, asv-small (sampled 50 Hz), euler 1 ms": (
+        dict(integrator="euler", dt=1e-3, **get_profile("asv-small").run), get_profile("asv-small").params),
 }
 
 
@@ -57,7 +57,8 @@ def time_case(run_fields: dict, overrides: dict, batch: int = BATCH, tf: float =
     verified_cold = time.perf_counter() - t0
     plain = best_of(lambda: _block(driver.run(params, cfg)), REPEATS)
     verified = best_of(lambda: _block(run_verified(params, cfg, v)), REPEATS)
-    return {"integrator": cfg.integrator, "control": cfg.control, "dt": cfg.dt, "batch": batch, "n_steps": cfg.n_steps, "plain_s": plain, "verified_s": verified,
+    return {"integrator": cfg.integrator, "control": cfg.control, "dt": cfg.dt, "batch": batch, "n_steps": cfg.n_steps,
+            "plain_s": plain, "verified_s": verified,
             "factor": verified / plain, "predicted_factor": v.cost(cfg), "plain_cold_s": plain_cold,
             "verified_cold_s": verified_cold, "run_steps_per_s": batch * cfg.n_steps / plain}
 
@@ -66,9 +67,10 @@ def table(result: dict) -> str:
     m = result["machine"]
     lines = ["# Cost of verification", "",
              f"Made by `funnel-jax bench --verification` (funnel_jax/bench/verification.py) on {m.get('cpu', '?')}, "
-             f"{m.get('cores', '?')} cores, JAX {m.get('jax', '?')}, {jax.default_backend()}. Each case: {BATCH} runs × "
-             f"{TF:g} s of Simulation A, float64, through `driver.run` as a sweep chunk; best of {REPEATS} warm calls. "
-             "*verified*: the run again at dt / 2 (same scheme) and a chaos probe, the default `[verify]`.", "",
+             f"{m.get('cores', '?')} cores, JAX {m.get('jax', '?')}, {jax.default_backend()}. Each case: {BATCH} "
+             f"runs × {TF:g} s of Simulation A, float64, through `driver.run` as a sweep chunk; best of {REPEATS} "
+             "warm calls. *verified*: the run again at dt / 2 (same scheme) and a chaos probe, the default "
+             "`[verify]`.", "",
              "| case | steps | plain s | verified s | × plain (measured) | × plain (predicted) | run-steps/s (plain) | "
              "first call s (plain / verified, with compile) |",
              "|---|---:|---:|---:|---:|---:|---:|---|"]

@@ -1,1 +1,4 @@
-"""The ``funnel-jax`` command line: one module per command, each a thin layer over the library; it may import every layer, and none imports it."""
+"""The ``funnel-jax`` command line: one module per command, each a thin layer over the library.
+
+May import every layer; none imports it.
+"""

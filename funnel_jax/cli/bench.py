@@ -35,7 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny horizons and batches (seconds)")
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu", help="cpu: the peer bench; gpu: batch sweep")
     p.add_argument("--dry-run", action="store_true", help="with --device gpu: run the GPU script on the CPU, tiny")
-    p.add_argument("--budget", type=float, default=None, help="--device gpu: stop after this many seconds (default 240); "
+    p.add_argument("--budget", type=float, default=None,
+                   help="--device gpu: stop after this many seconds (default 240); "
                    "--work-precision: start no method that would end after this many seconds, judged by its "
                    "previous setting's time (default 2400)")
     g = p.add_argument_group("other benches (one at a time, instead of the peer bench)")
@@ -81,8 +82,9 @@ def _other(args) -> int | None:
         return None
     if len(chosen) > 1:
         raise UsageError(f"{' and '.join(chosen)}: give one bench at a time")
-    others = [f for f, on in (("--quick", args.quick), ("--device gpu", args.device == "gpu"), ("--dry-run", args.dry_run),
-                              ("--out", args.out is not None), ("--force", args.force)) if on]
+    others = [f for f, on in (("--quick", args.quick), ("--device gpu", args.device == "gpu"),
+                              ("--dry-run", args.dry_run), ("--out", args.out is not None), ("--force", args.force))
+              if on]
     if others:
         raise UsageError(f"{chosen[0]} runs on its own; drop {', '.join(others)}"
                          + (f" (give the output directory as {chosen[0]} OUT)" if "--out" in others else ""))
@@ -147,7 +149,8 @@ def _gpu(args) -> int:
     name = "gpu-dry-run.json" if args.dry_run else "gpu.json"
     from funnel_jax.sim.io import write_text_atomic
 
-    write_text_atomic(json.dumps({"machine": machine(), "command": "funnel-jax " + " ".join(map(shlex.quote, sys.argv[2:])),
+    write_text_atomic(json.dumps({"machine": machine(),
+                                  "command": "funnel-jax " + " ".join(map(shlex.quote, sys.argv[2:])),
                                   "cases": cases}, indent=1) + "\n", out / name)
     best = max(cases, key=lambda c: c["run_steps_per_s"]) if cases else None
     print(json.dumps({"out": str(out / name), "cases": len(cases),
@@ -187,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
 
     plan = Plan.quick() if args.quick else Plan()
     result = run_bench(plan, log=lambda s: print(s, file=sys.stderr))
-    command = "funnel-jax bench" + "".join(" " + shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["bench"] else "funnel-jax bench"
+    command = ("funnel-jax bench" + "".join(" " + shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["bench"]
+               else "funnel-jax bench")
     path = report.write(result, args.out, command)
     print(path.read_text())
     return 0

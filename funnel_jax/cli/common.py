@@ -70,13 +70,16 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
     g.add_argument("--dtype", choices=DTYPES, help="float64 (default) or float32")
     g.add_argument("--log-interval", type=float, help="trajectory log interval, s (default 0.1)")
     g.add_argument("--current-layout", choices=CURRENT_LAYOUTS, help="water-current zones (default sectors)")
-    g.add_argument("--control", choices=CONTROLS, help="continuous (default) or sampled (every sensor.control_period, τ held)")
-    g.add_argument("--sensor", metavar="NAME", help="sensor (sampled control): " + component_help(registry.sensors, "exact"))
+    g.add_argument("--control", choices=CONTROLS,
+                   help="continuous (default) or sampled (every sensor.control_period, τ held)")
+    g.add_argument("--sensor", metavar="NAME",
+                   help="sensor (sampled control): " + component_help(registry.sensors, "exact"))
     g.add_argument("--actuator", metavar="NAME",
                    help="actuator (sampled control): " + component_help(registry.actuators, "ideal"))
     g.add_argument("--actuator-output", choices=ACTUATOR_OUTPUTS,
                    help="what the integrator's stages see of the actuator's output (sampled control): held (its value "
-                        "at the step's end, the default: first order in dt) or stagewise (its value at each stage's time)")
+                        "at the step's end, the default: first order in dt) or stagewise (its value at each stage's "
+                        "time)")
     g.add_argument("--current-switch", choices=CURRENT_SWITCHES,
                    help="where the current changes zone inside a step (fixed steps): stage (each stage's own "
                         "zone, the default) or located (the crossing located and the step redone in two parts)")

@@ -1,17 +1,18 @@
-"""Run one of the studies behind the committed results: convergence, stiffness, the Otter, the comparison tables, the verified fractions and their precision.
+"""Run one of the studies behind the committed results.
 
-Each study writes its report (a table in markdown, with its figures and data) into the folder
-named below.
+The studies: convergence, stiffness, the Otter, the comparison tables, the verified fractions
+and their precision. Each study writes its report (a table in markdown, with its figures and
+data) into the folder named below.
 
 example:
-  funnel-jax study convergence                       # every example sweep → results/convergence
-  funnel-jax study convergence /tmp/conv quick       # one sweep (sweeps/quick.toml) into /tmp/conv
-  funnel-jax study stiffness                         # → results/convergence
-  funnel-jax study otter --tf 300 --out /tmp/otter   # the Otter with its thrust limits → /tmp/otter
-  funnel-jax study comparison                        # the table of sweeps/comparison/*.toml → results/comparison
-  funnel-jax study laws                              # every law at its own tuned gains on asv-small → results/comparison
-  funnel-jax study verified                          # the verified fraction of every dataset → results
-  funnel-jax study precision                         # how often "verified" is right → results
+  funnel-jax study convergence                      # every example sweep → results/convergence
+  funnel-jax study convergence /tmp/conv quick      # one sweep (sweeps/quick.toml) into /tmp/conv
+  funnel-jax study stiffness                        # → results/convergence
+  funnel-jax study otter --tf 300 --out /tmp/otter  # the Otter with its thrust limits → /tmp/otter
+  funnel-jax study comparison                       # the table of sweeps/comparison/*.toml → results/comparison
+  funnel-jax study laws                             # every law at its own tuned gains on asv-small → results/comparison
+  funnel-jax study verified                         # the verified fraction of every dataset → results
+  funnel-jax study precision                        # how often "verified" is right → results
 """
 from __future__ import annotations
 
@@ -51,26 +52,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "ladder of steps, the finest RK4 the reference; funnel_jax.study.convergence): the rows, the table\n"
              "and its figure into OUT.\n\n"
              "example:\n  funnel-jax study convergence\n  funnel-jax study convergence /tmp/conv quick lookahead\n"
-             "  funnel-jax study convergence results/convergence --from A.parquet B.parquet   # rows of two earlier calls")
-    sp.add_argument("out", nargs="?", default="results/convergence", help="output directory (default results/convergence)")
+             "  funnel-jax study convergence results/convergence --from A.parquet B.parquet   "
+             "# rows of two earlier calls")
+    sp.add_argument("out", nargs="?", default="results/convergence",
+                    help="output directory (default results/convergence)")
     sp.add_argument("specs", nargs="*", metavar="SPEC",
                     help=f"sweep names (sweeps/NAME.toml) or spec paths (default: {', '.join(SPECS)})")
-    sp.add_argument("--euler", default=LADDER_MS["euler"], metavar="MS,…", help=f"Euler steps, ms (default {LADDER_MS['euler']})")
-    sp.add_argument("--rk4", default=LADDER_MS["rk4"], metavar="MS,…", help=f"RK4 steps, ms (default {LADDER_MS['rk4']})")
-    sp.add_argument("--reference", type=float, default=0.25, metavar="MS", help="the reference RK4 step, ms (default 0.25)")
+    sp.add_argument("--euler", default=LADDER_MS["euler"], metavar="MS,…",
+                    help=f"Euler steps, ms (default {LADDER_MS['euler']})")
+    sp.add_argument("--rk4", default=LADDER_MS["rk4"], metavar="MS,…",
+                    help=f"RK4 steps, ms (default {LADDER_MS['rk4']})")
+    sp.add_argument("--reference", type=float, default=0.25, metavar="MS",
+                    help="the reference RK4 step, ms (default 0.25)")
     sp.add_argument("--from", dest="sources", nargs="+", metavar="PARQUET",
                     help="skip the simulations: report the rows that earlier calls wrote (e.g. the sweeps' "
                          "groups run as separate processes, each into its own OUT) into OUT")
 
     sp = add("stiffness", _stiffness, "eigenvalues of the closed loop's Jacobian along representative runs",
              "Eigenvalues of the closed loop's Jacobian along representative runs and the largest stable Euler\n"
-             "and RK4 steps (funnel_jax.study.stiffness): the result and its table into OUT.\n\nexample:\n  funnel-jax study stiffness\n"
+             "and RK4 steps (funnel_jax.study.stiffness): the result and its table into OUT.\n\n"
+             "example:\n  funnel-jax study stiffness\n"
              "  funnel-jax study stiffness /tmp/stiff")
-    sp.add_argument("out", nargs="?", default="results/convergence", help="output directory (default results/convergence)")
+    sp.add_argument("out", nargs="?", default="results/convergence",
+                    help="output directory (default results/convergence)")
 
     sp = add("otter", _otter, "Simulation A on the Otter with its real thrust limits, every case verified",
              "Simulation A on the Otter plant with its real thrust limits, for each controller and nominal inertia,\n"
-             "every case verified (funnel_jax.study.otter): the table, as CSV and markdown, into --out.\n\nexample:\n  funnel-jax study otter\n"
+             "every case verified (funnel_jax.study.otter): the table, as CSV and markdown, into --out.\n\n"
+             "example:\n  funnel-jax study otter\n"
              "  funnel-jax study otter --tf 300 --out /tmp/otter")
     sp.add_argument("--tf", type=float, default=1800.0, help="final time, s (default 1800, the paper's)")
     sp.add_argument("--out", default="results/otter", help="output directory (default results/otter)")
@@ -84,8 +93,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sp.add_argument("--results", default="results", metavar="DIR", help="the results directory (default results)")
 
     sp = add("laws", _laws, "every law at its own tuned gains on the small ASV, on one verified grid of starts",
-             "Every law (pid, los, paper, lookahead) tuned with the same tuner and objective on the asv-small profile\n"
-             "(sweeps/laws_asv_small/<law>.toml → RESULTS/laws_asv_small/tune_<law>/), then run on one verified grid of\n"
+             "Every law (pid, los, paper, lookahead) tuned with the same tuner and objective on the "
+             "asv-small profile\n"
+             "(sweeps/laws_asv_small/<law>.toml → RESULTS/laws_asv_small/tune_<law>/), then run on one "
+             "verified grid of\n"
              "starts at the tuning's start and at the tuned gains (sweeps/laws_asv_small/eval_<law>_<gains>.toml →\n"
              "RESULTS/laws_asv_small/eval_<law>_<gains>/): P(safe), saturation, peak thrust, IAE, effort\n"
              "→ the report, its table as JSON and two figures in OUT (funnel_jax.analysis.laws).\n\n"
@@ -104,11 +115,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     sp = add("real-boat", _real_boat, "P(safe) against thruster saturation for candidate gain sets on a sampled loop",
              "Per gain set of each dataset (a sweep of gain sets x noise seeds on a sampled loop with an actuator):\n"
-             "P(safe) with its Wilson 95 % interval, the time with a thruster saturated, the peak commanded thrust, the\n"
-             "IAE and whether the design goal is met (lower bound >= 0.95, saturated <= 10 %), with the Pareto front of\n"
+             "P(safe) with its Wilson 95 % interval, the time with a thruster saturated, the peak "
+             "commanded thrust, the\n"
+             "IAE and whether the design goal is met (lower bound >= 0.95, saturated <= 10 %), with the "
+             "Pareto front of\n"
              "P(safe) against saturation → the report, its table as JSON and the figure in OUT\n"
              "(funnel_jax.analysis.real_boat).\n\n"
-             "example:\n  funnel-jax sweep sweeps/asv_small_tuned.toml\n  funnel-jax study real-boat results/asv_small_tuned")
+             "example:\n  funnel-jax sweep sweeps/asv_small_tuned.toml\n"
+             "  funnel-jax study real-boat results/asv_small_tuned")
     sp.add_argument("datasets", nargs="+", metavar="DATASET", help="sweep output directories")
     sp.add_argument("--out", default="results/asv_small", help="output directory (default results/asv_small)")
 
@@ -117,7 +131,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              f"The precision of \"verified\" (funnel_jax.study.precision): for every dataset below RESULTS with\n"
              f"verification columns, a stratified sample of the rows labelled verified (strata: safe / left funnel /\n"
              f"diverged, each converged or not; a fixed seed) is re-run from the dataset's own spec with RK4 at\n"
-             f"dt/{d['refine']} (the truth; a smaller subset also at dt/{d['confirm_refine']}: the truth's own error). A row is right\n"
+             f"dt/{d['refine']} (the truth; a smaller subset also at dt/{d['confirm_refine']}: "
+             f"the truth's own error). A row is right\n"
              f"when its verdicts equal the truth's and each event time is within max(5 % |T_truth|, 2 primary steps).\n"
              f"Per dataset: the fraction right, its Wilson 95 % interval, the floor (>= 95 %) met or not\n"
              f"→ a report and its JSON in RESULTS. Datasets of the same truth settings share one batch. Each\n"
@@ -142,9 +157,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="reuse the truths in the report's JSON in RESULTS (same spec, seed and rows)")
     sp.add_argument("--dry-run", action="store_true", help="print the plan and its cost estimate; run nothing")
     sp.add_argument("--truth-actuator-output", choices=ACTUATOR_OUTPUTS, default="held",
-                    help="the truth's thrusters on sampled-loop datasets: held (as the datasets were made, the default) "
-                         "or stagewise (each RK4 stage sees the output at its own time: the same model at RK4's order; "
-                         "a report of its own)")
+                    help="the truth's thrusters on sampled-loop datasets: held (as the datasets were made, the "
+                         "default) or stagewise (each RK4 stage sees the output at its own time: the same model at "
+                         "RK4's order; a report of its own)")
     sp.add_argument("--truth-current-switch", choices=CURRENT_SWITCHES, default="stage",
                     help="the truth's crossings of a current zone on sampled-loop datasets: stage (each RK4 stage in "
                          "its own zone, as the datasets were made, the default) or located (each crossing located and "
@@ -198,7 +213,8 @@ def _convergence(args) -> int:
         command = "funnel-jax study convergence (rows of " + ", ".join(args.sources) + ")"
     else:
         command = "funnel-jax study convergence " + " ".join(
-            [args.out, *args.specs] + [f"--{k} {getattr(args, k)}" for k in ("euler", "rk4") if getattr(args, k) != LADDER_MS[k]]
+            [args.out, *args.specs]
+            + [f"--{k} {getattr(args, k)}" for k in ("euler", "rk4") if getattr(args, k) != LADDER_MS[k]]
             + ([f"--reference {args.reference:g}"] if args.reference != 0.25 else []))
     _log("compiling: every scheme and step compiles once (minutes for the example sweeps)")
     return convergence.run(args.out, args.specs, ladder=ladder, reference=("rk4", args.reference / 1e3),
@@ -284,7 +300,8 @@ def _real_boat(args) -> int:
     try:
         real_boat.run(args.datasets, out, log=_log)
     except FileNotFoundError as e:  # a folder that is not a sweep's output (no _spec.toml, no chunks)
-        raise UsageError(f"study real-boat: {e}; run the dataset's sweep first (funnel-jax sweep SPEC --out DIR)") from None
+        raise UsageError(f"study real-boat: {e}; run the dataset's sweep first "
+                         "(funnel-jax sweep SPEC --out DIR)") from None
     except ValueError as e:
         raise UsageError(str(e)) from None
     return 0

@@ -68,7 +68,8 @@ def run(tf: float = 1800.0, out: str | pathlib.Path = "results/otter",
         p = default_params(cfg)
         if m_hat == "otter":
             p = p._replace(controller=p.controller._replace(m_hat=otter_m))
-        if limits == "10x":  # n limits × √10: 10 times the thrust (unlimited thrust makes Euler at 1 ms unstable at t ≈ 0)
+        # n limits × √10: 10 times the thrust (unlimited thrust makes Euler at 1 ms unstable at t ≈ 0)
+        if limits == "10x":
             p = p._replace(vessel=p.vessel._replace(n_max=p.vessel.n_max * 10**0.5, n_min=p.vessel.n_min * 10**0.5))
         t0 = time.perf_counter()
         res, check = run_verified(p, cfg, Verification())

@@ -105,7 +105,8 @@ def max_stable_dt(eigs: np.ndarray, method: str, dt_hi: float = 1.0) -> np.ndarr
 
 # Representative runs (Simulation A, Euler 1 ms as the paper; logged once a second).
 CASES = {
-    "vessel/paper, Table 2 gains": (Params(), RunConfig(plant="vessel", controller="paper", tf=270.0, log_interval=1.0)),
+    "vessel/paper, Table 2 gains": (Params(), RunConfig(plant="vessel", controller="paper", tf=270.0,
+                                                        log_interval=1.0)),
     "vessel/lookahead, Table 2 gains": (Params(), RunConfig(plant="vessel", controller="lookahead", tf=300.0,
                                                             log_interval=1.0)),
     "vessel/paper, k1 = 64, k2 = 400": (Params(controller=ControllerParams(k1=np.full(2, 64.0), k2=np.full(2, 400.0))),
@@ -130,7 +131,8 @@ def study(cases=None) -> dict:
         lam_k = eigs[k][int(np.argmax(np.abs(stable_part)))]
         out[name] = {"t_s": t.tolist(), "stiffest_abs_lambda": stiff.tolist(), "euler_max_dt": dt_euler.tolist(),
                      "rk4_max_dt": dt_rk4.tolist(), "max_re_lambda": np.max(eigs.real, axis=1).tolist(),
-                     "worst": {"t_s": float(t[k]), "abs_lambda": float(stiff[k]), "lambda": [float(lam_k.real), float(lam_k.imag)],
+                     "worst": {"t_s": float(t[k]), "abs_lambda": float(stiff[k]),
+                               "lambda": [float(lam_k.real), float(lam_k.imag)],
                                "euler_max_dt": float(np.min(dt_euler)), "rk4_max_dt": float(np.min(dt_rk4))},
                      "median": {"abs_lambda": float(np.median(stiff)), "euler_max_dt": float(np.median(dt_euler)),
                                 "rk4_max_dt": float(np.median(dt_rk4))},
@@ -148,8 +150,9 @@ def table(result: dict) -> str:
              "Made by `funnel-jax study stiffness` (funnel_jax/study/stiffness.py: eigenvalues of ∂f/∂x of the "
              "28-state closed loop at every logged state; the largest step that keeps every dt λ with Re λ < 0 inside "
              "the Euler / RK4 stability region).", "",
-             "| run | stiffest \\|λ\\| (median / worst, 1/s) | worst λ (1/s) at t | Euler: max stable dt (median / worst) | "
-             "RK4: max stable dt (median / worst) | the paper's dt |", "|---|---|---|---|---|---|"]
+             "| run | stiffest \\|λ\\| (median / worst, 1/s) | worst λ (1/s) at t | "
+             "Euler: max stable dt (median / worst) | RK4: max stable dt (median / worst) | the paper's dt |",
+             "|---|---|---|---|---|---|"]
     for name, r in result.items():
         w, m = r["worst"], r["median"]
         lines.append(f"| {name} | {m['abs_lambda']:.3g} / {w['abs_lambda']:.3g} | {w['lambda'][0]:.3g} "

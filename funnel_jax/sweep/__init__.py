@@ -15,6 +15,6 @@ from funnel_jax.sweep.plan import batch_params, plan_table, pset_hashes
 from funnel_jax.sweep.spec import SpecError, SweepSpec, parse_spec
 
 __all__ = [
-    "ChunksFailed", "DatasetError", "ExecutorError", "SpecError", "SweepResult", "SweepSpec", "batch_params", "get_executor",
-    "load_dataset", "parse_spec", "plan_table", "pset_hashes", "run_sweep",
+    "ChunksFailed", "DatasetError", "ExecutorError", "SpecError", "SweepResult", "SweepSpec", "batch_params",
+    "get_executor", "load_dataset", "parse_spec", "plan_table", "pset_hashes", "run_sweep",
 ]

@@ -193,10 +193,11 @@ def prepare_output(spec: SweepSpec, out: pathlib.Path, resume: bool, shard) -> S
             raise SpecError(f"output directory {out} holds another sweep ({old.get('name')!r}, spec sha256 "
                             f"{str(old.get('spec_sha256'))[:12]}…, its spec in {out / SPEC_COPY}); --resume needs the "
                             "same spec (comments and layout may differ); choose another --out")
-    if old.get("params_sha256") not in (None, spec.params_digest):  # the same text, other numbers: a params_file changed
+    # the same text, other numbers: a params_file changed
+    if old.get("params_sha256") not in (None, spec.params_digest):
         raise SpecError(f"output directory {out} holds this sweep run with other base parameters (params sha256 "
-                        f"{str(old.get('params_sha256'))[:12]}…): a file its spec reads (params_file) has changed since; "
-                        "choose another --out, or remove the directory to run it afresh")
+                        f"{str(old.get('params_sha256'))[:12]}…): a file its spec reads (params_file) has changed "
+                        "since; choose another --out, or remove the directory to run it afresh")
     stray = stray_chunks(out, n_chunks(spec))
     if stray:
         raise integrity.DatasetError(

@@ -229,7 +229,8 @@ def best_toml(spec: TuneSpec, res: TuneResult) -> str:
         groups.setdefault(t.group, {})[t.field] = cur
     lines = [f"# funnel-jax tune {spec.name}: loss {res.initial_loss:.6g} → {res.best_loss:.6g}"]
     if spec.robust:
-        lines.append("# tuned robustly over " + ", ".join(f"{'/'.join(a.names)} ({len(a.values)} values)" for a in spec.robust)
+        lines.append("# tuned robustly over "
+                     + ", ".join(f"{'/'.join(a.names)} ({len(a.values)} values)" for a in spec.robust)
                      + "; the base values are below")
     lines.append("[run]  # the tuning's run settings: `funnel-jax simulate --params` replays them")
     lines += [f"{k} = {_toml_value(v)}" for k, v in run_table(spec).items()]
