@@ -46,7 +46,8 @@ def test_numba_peer_agrees_with_funnel_jax_serial_and_prange():
     params = _batch()
     ns = pack.norm_steps(cfg.norm_times, cfg.dt, cfg.n_steps)
     for parallel in (False, True):
-        _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, "paper", ns, parallel=parallel), params, cfg)
+        _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, "paper", ns, parallel=parallel),
+               params, cfg)
 
 
 @pytest.mark.parametrize("controller", ["paper", pytest.param("lookahead", marks=pytest.mark.slow)])
@@ -56,7 +57,8 @@ def test_numba_rk4_peer_agrees_with_funnel_jax_rk4(controller):
     cfg = fj.RunConfig(controller=controller, integrator="rk4", tf=0.3, log_interval=0.1, norm_times=(0.1, 0.3))
     params = _batch()
     ns = pack.norm_steps(cfg.norm_times, cfg.dt, cfg.n_steps)
-    _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, controller, ns, integrator="rk4"), params, cfg)
+    _check(*peer_numba.rollout(pack.pack(params, 6), cfg.n_steps, cfg.dt, controller, ns, integrator="rk4"),
+           params, cfg)
 
 
 def test_pack_puts_every_field_in_its_column():
@@ -135,14 +137,17 @@ def test_verification_bench_table_reports_measured_and_predicted_factors_and_the
 
     for fields, _ in vb.CASES.values():  # every case is a valid run configuration
         fj.RunConfig(controller="lookahead", tf=vb.TF, **fields)
-    case = lambda plain, verified, rate: {"n_steps": 20000, "plain_s": plain, "verified_s": verified,  # noqa: E731
-                                          "factor": verified / plain, "predicted_factor": 4.0, "plain_cold_s": 9.0,
-                                          "verified_cold_s": 12.0, "run_steps_per_s": rate}
+
+    def case(plain, verified, rate):
+        return {"n_steps": 20000, "plain_s": plain, "verified_s": verified, "factor": verified / plain,
+                "predicted_factor": 4.0, "plain_cold_s": 9.0, "verified_cold_s": 12.0, "run_steps_per_s": rate}
+
     result = {"machine": {"cpu": "test cpu", "cores": 2, "jax": "0"},
               "cases": {"lookahead, euler 1 ms": case(0.5, 2.25, 4.0e6), "lookahead, rk4 1 ms": case(4.0, 17.0, 5.0e5)}}
     text = vb.table(result)
     assert "| lookahead, euler 1 ms | 20000 | 0.500 | 2.250 | 4.50 | 4.00 | 4e+06 | 9.0 / 12.0 |" in text
-    assert "One RK4 step costs 8.0× an Euler step" in text and "reads this measured factor" in text and "test cpu, 2 cores" in text
+    assert ("One RK4 step costs 8.0× an Euler step" in text and "reads this measured factor" in text
+            and "test cpu, 2 cores" in text)
 
 
 @pytest.mark.slow  # four programs to compile, as the bench CLI's checks
@@ -155,4 +160,5 @@ def test_verification_bench_runs_end_to_end_on_a_tiny_case(tmp_path, monkeypatch
     monkeypatch.setattr(vb, "time_case", lambda f, o: real(f, o, batch=2, tf=0.01))
     md = vb.run(tmp_path, log=lambda s: None)
     c = json.loads((tmp_path / "verification.json").read_text())["cases"]["lookahead, euler 1 ms"]
-    assert c["n_steps"] == 10 and c["batch"] == 2 and c["verified_s"] > 0 and "| lookahead, euler 1 ms | 10 |" in md.read_text()
+    assert (c["n_steps"] == 10 and c["batch"] == 2 and c["verified_s"] > 0
+            and "| lookahead, euler 1 ms | 10 |" in md.read_text())

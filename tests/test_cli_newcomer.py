@@ -1,4 +1,7 @@
-"""What a newcomer trips over: replaying a tuning, a full disk, stray chunks, progress in a log file, plug-ins next to you."""
+"""What a newcomer trips over.
+
+Replaying a tuning, a full disk, stray chunks, progress in a log file, plug-ins next to you.
+"""
 import errno
 import json
 import os
@@ -71,7 +74,8 @@ def test_best_toml_carries_the_tunings_run_settings_and_base_parameters(tmp_path
 def test_simulate_params_best_toml_replays_the_tuned_run(tmp_path, monkeypatch, capsys):
     best = _best_toml(tmp_path)
     monkeypatch.chdir(tmp_path)
-    assert run_cli(["simulate", "--params", str(best), "--log-interval", "0.1", "--out", "r.parquet", "--no-progress"]) == 0
+    assert run_cli(["simulate", "--params", str(best), "--log-interval", "0.1", "--out", "r.parquet",
+                    "--no-progress"]) == 0
     cfg = json.loads(pq.read_schema("r.parquet").metadata[b"run_config"])
     assert (cfg["controller"], cfg["integrator"], cfg["tf"]) == ("lookahead", "rk4", 0.4)
 
@@ -167,7 +171,8 @@ def test_a_full_disk_is_a_named_error_and_resume_continues(code, tmp_path, monke
     assert "cannot write ds/chunk-000001.parquet" in err and os.strerror(code) in err, err
     assert "1 of 2 chunks are complete in ds" in err and "--resume" in err
     assert "internal error" not in err and not (tmp_path / "crash").exists()
-    assert sorted(p.name for p in (tmp_path / "ds").iterdir()) == ["_manifest.json", "_spec.toml", "chunk-000000.parquet"]
+    assert sorted(p.name for p in (tmp_path / "ds").iterdir()) == ["_manifest.json", "_spec.toml",
+                                                                   "chunk-000000.parquet"]
     monkeypatch.setattr(io.pq, "write_table", real)
     assert run_cli(["sweep", "s.toml", "--out", "ds", "--resume", "--no-progress"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -178,7 +183,8 @@ def test_a_full_disk_while_simulate_writes_names_the_file(tmp_path, monkeypatch,
     import funnel_jax.sim.io as io
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(io.pq, "write_table", lambda *a, **k: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")))
+    monkeypatch.setattr(io.pq, "write_table",
+                        lambda *a, **k: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")))
     assert run_cli(["simulate", "--tf", "0.2", "--log-interval", "0.1", "--out", "r.parquet", "--no-progress"]) == 1
     err = capsys.readouterr().err
     assert "cannot write r.parquet: No space left on device" in err and "internal error" not in err

@@ -71,8 +71,8 @@ def test_help_does_not_import_jax():
     assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "imported:", r.stdout + r.stderr
 
 
-@pytest.mark.parametrize("argv", [["study", "convergence"], ["study", "stiffness"], ["study", "otter"], ["study", "comparison"],
-                                  ["study", "verified"], ["bench"]])
+@pytest.mark.parametrize("argv", [["study", "convergence"], ["study", "stiffness"], ["study", "otter"],
+                                  ["study", "comparison"], ["study", "verified"], ["bench"]])
 def test_every_study_and_bench_has_help_with_an_example(argv, capsys):
     assert run_cli([*argv, "--help"]) == 0
     out = capsys.readouterr().out
@@ -105,7 +105,8 @@ def test_study_comparison_and_verified_regenerate_the_committed_tables(tmp_path)
     shutil.copytree(REPO / "results", res)
     assert run_cli(["study", "comparison", "--results", str(res)]) == 0
     assert run_cli(["study", "verified", "--results", str(res)]) == 0
-    for rel, cmd in (("comparison/summary.md", "funnel-jax study comparison"), ("verified.md", "funnel-jax study verified")):
+    for rel, cmd in (("comparison/summary.md", "funnel-jax study comparison"),
+                     ("verified.md", "funnel-jax study verified")):
         new, made = _without_line_3((res / rel).read_text())
         old, _ = _without_line_3((REPO / "results" / rel).read_text())
         assert new == old, rel
@@ -167,11 +168,15 @@ def test_work_precision_runs_the_bench_module_or_says_it_is_missing(tmp_path, mo
 
 
 def test_study_docstrings_name_the_new_commands():
-    for mod, cmd in (("study/convergence.py", "funnel-jax study convergence"), ("study/stiffness.py", "funnel-jax study stiffness"),
-                     ("study/otter.py", "funnel-jax study otter"), ("analysis/comparison.py", "funnel-jax study comparison"),
-                     ("study/precision/__init__.py", "funnel-jax study precision"), ("analysis/laws.py", "funnel-jax study laws"),
+    for mod, cmd in (("study/convergence.py", "funnel-jax study convergence"),
+                     ("study/stiffness.py", "funnel-jax study stiffness"),
+                     ("study/otter.py", "funnel-jax study otter"),
+                     ("analysis/comparison.py", "funnel-jax study comparison"),
+                     ("study/precision/__init__.py", "funnel-jax study precision"),
+                     ("analysis/laws.py", "funnel-jax study laws"),
                      ("analysis/real_boat.py", "funnel-jax study real-boat"),
-                     ("analysis/verified.py", "funnel-jax study verified"), ("bench/verification.py", "funnel-jax bench --verification"),
+                     ("analysis/verified.py", "funnel-jax study verified"),
+                     ("bench/verification.py", "funnel-jax bench --verification"),
                      ("bench/ablation.py", "funnel-jax bench --ablation")):
         text = (REPO / "funnel_jax" / mod).read_text()
         assert cmd in text and not re.search(r"python (-m funnel_jax|results/)", text), mod
@@ -187,7 +192,8 @@ def test_the_comparison_table_names_each_datasets_own_check():
 
 
 @pytest.mark.parametrize("study, argv", [("verified", ["--results", "R"]), ("comparison", ["--results", "R"]),
-                                         ("laws", ["--results", "R", "--out", "O"]), ("real-boat", ["D", "--out", "O"])])
+                                         ("laws", ["--results", "R", "--out", "O"]),
+                                         ("real-boat", ["D", "--out", "O"])])
 def test_each_study_checks_the_files_it_names_before_it_reads_anything(study, argv, tmp_path, monkeypatch, capsys):
     """The command takes the output names from the study module: each of them, made a directory, is refused."""
     from funnel_jax.analysis import comparison, laws, real_boat, verified

@@ -13,9 +13,9 @@ and 100 s, a stable run's convergence times and peaks) agree to 1e-6 relative. T
 vessel is unstable, and its divergence time is not reproducible beyond seconds: a change of ~1e-12
 relative in the error norm at 100 s (the fastmath polynomials, nothing else) moved it from
 276.472 s to 274.633 s (and the no-funnel run's from 18.712 s to 18.637 s, now with |ξ| crossing ν one
-step before the state blows up). So event times of runs that diverge get 5 s, and the magnitudes they freeze at
-(blow-up effort, peaks) and a violation within those seconds of the blow-up are not compared; a change to the model, controller or a metric moves the
-compared numbers by far more.
+step before the state blows up). So event times of runs that diverge get 5 s, and the magnitudes they
+freeze at (blow-up effort, peaks) and a violation within those seconds of the blow-up are not compared;
+a change to the model, controller or a metric moves the compared numbers by far more.
 """
 import math
 import os

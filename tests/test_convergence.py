@@ -20,13 +20,15 @@ def test_verdicts_and_relative_errors_against_the_reference_by_hand():
     coarse = _rows("euler", 1e-3, [110.0, 201.0], [False, True])  # 10 % and 0.5 %; one verdict differs
     close = _rows("rk4", 1e-3, [101.0, 202.0], [False, False])  # 1 %, 1 %
     probe = _rows(*REFERENCE, [100.0, 260.0], [False, False], probe=True)  # 30 %: chaotic
-    res = against_reference(pd.concat([coarse, close, ref, probe], ignore_index=True)).set_index(["integrator", "dt_ms", "probe"])
+    res = against_reference(pd.concat([coarse, close, ref, probe], ignore_index=True)).set_index(
+        ["integrator", "dt_ms", "probe"])
     e = res.loc[("euler", 1.0, False)]
     assert e.verdicts_agree == 0.5 and np.isclose(e.time_err_max, 0.10) and np.isclose(e.time_err_median, 0.0525)
     assert not e.converged
     r = res.loc[("rk4", 1.0, False)]
     assert r.verdicts_agree == 1.0 and np.isclose(r.time_err_max, 0.01) and bool(r.converged) and RTOL > 0.01
-    assert np.isclose(res.loc[("rk4", REFERENCE[1] * 1e3, True)].time_err_max, 0.30) and not res.loc[("rk4", REFERENCE[1] * 1e3, True)].converged
+    assert (np.isclose(res.loc[("rk4", REFERENCE[1] * 1e3, True)].time_err_max, 0.30)
+            and not res.loc[("rk4", REFERENCE[1] * 1e3, True)].converged)
 
 
 def test_representative_runs_span_the_plan():

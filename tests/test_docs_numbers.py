@@ -133,14 +133,16 @@ def test_the_headline_figure_caption_gives_the_verified_share_of_paper_gains(nam
 
 def test_readme_paper_gains_divergence_ranges():
     df = ds("paper_gains")
-    says("README.md", "with every one of 256 gain pairs around them", rf"\({NUM}{DASH}{NUM} s at RK4 1 ms, {NUM}{DASH}{NUM} s",
+    says("README.md", "with every one of 256 gain pairs around them",
+         rf"\({NUM}{DASH}{NUM} s at RK4 1 ms, {NUM}{DASH}{NUM} s",
          df.divergence_time.min(), df.divergence_time.max(), df.fine_divergence_time.min(),
          df.fine_divergence_time.max())
 
 
 def test_simulation_a_vessel_times_at_the_converged_check():
     v = pd.read_csv(RESULTS / "paper" / "verified.csv").set_index(["plant", "controller"])
-    says("README.md", "with Table 2's gains (at", rf"{NUM} s with RK4 at 0.25 ms", v.loc[("vessel", "paper"), "fine_divergence_time"])
+    says("README.md", "with Table 2's gains (at", rf"{NUM} s with RK4 at 0.25 ms",
+         v.loc[("vessel", "paper"), "fine_divergence_time"])
     says("docs/results/maps.md", "| \"`no-funnel` diverges at 18.6 s\" |", rf"with RK4 at 0.25 ms at {NUM} s",
          v.loc[("vessel", "no-funnel"), "fine_divergence_time"])
     says("docs/results/maps.md", "On the vessel the convergence time is", rf"{NUM} s with RK4 against {NUM} s",
@@ -180,7 +182,8 @@ def test_readme_small_asv_design_and_table_2():
          (d.time_saturated / 1800).median(), scale=100)
     assert d.verified.all()
     design = ds("laws_asv_small/eval_lookahead_design")
-    says("README.md", "own start, though, and from only", rf"only {NUM} of {NUM} starts", safe(design).sum(), len(design))
+    says("README.md", "own start, though, and from only", rf"only {NUM} of {NUM} starts", safe(design).sum(),
+         len(design))
 
 
 def test_readme_every_law_at_its_tuned_gains():
@@ -217,7 +220,8 @@ def bench_ratios(b: pd.DataFrame, integrator: str, batch_min: int) -> np.ndarray
     out = []
     for ctrl, g in b.groupby("controller"):
         peer = g[(g.impl == "numba-prange") & (g.integrator == integrator)].run_steps_per_s.max()
-        me = g[(g.impl == "funnel_jax") & (g.integrator == integrator) & (g.dtype == "float64") & (g.batch >= batch_min)]
+        me = g[(g.impl == "funnel_jax") & (g.integrator == integrator) & (g.dtype == "float64")
+               & (g.batch >= batch_min)]
         out += list(me.run_steps_per_s / peer)
     return np.array(out)
 
@@ -306,7 +310,8 @@ def test_maps_paper_gains():
     lead = (df.divergence_time - df.first_violation_time)[df.violated]
     says(MAPS, "In the checked map", rf"map {NUM} % violate first at 1 ms, {NUM} % at 0.1 ms, a median {NUM} s",
          df.violated.mean() * 100, df.fine_violated.mean() * 100, lead.median())
-    says(MAPS, "an Euler artifact: with RK4 at 1 ms no pair diverges before", rf"before {NUM} s", df.divergence_time.min())
+    says(MAPS, "an Euler artifact: with RK4 at 1 ms no pair diverges before", rf"before {NUM} s",
+         df.divergence_time.min())
     says(MAPS, "| \"divergence times from 0.012 to 721 s\" |", rf"{NUM}{DASH}{NUM} s", df.divergence_time.min(),
          df.divergence_time.max())
     assert df.diverged.all() and df.fine_diverged.all()
@@ -318,7 +323,8 @@ def test_maps_safe_set_of_initial_conditions_with_its_tie():
     below, tie, above = e < 0, e == 0, e > 0
     says(MAPS, "With ξ1(0) < L (", rf"\({NUM} starts\) no start diverges, and {NUM} of the {NUM} inside",
          below.sum(), (ok & inside)[below].sum(), inside[below].sum())
-    says(MAPS, "with ξ1(0) > L,", rf"{NUM} of {NUM} starts diverge \({NUM} at the check\) and only {NUM} of {NUM} inside",
+    says(MAPS, "with ξ1(0) > L,",
+         rf"{NUM} of {NUM} starts diverge \({NUM} at the check\) and only {NUM} of {NUM} inside",
          df.diverged[above].sum(), above.sum(), df.fine_diverged[above].sum(), (ok & inside)[above].sum(),
          inside[above].sum())
     says(MAPS, "The tie is on the safe side: the", rf"the {NUM} starts with ξ1\(0\) = L exactly", tie.sum())
@@ -328,7 +334,8 @@ def test_maps_safe_set_of_initial_conditions_with_its_tie():
     f = xi1_float(df) < 1.0  # the rule as floating point evaluates it
     says(MAPS, "(Computed in floating point,", rf"puts {NUM} of the ties below L and {NUM} at or above it",
          (f & tie).sum(), (~f & tie).sum())
-    says(MAPS, "at or above it: the split", rf"split {NUM} / {NUM} of the notebook, with {NUM} of {NUM} and {NUM} of {NUM}",
+    says(MAPS, "at or above it: the split",
+         rf"split {NUM} / {NUM} of the notebook, with {NUM} of {NUM} and {NUM} of {NUM}",
          f.sum(), (~f).sum(), (ok & inside)[f].sum(), inside[f].sum(), (ok & inside)[~f].sum(), inside[~f].sum())
     says(MAPS, "The safe / unsafe verdict is the same at 0.05 ms for", rf"for {NUM} of {NUM} runs",
          (ok == safe(df, "fine_")).sum(), len(df))
@@ -340,7 +347,8 @@ def test_maps_initial_conditions_what_did_not_survive():
     far = df.divergence_time < 1.0  # the starts that blow up at once at 0.5 ms
     assert (e[far] >= 30).all()
     says(MAPS, "Euler does that down to 0.25 ms. At RK4 0.5 ms",
-         rf"{NUM} far starts \(ξ1\(0\) − L ≥ 30 m\) still blow up within {NUM} s", far.sum(), df.divergence_time[far].max())
+         rf"{NUM} far starts \(ξ1\(0\) − L ≥ 30 m\) still blow up within {NUM} s", far.sum(),
+         df.divergence_time[far].max())
     says(MAPS, "at 0.05 ms those survive", rf"survive {NUM}{DASH}{NUM} s", df.fine_divergence_time[far].min(),
          df.fine_divergence_time[far].max())
     later = df.diverged & ~far
@@ -360,7 +368,8 @@ def test_maps_lookahead_model_mismatch_funnel_shape_and_neighbourhood():
     says(MAPS, "the convergence time falls from a median", rf"median {NUM} s \(L = 0.1 m\) to {NUM} s \(L = 4 m\)",
          med.iloc[0], med.iloc[-1])
     small = la[np.isclose(la.lookahead, 0.1)]
-    says(MAPS, "| \"at L = 0.1 m nothing is safe\"", rf"at RK4 1 ms {NUM} of {NUM} k1 are safe, at 0.5 ms {NUM} of {NUM}",
+    says(MAPS, "| \"at L = 0.1 m nothing is safe\"",
+         rf"at RK4 1 ms {NUM} of {NUM} k1 are safe, at 0.5 ms {NUM} of {NUM}",
          safe(small).sum(), len(small), safe(small, "fine_").sum(), len(small))
     blow = small[small.diverged & ~small.fine_diverged]
     says(MAPS, "the three largest k1 blow up within", rf"within {NUM} ms at 1 ms only", blow.divergence_time.max(),
@@ -383,7 +392,8 @@ def test_maps_lookahead_model_mismatch_funnel_shape_and_neighbourhood():
     ten = fs[fs.rho_0 == 10.0] if "rho_0" in fs else fs[fs["rho0"] == 10.0]
     says(MAPS, "| `funnel_shape`: \"closest approach", rf"\| {NUM}, the initial", ten.max_ratio.max())
     tn = ds("tuned_neighbourhood")
-    says(MAPS, "(`tuned_neighbourhood`): all", rf"all {NUM} runs are verified, safe and converged; the convergence time "
+    says(MAPS, "(`tuned_neighbourhood`): all",
+         rf"all {NUM} runs are verified, safe and converged; the convergence time "
          rf"is {NUM}{DASH}{NUM} s", len(tn), tn.conv_time.min(), tn.conv_time.max())
     assert tn.verified.all() and safe(tn).all() and tn.converged.all()
     says(MAPS, "| `tuned_neighbourhood`: \"convergence in 2.5–3.5 s\" |", rf"\| {NUM}{DASH}{NUM} s", tn.conv_time.min(),
@@ -397,19 +407,22 @@ def test_maps_baselines_and_sensor_noise():
     nf = c["no-funnel"]
     assert nf.diverged.all()
     says(MAPS, "`no-funnel` diverges in all 49 (", rf"\({NUM}{DASH}{NUM} s; {NUM}{DASH}{NUM} s at 0.05 ms\)",
-         nf.divergence_time.min(), nf.divergence_time.max(), nf.fine_divergence_time.min(), nf.fine_divergence_time.max())
+         nf.divergence_time.min(), nf.divergence_time.max(), nf.fine_divergence_time.min(),
+         nf.fine_divergence_time.max())
     says(MAPS, "anti-windup, default gains; not tuned) keeps", rf"keeps {NUM} of {NUM}; {NUM} of those {NUM} runs are "
          "verified", safe(c["los"]).sum(), len(c["los"]), sum(c[k].verified.sum() for k in ("pid", "no-funnel", "los")),
          sum(len(c[k]) for k in ("pid", "no-funnel", "los")))
     p, la = c["paper"], c["lookahead"]
     says(MAPS, "| with RK4 at 0.5 ms", rf"{NUM} paper run and no lookahead run diverges", p.diverged.sum())
     assert not la.diverged.any()
-    says(MAPS, "diverges within 300 s; they keep", rf"keep {NUM} % and {NUM} % of the starts in the funnel \({NUM} % and "
+    says(MAPS, "diverges within 300 s; they keep",
+         rf"keep {NUM} % and {NUM} % of the starts in the funnel \({NUM} % and "
          rf"{NUM} %", safe(p).mean(), safe(la).mean(), (safe(p) == safe(p, "fine_")).mean(),
          (safe(la) == safe(la, "fine_")).mean(), scale=100)
     sn = ds("sensor_noise")
     cell = sn[np.isclose(sn.sigma_p, 0.2) & (sn.k1 == 8.0)]
-    says(MAPS, "| `sensor_noise`: \"at 10× the noise", rf"{NUM} of {NUM} at Euler 1 ms, {NUM} of {NUM} at the RK4 0.5 ms",
+    says(MAPS, "| `sensor_noise`: \"at 10× the noise",
+         rf"{NUM} of {NUM} at Euler 1 ms, {NUM} of {NUM} at the RK4 0.5 ms",
          (~safe(cell)).sum(), len(cell), (~safe(cell, "fine_")).sum(), len(cell))
     assert (~safe(cell, "finer_")).sum() == (~safe(cell, "fine_")).sum()  # "(and at 0.25 ms)"
 
@@ -435,7 +448,8 @@ def test_real_boat_verdicts_table_and_shares():
                          str(safe(df).sum()), str(safe(df, "fine_").sum()), str(safe(df, "finer_").sum())], r[0]
     v = [ds(n).verified.mean() for n in SAMPLED]
     k = [verdicts_kept(ds(n)).mean() for n in SAMPLED]
-    says(BOAT, "realisation), and by five chaos probes.", rf"{NUM}{DASH}{NUM} % of each dataset's runs pass every check \(\*verified\*\), {NUM}{DASH}{NUM} %",
+    says(BOAT, "realisation), and by five chaos probes.",
+         rf"{NUM}{DASH}{NUM} % of each dataset's runs pass every check \(\*verified\*\), {NUM}{DASH}{NUM} %",
          min(v), max(v), min(k), max(k), scale=100)
 
 
@@ -455,8 +469,10 @@ def test_real_boat_mid_run_probes():
 def test_real_boat_answers_on_the_sampled_maps():
     rg, rs = ds("realistic_gains"), ds("realistic_seeds")
     assert safe(rg).all() and safe(rg, "fine_").all() and safe(rg, "finer_").all() and rg.converged.all()
-    says(BOAT, "all converge (max |ξ|/ν ≤", rf"≤ {NUM}, the initial {NUM} for most; median ‖ξ\(300 s\)‖ = {NUM} m, worst "
-         rf"{NUM} m", rg.max_ratio.max(), rg.max_ratio.median(), rg.err_norm_at_300.median(), rg.err_norm_at_300.max())
+    says(BOAT, "all converge (max |ξ|/ν ≤",
+         rf"≤ {NUM}, the initial {NUM} for most; median ‖ξ\(300 s\)‖ = {NUM} m, worst "
+         rf"{NUM} m", rg.max_ratio.max(), rg.max_ratio.median(), rg.err_norm_at_300.median(),
+         rg.err_norm_at_300.max())
     says(BOAT, "16 of 16 safe per point bounds P(safe) ≥", rf"≥ {NUM} only", wilson(16, 16)[0])
     says(BOAT, "gains and at (1, 4):", rf"{NUM} of {NUM} safe at both, \*\*P\(safe\) ≥ {NUM}\*\*",
          safe(rs[rs.k1 == 8.0]).sum(), (rs.k1 == 8.0).sum(), wilson(80, 80)[0])
@@ -468,7 +484,8 @@ def test_real_boat_answers_on_the_sampled_maps():
     k = int((~safe(slow)).sum())
     says(BOAT, "at **T_c = 0.2 s**", rf"{NUM} of {NUM} leave the funnel \(at ≈ {NUM} s", k, len(slow),
          slow.first_violation_time.median())
-    says(BOAT, "after the switch to the arc;", rf"P\(violation\) {NUM}, Wilson {NUM}{DASH}{NUM}; at the RK4 0.5 ms and 0.25 ms checks {NUM} "
+    says(BOAT, "after the switch to the arc;",
+         rf"P\(violation\) {NUM}, Wilson {NUM}{DASH}{NUM}; at the RK4 0.5 ms and 0.25 ms checks {NUM} "
          rf"of {NUM}", k / len(slow), *wilson(k, len(slow)), (~safe(slow, "fine_")).sum(), len(slow))
     assert (~safe(slow, "finer_")).sum() == (~safe(slow, "fine_")).sum()
     assert safe(cr[cr.k1 == 1.0]).all() and safe(cr[(cr.k1 == 8.0) & (cr.control_period < 0.15)]).all()
@@ -482,10 +499,12 @@ def test_real_boat_answers_on_the_sampled_maps():
     t10, o10 = cell(0.2, 8.0), cell(0.2, 1.0)
     says(BOAT, "Table 2's gains keep 14 of 16", rf"keep {NUM} of {NUM} safe at 1 ms but \*\*only {NUM} of {NUM}",
          safe(t10).sum(), len(t10), safe(t10, "fine_").sum(), len(t10))
-    assert safe(t10, "finer_").sum() == safe(t10, "fine_").sum() and all(safe(o10, lv).all() for lv in ("", "fine_", "finer_"))
+    assert (safe(t10, "finer_").sum() == safe(t10, "fine_").sum()
+            and all(safe(o10, lv).all() for lv in ("", "fine_", "finer_")))
     t20, o20 = cell(0.4, 8.0), cell(0.4, 1.0)
     assert all(t20[lv + "violated"].all() for lv in ("", "fine_", "finer_"))
-    says(BOAT, "violates in 16/16 at all three and diverges in", rf"in {NUM}/16 at 1 ms, {NUM}/16 and {NUM}/16 at the checks",
+    says(BOAT, "violates in 16/16 at all three and diverges in",
+         rf"in {NUM}/16 at 1 ms, {NUM}/16 and {NUM}/16 at the checks",
          t20.diverged.sum(), t20.fine_diverged.sum(), t20.finer_diverged.sum())
     says(BOAT, "while (1, 4) violates in", rf"in {NUM}/16 at 1 ms, {NUM}/16 at 0.5 ms and {NUM}/16 at 0.25 ms",
          o20.violated.sum(), o20.fine_violated.sum(), o20.finer_violated.sum())
@@ -499,14 +518,18 @@ def test_real_boat_paper_law_on_the_asv():
     says(BOAT, "(first violation", rf"{NUM}{DASH}{NUM} s, median {NUM} s", df.first_violation_time.min(),
          df.first_violation_time.max(), df.first_violation_time.median())
     to_fine = ((df.fine_first_violation_time - df.first_violation_time).abs() / df.fine_first_violation_time).median()
-    between = ((df.finer_first_violation_time - df.fine_first_violation_time).abs() / df.fine_first_violation_time).median()
-    says(BOAT, "the checks move a run's first-violation time by a median", rf"median {NUM} % from the primary's and by a "
+    between = ((df.finer_first_violation_time - df.fine_first_violation_time).abs()
+               / df.fine_first_violation_time).median()
+    says(BOAT, "the checks move a run's first-violation time by a median",
+         rf"median {NUM} % from the primary's and by a "
          rf"median {NUM} % from each other", to_fine, between, scale=100)
     assert not df.converged.any()
     says(BOAT, "none converges at 1 ms; median ‖ξ(300 s)‖ =", rf"= {NUM} m", df.err_norm_at_300.median())
     d1 = df.diverged
-    says(BOAT, "m. 34 runs (", rf"{NUM} runs \({NUM} %, all at the two largest k1, {NUM} and {NUM}\) diverge at 1 ms, {NUM} "
-         rf"at the 0.5 ms check and {NUM} at the 0.25 ms check; {NUM} of the 34 diverge at 0.5 ms too, and {NUM} of the 26",
+    says(BOAT, "m. 34 runs (",
+         rf"{NUM} runs \({NUM} %, all at the two largest k1, {NUM} and {NUM}\) diverge at 1 ms, {NUM} "
+         rf"at the 0.5 ms check and {NUM} at the 0.25 ms check; {NUM} of the 34 diverge at 0.5 ms too, "
+         rf"and {NUM} of the 26",
          d1.sum(), d1.mean() * 100, *sorted(df.k1.unique())[-2:], df.fine_diverged.sum(), df.finer_diverged.sum(),
          (d1 & df.fine_diverged).sum(), (df.fine_diverged & df.finer_diverged).sum())
     assert set(df.k1[d1]) <= set(sorted(df.k1.unique())[-2:])
@@ -552,11 +575,13 @@ def test_real_boat_whole_run_checks_and_the_table_2_rates():
     sets = [asv_set(label) for label in ASV_SETS]
     says(BOAT, "80 noise seeds per gain set, **every run checked** (", rf"; {NUM} of the {NUM} runs pass every check",
          sum(s.verified.sum() for s in sets), sum(len(s) for s in sets))
-    says(BOAT, "all 80 of every set but Table 2's two,", rf"two, {NUM} and {NUM}, and the one tuned from Table 2, {NUM}",
+    says(BOAT, "all 80 of every set but Table 2's two,",
+         rf"two, {NUM} and {NUM}, and the one tuned from Table 2, {NUM}",
          sets[0].verified.sum(), sets[1].verified.sum(), sets[5].verified.sum())
     assert all(s.verified.all() for i, s in enumerate(sets) if i not in (0, 1, 5))
     low = sets[1]
-    says(BOAT, "makes the loop worse:", rf"{NUM} of {NUM} leave the funnel at 1 ms \({NUM} of them then diverge\) and {NUM} "
+    says(BOAT, "makes the loop worse:",
+         rf"{NUM} of {NUM} leave the funnel at 1 ms \({NUM} of them then diverge\) and {NUM} "
          "at 0.5 ms", low.violated.sum(), len(low), (low.violated & low.diverged).sum(), low.fine_violated.sum())
     probe_only = ~verdicts_kept(low) & ~low.verdict_changed
     says(BOAT, "not the same runs;", rf"{NUM} of the {NUM} verdicts change with the step and {NUM} more flip only",
@@ -570,18 +595,20 @@ def test_real_boat_neighbourhood():
     sat = nb.groupby(["k1", "beta_theta[0]"]).time_saturated.median() / 1800
     inner = sat[(sat.index.get_level_values(0) <= 0.51) & (sat.index.get_level_values(1) <= 4.0)]
     says(BOAT, "Saturation stays at", rf"at {NUM}{DASH}{NUM} % for", inner.min(), inner.max(), scale=100)
-    says(BOAT, "and rises at the edge:", rf"edge: {NUM} % at k1 = 1 with β_θ = 4 / 1.6, {NUM}{DASH}{NUM} % at β_θ = 8 / 3.2",
+    says(BOAT, "and rises at the edge:",
+         rf"edge: {NUM} % at k1 = 1 with β_θ = 4 / 1.6, {NUM}{DASH}{NUM} % at β_θ = 8 / 3.2",
          sat.loc[(1.0, 4.0)], sat.loc[(0.5, 8.0)], sat.loc[(1.0, 8.0)], scale=100)
     at = nb[nb["beta_theta[0]"] == 1.0]
     iae = (at.iae_1 + at.iae_2).groupby(at.k1).median()
-    says(BOAT, "Tracking improves with k1 (at β_θ = 1 / 0.4,", rf"IAE {NUM} → {NUM} m s", iae.iloc[0], iae.iloc[-1], length=60)
+    says(BOAT, "Tracking improves with k1 (at β_θ = 1 / 0.4,", rf"IAE {NUM} → {NUM} m s", iae.iloc[0], iae.iloc[-1],
+         length=60)
 
 
 def test_real_boat_otter_maps():
     g = ds("otter_gains")
     ok = safe(g)
-    says(BOAT, "every run checked at RK4 0.5 ms with a chaos probe,", rf"probe, {NUM} of {NUM} verified", g.verified.sum(),
-         len(g))
+    says(BOAT, "every run checked at RK4 0.5 ms with a chaos probe,", rf"probe, {NUM} of {NUM} verified",
+         g.verified.sum(), len(g))
     assert ok[g.k1 == 0.25].all() and not ok[g.k1 >= 4].any()
     says(BOAT, "every set with k1 = 0.25 and", rf"and {NUM} of {NUM} with k1 = 0.5", ok[g.k1 == 0.5].sum(),
          (g.k1 == 0.5).sum())
@@ -589,7 +616,8 @@ def test_real_boat_otter_maps():
     says(BOAT, "none with k1 ≥ 4 does (they leave at", rf"at {NUM}{DASH}{NUM} s\)", left.first_violation_time.min(),
          left.first_violation_time.max())
     c = ds("otter_tuned_candidates")
-    says(BOAT, "`sweeps/otter_tuned_candidates.toml`), the", rf"the {NUM} that were safe to 400 s stay in, converge and "
+    says(BOAT, "`sweeps/otter_tuned_candidates.toml`), the",
+         rf"the {NUM} that were safe to 400 s stay in, converge and "
          rf"end within {NUM}{DASH}{NUM} m", safe(c).sum(), c.err_norm_at_1800[safe(c)].min(),
          c.err_norm_at_1800[safe(c)].max())
     assert (safe(c) == safe(c, "fine_")).all() and c.converged[safe(c)].all()
@@ -633,9 +661,11 @@ def test_real_boat_laws_prose():
          ls.first_violation_time.median(), ls.max_ratio.min(), ls.max_ratio.max())
     assert ls.violated.all() and lt.violated.all()
     n = {g: ds(f"laws_asv_small/eval_lookahead_{g}") for g in ("start", "tuned", "design")}
-    says(BOAT, "At RK4 0.5 ms it is", rf"it is {NUM} at the tuning's start \({NUM} at 1 ms\), {NUM} tuned \({NUM}\) and {NUM} "
+    says(BOAT, "At RK4 0.5 ms it is",
+         rf"it is {NUM} at the tuning's start \({NUM} at 1 ms\), {NUM} tuned \({NUM}\) and {NUM} "
          rf"at the design \({NUM}\)", safe(n["start"], "fine_").sum(), safe(n["start"]).sum(),
-         safe(n["tuned"], "fine_").sum(), safe(n["tuned"]).sum(), safe(n["design"], "fine_").sum(), safe(n["design"]).sum())
+         safe(n["tuned"], "fine_").sum(), safe(n["tuned"]).sum(), safe(n["design"], "fine_").sum(),
+         safe(n["design"]).sum())
     for g in ("start", "tuned"):
         pid = ds(f"laws_asv_small/eval_pid_{g}")
         assert safe(pid).sum() == safe(pid, "fine_").sum()
@@ -663,13 +693,15 @@ def test_real_boat_the_goal_is_met_by_low_gains_and_learning_rates():
     sets = [asv_set(label) for label in list(ASV_SETS)[3:5]] + [asv_set(list(ASV_SETS)[6])]
     assert all(safe(s).all() for s in sets)
     med = [s.time_saturated.median() for s in sets]
-    pct, lo, hi = written(BOAT, "with a thruster saturated for", rf"for {NUM} % of the run \(a median {NUM}{DASH}{NUM} s of 1800 s\)")
+    pct, lo, hi = written(BOAT, "with a thruster saturated for",
+                          rf"for {NUM} % of the run \(a median {NUM}{DASH}{NUM} s of 1800 s\)")
     same(pct, min(med) / 1800, 100)
     same(pct, max(med) / 1800, 100)
     same(lo, min(med))
     same(hi, max(med))
     peak = [s.max_abs_tau_cmd_u.median() for s in sets]
-    says(BOAT, "The commanded thrust still peaks at", rf"at {NUM}{DASH}{NUM} N", round(min(peak), -1), round(max(peak), -1))
+    says(BOAT, "The commanded thrust still peaks at", rf"at {NUM}{DASH}{NUM} N", round(min(peak), -1),
+         round(max(peak), -1))
 
 
 # ---- docs/results/simulation-a.md and the Otter's summary ------------------------------------------------
@@ -703,7 +735,8 @@ def test_simulation_a_table_is_the_summary():
             same(a, m.conv_time)
             same(b, m.fine_conv_time)
     design = summary.loc["design-model"]
-    assert not design.violated.any() and design.converged.all() and (design[["conv_time_1", "conv_time_2"]] < 1).all().all()
+    assert (not design.violated.any() and design.converged.all()
+            and (design[["conv_time_1", "conv_time_2"]] < 1).all().all())
 
 
 def test_the_otter_table_is_its_summary():

@@ -179,8 +179,13 @@ def _energy_trace(op, nu0, dt, steps):
     m3, _ = np_forces(np.zeros(3), _d(op), damping=False)
 
     def rk4(nu, _):
-        f = lambda x: jnp.stack(otter_nu_dot(tuple(x), (0.0, 0.0, 0.0), op))  # noqa: E731
-        k1 = f(nu); k2 = f(nu + dt / 2 * k1); k3 = f(nu + dt / 2 * k2); k4 = f(nu + dt * k3)  # noqa: E702
+        def f(x):
+            return jnp.stack(otter_nu_dot(tuple(x), (0.0, 0.0, 0.0), op))
+
+        k1 = f(nu)
+        k2 = f(nu + dt / 2 * k1)
+        k3 = f(nu + dt / 2 * k2)
+        k4 = f(nu + dt * k3)
         nxt = nu + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return nxt, nxt
 
@@ -246,12 +251,22 @@ def test_allocation_gradient_is_identity_inside_and_zero_when_saturated():
 # ---------------------------------------------------------------- steady state
 def _simulate(op, tau, seconds, dt=0.01):
     s0 = PlantState(*[jnp.float64(0.0)] * 6)
-    f = lambda s: otter_derivative(0.0, s, jnp.asarray(tau), op, QUIET, "none")  # noqa: E731
-    add = lambda s, k, h: jax.tree_util.tree_map(lambda a, b: a + h * b, s, k)  # noqa: E731
+
+    def f(s):
+        return otter_derivative(0.0, s, jnp.asarray(tau), op, QUIET, "none")
+
+    def add(s, k, h):
+        return jax.tree_util.tree_map(lambda a, b: a + h * b, s, k)
 
     def rk4(s, _):
-        k1 = f(s); k2 = f(add(s, k1, dt / 2)); k3 = f(add(s, k2, dt / 2)); k4 = f(add(s, k3, dt))  # noqa: E702
-        step = lambda a, b, c, d, e: a + dt / 6 * (b + 2 * c + 2 * d + e)  # noqa: E731
+        k1 = f(s)
+        k2 = f(add(s, k1, dt / 2))
+        k3 = f(add(s, k2, dt / 2))
+        k4 = f(add(s, k3, dt))
+
+        def step(a, b, c, d, e):
+            return a + dt / 6 * (b + 2 * c + 2 * d + e)
+
         return jax.tree_util.tree_map(step, s, k1, k2, k3, k4), None
 
     s, _ = jax.jit(lambda s: jax.lax.scan(rk4, s, None, length=int(seconds / dt)))(s0)
@@ -307,7 +322,9 @@ def test_batch_equals_one_by_one():
     t = jnp.asarray(rng.uniform(0, 300, b))
     got = jax.jit(otter_derivative, static_argnums=5)(t, s, tau, op, sc, "sectors")
     for i in range(b):
-        pick = lambda tree: jax.tree_util.tree_map(lambda a: a[i] if np.shape(a) == (b,) else a, tree)  # noqa: E731
+        def pick(tree):
+            return jax.tree_util.tree_map(lambda a: a[i] if np.shape(a) == (b,) else a, tree)
+
         one = otter_derivative(t[i], pick(s), tau[:, i], pick(op), fj.ScenarioParams(current_scale=scale[i]), "sectors")
         np.testing.assert_allclose(np.array(got)[:, i], np.array(one), rtol=1e-13, atol=1e-13)
 

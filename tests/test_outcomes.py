@@ -28,8 +28,8 @@ def test_a_margin_inside_its_error_bar_is_undecidable_and_a_changed_verdict_unve
 
 
 def test_a_cell_shows_its_worst_or_unknown_run_and_the_map_draws():
-    df = _df(k1=[1, 1, 2, 2], k2=[1, 1, 1, 1], violated=[False, True, False, False], diverged=[False, False, False, True],
-             max_ratio=[0.5, 1.2, 0.5, 0.5])
+    df = _df(k1=[1, 1, 2, 2], k2=[1, 1, 1, 1], violated=[False, True, False, False],
+             diverged=[False, False, False, True], max_ratio=[0.5, 1.2, 0.5, 0.5])
     g = outcome_grid(df, "k1", "k2")
     assert g.loc[1, 1] == CLASSES.index("left funnel") and g.loc[1, 2] == CLASSES.index("diverged")
     fig = fig_outcome_map(df, "k1", "k2", log=False)

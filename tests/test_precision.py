@@ -24,7 +24,8 @@ CLASSES = {(False, False, True): 30, (False, False, False): 2, (True, False, Tru
 
 def verdict_table(n_unverified: int = 7) -> pd.DataFrame:
     """Rows of every verdict class, all verified, plus unverified ones (which the sampler must never draw)."""
-    rows = [dict(violated=v, diverged=d, converged=c, verified=True) for (v, d, c), k in CLASSES.items() for _ in range(k)]
+    rows = [dict(violated=v, diverged=d, converged=c, verified=True)
+            for (v, d, c), k in CLASSES.items() for _ in range(k)]
     rows += [dict(violated=False, diverged=False, converged=True, verified=False)] * n_unverified
     df = pd.DataFrame(rows)
     df.insert(0, "_run_id", np.arange(len(df)))
@@ -36,7 +37,8 @@ def test_the_sampler_covers_every_stratum_and_is_reproducible_with_its_seed():
     a = precision.stratified_sample(df, 12, seed=3, salt="x")
     assert len(a) == 12 and a["verified"].all() and a["_run_id"].is_unique
     assert set(a["stratum"]) == set(precision.strata(*np.array(list(CLASSES)).T))  # all 6 classes
-    assert a["stratum"].value_counts().max() == a["stratum"].value_counts()[precision.strata([False], [False], [True])[0]]
+    assert (a["stratum"].value_counts().max()
+            == a["stratum"].value_counts()[precision.strata([False], [False], [True])[0]])
     b = precision.stratified_sample(df, 12, seed=3, salt="x")
     pd.testing.assert_frame_equal(a, b)
     others = [tuple(precision.stratified_sample(df, 12, seed=s, salt="x")["_run_id"]) for s in range(4, 9)]
@@ -268,7 +270,8 @@ def cli(argv, capsys):
 
 @pytest.mark.parametrize("argv,needle", [
     (["--sample", "0"], "--sample 0: rows per dataset must be an integer in [1, 10000]"),
-    (["--confirm", "5", "--sample", "4"], "--confirm 5: rows per dataset re-run at dt/20 must be an integer in [0, --sample = 4]"),
+    (["--confirm", "5", "--sample", "4"],
+     "--confirm 5: rows per dataset re-run at dt/20 must be an integer in [0, --sample = 4]"),
     (["--budget", "-1"], "--budget -1: minutes must be a finite number ≥ 0"),
     (["--datasets", "nope"], "--datasets 'nope': no verified dataset of that name below"),
 ])
@@ -336,7 +339,8 @@ def test_the_truth_config_changes_only_the_integration_and_the_sampled_loops_thr
 def test_a_stagewise_truth_writes_its_own_report_and_reuses_only_the_continuous_truths(results, monkeypatch):
     from funnel_jax.sweep import parse_spec, run_sweep
 
-    sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001', 'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
+    sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001',
+                                                         'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
     run_sweep(parse_spec(sampled), results / "tiny_s", executor=FakeExecutor())
     calls = []
     monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {}))
@@ -360,7 +364,8 @@ def test_a_stagewise_truth_writes_its_own_report_and_reuses_only_the_continuous_
 def test_a_located_truth_writes_its_own_report_and_names_its_truth(results, monkeypatch):
     from funnel_jax.sweep import parse_spec, run_sweep
 
-    sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001', 'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
+    sampled = SPEC.replace('"tiny"', '"tiny_s"').replace('dt = 0.001',
+                                                         'dt = 0.001\ncontrol = "sampled"\nactuator = "lag"')
     run_sweep(parse_spec(sampled), results / "tiny_s", executor=FakeExecutor())
     calls = []
     monkeypatch.setattr(RUN, "run_batch", fake_batches(calls, {}))

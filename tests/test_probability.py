@@ -11,7 +11,9 @@ from funnel_jax.analysis.probability import Z95, min_seeds, probability_table, w
 def _wilson_by_bisection(k, n, z=Z95):
     """The Wilson interval's definition: the p with |k/n - p| = z √(p(1-p)/n), solved numerically."""
     ph = k / n
-    f = lambda p: (ph - p) ** 2 - z * z * p * (1 - p) / n  # noqa: E731
+
+    def f(p):
+        return (ph - p) ** 2 - z * z * p * (1 - p) / n
 
     def root(a, b):
         for _ in range(200):

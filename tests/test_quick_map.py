@@ -43,7 +43,8 @@ def test_the_quick_map_shows_safe_and_unsafe_starts_and_labels_its_check(tmp_pat
     df = load_dataset(tmp_path / "q")
     c, s = math.cos(math.pi / 6), math.sin(math.pi / 6)
     ahead = df.x0 * c + df.y0 * s  # ξ1(0) − L
-    assert not df.violated[ahead < 0].any() and not df.diverged[ahead < 0].any()  # every start behind the point stays in
+    # every start behind the point stays in
+    assert not df.violated[ahead < 0].any() and not df.diverged[ahead < 0].any()
     assert df.violated[ahead > 10].all() and (df.first_violation_time[df.violated] < 0.2).all()  # far ahead: leaves
     assert (df.violated == df.fine_violated).mean() > 0.9  # the boundary is the loop's, not the step's
     fig = fig_gain_maps(df, "x0", "y0", log=False)

@@ -42,7 +42,8 @@ def test_manifest_records_every_chunk_and_resume_recomputes_damaged_ones_saying_
     spec_path.write_text(SMALL)
     assert main(["sweep", str(spec_path), "--out", str(ds), "--resume", "--no-progress"]) == 0
     out = capsys.readouterr()
-    assert "chunk 1 (chunk-000001.parquet) is damaged" in out.err and "chunk 2 (chunk-000002.parquet) is damaged" in out.err
+    assert ("chunk 1 (chunk-000001.parquet) is damaged" in out.err
+            and "chunk 2 (chunk-000002.parquet) is damaged" in out.err)
     assert json.loads(out.out)["chunks_run"] == 2 and json.loads(out.out)["chunks_skipped"] == 1
     pd.testing.assert_frame_equal(load_dataset(ds), load_dataset(reference), check_exact=True)
     assert not (ds / "_claims").exists()
@@ -122,7 +123,8 @@ def test_an_internal_error_prints_one_line_and_saves_the_traceback(tmp_path, mon
 
 def test_a_chunk_is_never_padded_beyond_the_sweep(tmp_path, capsys):
     spec_path = tmp_path / "one.toml"
-    spec_path.write_text('name = "one"\nchunk_size = 1048576\n[base]\ntf = 0.2\n[[axis]]\nname = "k1"\nvalues = [6.0]\n')
+    spec_path.write_text('name = "one"\nchunk_size = 1048576\n[base]\ntf = 0.2\n'
+                         '[[axis]]\nname = "k1"\nvalues = [6.0]\n')
     assert main(["sweep", str(spec_path), "--dry-run", "--out", str(tmp_path / "one")]) == 0
     mem = float(capsys.readouterr().out.split("estimated memory ≈ ")[1].split()[0])
     assert mem < 1000  # MB: one run, not a million
@@ -152,7 +154,8 @@ def test_help_shows_default_outputs_and_its_examples_name_files_that_exist():
     readme = open(os.path.join(REPO, "README.md")).read()
     for text in [helps["simulate"], readme]:
         for path in re.findall(r"--params (\S+\.toml)", text):
-            if path != "FILE.toml" and not path.startswith("results/"):  # results/… are written by the command shown beside them
+            # results/… are written by the command shown beside them
+            if path != "FILE.toml" and not path.startswith("results/"):
                 assert os.path.exists(os.path.join(REPO, path)), path
     from funnel_jax.cli.common import build
 

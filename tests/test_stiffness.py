@@ -40,5 +40,6 @@ def test_jacobian_of_the_closed_loop_matches_central_differences():
     fd = np.stack([(np.asarray(f(flat.at[j].add(h[j]))) - np.asarray(f(flat.at[j].add(-h[j])))) / (2 * h[j])
                    for j in range(flat.size)], axis=1)
     np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(fd)))
-    eigs = jacobian_eigenvalues(params, cfg, jnp.asarray(res.log.t[1:]), jax.tree_util.tree_map(lambda a: a[1:], states))
+    eigs = jacobian_eigenvalues(params, cfg, jnp.asarray(res.log.t[1:]),
+                                jax.tree_util.tree_map(lambda a: a[1:], states))
     np.testing.assert_allclose(np.sort_complex(eigs[0]), np.sort_complex(np.linalg.eigvals(jac)), rtol=1e-8, atol=1e-8)

@@ -75,7 +75,8 @@ def test_sweep_rows_match_direct_batched_simulation_and_padding_does_not_leak(re
         np.testing.assert_allclose(df[name].to_numpy(), np.asarray(direct[name]), rtol=1e-9)
     assert df._initially_inside.tolist() == [True, True, False] * 3  # x0 = -40 starts outside ϱ0 = 25
     meta = __import__("pyarrow.parquet", fromlist=["x"]).read_schema(out / "chunk-000000.parquet").metadata
-    for key in (b"sweep_spec", b"funnel_jax_version", b"git_commit", b"jax_version", b"device", b"dtype", b"created_utc"):
+    for key in (b"sweep_spec", b"funnel_jax_version", b"git_commit", b"jax_version", b"device", b"dtype",
+                b"created_utc"):
         assert key in meta
     assert json.loads((out / "_manifest.json").read_text())["n_runs"] == 9
 
@@ -135,7 +136,8 @@ def test_ctrl_c_keeps_finished_chunks_and_resume_completes(tmp_path):
         (("[base]", "[base]\nplnt = 'vessel'"), "unknown key 'plnt'; did you mean 'plant'?"),
         (("chunk_size = 4", "chunk_size = 4\ncolour = 1"), "unknown key 'colour'"),
         (('name = "k1"', 'name = "kk1"'), "unknown parameter 'kk1'; did you mean 'k1'?"),
-        (("values = [4.0, 8.0, 12.0]", "values = [4.0, -8.0]"), "controller.k1 = -8 is outside the allowed range (0, inf)"),
+        (("values = [4.0, 8.0, 12.0]", "values = [4.0, -8.0]"),
+         "controller.k1 = -8 is outside the allowed range (0, inf)"),
         (("values = [4.0, 8.0, 12.0]", "values = ['a']"), "expected a number"),
         (("values = [4.0, 8.0, 12.0]", "values = []"), "expected a non-empty list"),
         (("k2 = 30.0", "rho_inf = 30.0"), "rho_inf must be < metrics.rho_0"),
@@ -162,7 +164,8 @@ def test_output_directory_with_other_content_is_refused(tmp_path):
 
 
 def test_dry_run_prints_plan_and_writes_nothing(tmp_path):
-    r = cli("sweep", os.path.join(REPO, "sweeps", "quick.toml"), "--dry-run", "--out", str(tmp_path / "q"), cwd=tmp_path)
+    r = cli("sweep", os.path.join(REPO, "sweeps", "quick.toml"), "--dry-run", "--out", str(tmp_path / "q"),
+            cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "64 runs" in r.stdout and "chunks: 1 of 64" in r.stdout and "estimated time" in r.stdout
     assert "verification: every run again at dt / 2" in r.stdout  # the quick map is checked

@@ -82,7 +82,9 @@ def test_auto_mode_picks_forward_for_few_parameters_and_reverse_for_many():
     many = {"k1": np.zeros(FORWARD_MAX_PARAMS)}, {"k1": np.zeros(FORWARD_MAX_PARAMS + 1)}
     assert auto_mode(few) == "forward" and auto_mode(many[0]) == "forward" and auto_mode(many[1]) == "reverse"
     # auto traces the mode it picks: the jaxpr of auto equals that mode's, not the other's
-    f = lambda u: (jnp.sum(jnp.sin(u["k1"])) * u.get("beta", 1.0), {})  # noqa: E731
+    def f(u):
+        return jnp.sum(jnp.sin(u["k1"])) * u.get("beta", 1.0), {}
+
     for u, picked, other in ((few, "forward", "reverse"), (many[1], "reverse", "forward")):
         auto_jaxpr = str(jax.make_jaxpr(value_and_grad(f, "auto"))(u))
         assert auto_jaxpr == str(jax.make_jaxpr(value_and_grad(f, picked))(u))
@@ -135,7 +137,8 @@ def test_tuning_lowers_the_loss_and_writes_a_usable_fragment(tmp_path):
 
 
 def test_non_finite_loss_skips_the_update_and_stops(capsys):
-    bad = SPEC.replace('params = ["k1", "k2", "beta"]', 'params = ["k2"]\nbounds = { k2 = [2e5, 1e6] }\nmax_bad_steps = 2')
+    bad = SPEC.replace('params = ["k1", "k2", "beta"]',
+                       'params = ["k2"]\nbounds = { k2 = [2e5, 1e6] }\nmax_bad_steps = 2')
     bad = bad.replace("tf = 1.0", "tf = 1.0\n[base.params]\nblowup = 1e300")  # let the state overflow to inf
     spec = parse_tune_spec(bad)
     msgs = []

@@ -130,7 +130,7 @@ def gradient_section(n_list=(3, 6, 12), batch: int = 64, n_steps: int = 10_000,
     Raises AssertionError when autodiff and finite differences disagree (before timing).
     """
     try:
-        import numba  # noqa: F401
+        import numba  # noqa: F401  (imported only to learn whether Numba is installed)
         have_numba = True
     except ImportError:
         have_numba = False

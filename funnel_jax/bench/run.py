@@ -230,7 +230,7 @@ def _peer_case(name: str, controller: str, plan: Plan, log) -> Case:
 def run_bench(plan: Plan, log=print) -> dict:
     """Agreement first (raises AssertionError on disagreement), then every timing; a JSON-able dict."""
     try:
-        import numba  # noqa: F401
+        import numba  # noqa: F401  (imported only to learn whether Numba is installed)
         peers = plan.peers
     except ImportError:
         log("numba not installed (pip install 'funnel-jax[bench]'): Numba peers skipped")

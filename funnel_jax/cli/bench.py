@@ -90,7 +90,9 @@ def _other(args) -> int | None:
                          + (f" (give the output directory as {chosen[0]} OUT)" if "--out" in others else ""))
     from funnel_jax.sim.preflight import check_output_dir
 
-    log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr, flush=True)  # noqa: E731
+    def log(s):
+        print(f"funnel-jax: {s}", file=sys.stderr, flush=True)
+
     if args.ablation:
         for flag, v in (("--batch", args.batch), ("--steps", args.steps)):
             if v < 1:

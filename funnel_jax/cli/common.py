@@ -115,7 +115,10 @@ def build(args: argparse.Namespace, base_cfg: RunConfig | None = None) -> tuple[
         except ParamError as e:
             raise UsageError(str(e)) from None
     run = {key: getattr(args, key) for key in sorted(RUN_KEYS) if getattr(args, key, None) is not None}
-    note = lambda line: print(f"funnel-jax: note: {line}", file=sys.stderr)  # noqa: E731
+
+    def note(line):
+        print(f"funnel-jax: note: {line}", file=sys.stderr)
+
     try:
         cfg, params = build_run(run, overrides, getattr(args, "profile", None), args.params, base=base_cfg,
                                 note=note)

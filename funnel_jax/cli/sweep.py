@@ -86,7 +86,10 @@ def _step_cost(integrator: str, control: str, path="results/bench/verification.j
     None where that pair was not measured."""
     try:
         cases = json.loads(pathlib.Path(path).read_text())["cases"].values()
-        rate = lambda i, c: max(x["run_steps_per_s"] for x in cases if x["integrator"] == i and x["control"] == c)  # noqa: E731
+
+        def rate(i, c):
+            return max(x["run_steps_per_s"] for x in cases if x["integrator"] == i and x["control"] == c)
+
         return rate("euler", "continuous") / rate(integrator, control)
     except (OSError, KeyError, ValueError, TypeError):
         return None
@@ -105,8 +108,10 @@ def compile_estimate(integrator: str, control: str, verified: bool,
     ratio, source = None, "rule of thumb"
     try:
         cases = list(json.loads(pathlib.Path(path).read_text())["cases"].values())
-        over = lambda i, c: max(x["plain_cold_s"] - x["plain_s"] for x in cases  # noqa: E731
-                                if x["integrator"] == i and x["control"] == c)
+
+        def over(i, c):
+            return max(x["plain_cold_s"] - x["plain_s"] for x in cases if x["integrator"] == i and x["control"] == c)
+
         ratio, source = over(integrator, control) / over("euler", "continuous"), f"scaled by {path}"
     except (OSError, KeyError, ValueError, TypeError, ZeroDivisionError):
         pass
@@ -183,13 +188,18 @@ def run(args: argparse.Namespace) -> int:
             print(f"runs starting outside the funnel: {int((~inside).sum())}")
             print(plan.head(10).to_string(index=False))
             return 0
-        log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr, flush=True)  # noqa: E731
+
+        def log(s):
+            print(f"funnel-jax: {s}", file=sys.stderr, flush=True)
+
         tty = sys.stderr.isatty()
         lines = None
         if not args.no_progress and not tty:  # a log file: plain lines instead of a bar
             lines, t0 = {}, time.monotonic()
-            on_runs = lambda done, total: (lines.setdefault("p", PlainProgress(total, spec.name, "runs", t0=t0))  # noqa: E731
-                                           .update(done))
+
+            def on_runs(done, total):
+                return lines.setdefault("p", PlainProgress(total, spec.name, "runs", t0=t0)).update(done)
+
         try:
             executor = get_executor(args.executor, **({"address": args.address} if args.executor == "ray" else {}))
             res = run_sweep(spec, out, resume=args.resume, shard=shard, progress=not args.no_progress and tty,

@@ -114,7 +114,10 @@ def run(args: argparse.Namespace) -> int:
                  "enable tune.checkpoint, shorten tf or use fewer robust values")
     if args.force and state_path.exists():
         state_path.unlink()
-    log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr)  # noqa: E731
+
+    def log(s):
+        print(f"funnel-jax: {s}", file=sys.stderr)
+
     every = args.log_every or max(1, spec.steps // 20)
     t0 = time.perf_counter()
     try:
