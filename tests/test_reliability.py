@@ -11,12 +11,11 @@ import time
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 from funnel_jax.cli.main import main, parser
 from funnel_jax.sweep import load_dataset, parse_spec, run_sweep
 from funnel_jax.sweep.integrity import DatasetError
-
-from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -43,7 +42,8 @@ def test_manifest_records_every_chunk_and_resume_recomputes_damaged_ones_saying_
     spec_path.write_text(SMALL)
     assert main(["sweep", str(spec_path), "--out", str(ds), "--resume", "--no-progress"]) == 0
     out = capsys.readouterr()
-    assert "chunk 1 (chunk-000001.parquet) is damaged" in out.err and "chunk 2 (chunk-000002.parquet) is damaged" in out.err
+    assert ("chunk 1 (chunk-000001.parquet) is damaged" in out.err
+            and "chunk 2 (chunk-000002.parquet) is damaged" in out.err)
     assert json.loads(out.out)["chunks_run"] == 2 and json.loads(out.out)["chunks_skipped"] == 1
     pd.testing.assert_frame_equal(load_dataset(ds), load_dataset(reference), check_exact=True)
     assert not (ds / "_claims").exists()
@@ -123,7 +123,8 @@ def test_an_internal_error_prints_one_line_and_saves_the_traceback(tmp_path, mon
 
 def test_a_chunk_is_never_padded_beyond_the_sweep(tmp_path, capsys):
     spec_path = tmp_path / "one.toml"
-    spec_path.write_text('name = "one"\nchunk_size = 1048576\n[base]\ntf = 0.2\n[[axis]]\nname = "k1"\nvalues = [6.0]\n')
+    spec_path.write_text('name = "one"\nchunk_size = 1048576\n[base]\ntf = 0.2\n'
+                         '[[axis]]\nname = "k1"\nvalues = [6.0]\n')
     assert main(["sweep", str(spec_path), "--dry-run", "--out", str(tmp_path / "one")]) == 0
     mem = float(capsys.readouterr().out.split("estimated memory ≈ ")[1].split()[0])
     assert mem < 1000  # MB: one run, not a million
@@ -153,7 +154,8 @@ def test_help_shows_default_outputs_and_its_examples_name_files_that_exist():
     readme = open(os.path.join(REPO, "README.md")).read()
     for text in [helps["simulate"], readme]:
         for path in re.findall(r"--params (\S+\.toml)", text):
-            if path != "FILE.toml" and not path.startswith("results/"):  # results/… are written by the command shown beside them
+            # results/… are written by the command shown beside them
+            if path != "FILE.toml" and not path.startswith("results/"):
                 assert os.path.exists(os.path.join(REPO, path)), path
     from funnel_jax.cli.common import build
 
@@ -216,7 +218,7 @@ def test_tune_saves_its_state_every_step_and_resume_continues_exactly(tmp_path):
     finally:
         loop._save_state = real
     assert copies == [1, 2, 3]  # after every update
-    assert [l.split(":")[0] for l in lines] == ["step 0/3", "step 1/3", "step 2/3", "step 3/3"]
+    assert [line.split(":")[0] for line in lines] == ["step 0/3", "step 1/3", "step 2/3", "step 3/3"]
     shutil.copy(tmp_path / "after2.npz", state)
     res = tune.run_tune(spec, log=lines.append, state_path=state, resume=True)
     assert "resuming at step 2 of 3" in lines[-1]

@@ -121,12 +121,12 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
       mark: (x, y) point to mark, e.g. Table 2's gains.
       log: logarithmic axes.
     """
+    from funnel_jax.analysis.outcomes import fig_outcome_map
     from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
 
-    from funnel_jax.analysis.outcomes import fig_outcome_map
-
     panels = [
-        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None, "no run violated the funnel"),
+        ("first_violation_time", "first violation time [s]\n(white: never)", "viridis", None,
+         "no run violated the funnel"),
         ("divergence_time", "divergence time [s]\n(white: never)", "magma", None, "no run diverged"),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)

@@ -45,7 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _figures(spec, res, out: pathlib.Path) -> None:
     from funnel_jax.analysis.plots import plt  # headless by default, keeps a notebook's backend
-
     from funnel_jax.sim.driver import run as run_rollout
     from funnel_jax.sim.io import trajectory_frame
     from funnel_jax.tune import apply_values
@@ -115,7 +114,10 @@ def run(args: argparse.Namespace) -> int:
                  "enable tune.checkpoint, shorten tf or use fewer robust values")
     if args.force and state_path.exists():
         state_path.unlink()
-    log = lambda s: print(f"funnel-jax: {s}", file=sys.stderr)  # noqa: E731
+
+    def log(s):
+        print(f"funnel-jax: {s}", file=sys.stderr)
+
     every = args.log_every or max(1, spec.steps // 20)
     t0 = time.perf_counter()
     try:
