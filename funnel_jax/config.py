@@ -54,15 +54,16 @@ class RunConfig:
       actuator_output: what the plant sees of the actuator's output within one integration step
         (control = "sampled"). "held" (the default): the output at the step's end, held over the
         step; the plant then sees a staircase and the loop converges at first order in dt whatever
-        the integrator. "stagewise": each stage of
-        the integrator gets the output at its own time, from the actuator's closed form over the
-        step (the same values at the step ends), so an RK scheme keeps its order between control
-        samples. The same model as dt → 0; only the discretisation differs (funnel_jax.model.actuators).
+        the integrator. "stagewise": each stage of the integrator gets the output at its own time,
+        from the actuator's closed form over the step (the same values at the step ends), so an RK
+        scheme keeps its order between control samples. The same model as dt → 0; only the
+        discretisation differs (funnel_jax.model.actuators).
       current_switch: where the integrator lets the water current change zone (fixed steps, either
         loop; funnel_jax.sim.zones). "stage" (the default): each stage takes the zone of its own
-        position, so a step across a zone boundary integrates a jump (first order in dt). "located": the zone of the step's start is held for the whole step; where the step
-        ends in another zone, the crossing is located by bisection (40 halvings of the step, each an
-        integrator step from the start) and the step is redone in two parts, the second in the new zone.
+        position, so a step across a zone boundary integrates a jump (first order in dt). "located":
+        the zone of the step's start is held for the whole step; where the step ends in another zone,
+        the crossing is located by bisection (40 halvings of the step, each an integrator step from the
+        start) and the step is redone in two parts, the second in the new zone.
         Needs a scenario whose current depends on the position only through its zone
         (``Scenario.current_by_zone``). The continuous loop's controller states are integrated with the
         plant's, so there the whole closed loop is split.
@@ -231,10 +232,10 @@ def specialise(cfg: RunConfig, params) -> RunConfig:
     if not hasattr(params.controller, "l"):  # a controller without the exponent l
         return cfg
     try:
-        l = np.asarray(params.controller.l, dtype=np.float64)
+        l_values = np.asarray(params.controller.l, dtype=np.float64)
     except Exception:  # a tracer: values unknown at trace time
         return cfg
-    one = bool(np.all(l == 1.0))
+    one = bool(np.all(l_values == 1.0))
     if cfg.l_is_one and not one:
         raise ValueError("RunConfig.l_is_one=True but controller.l is not 1 in every run")
     return cfg.replace(l_is_one=one) if one != cfg.l_is_one else cfg

@@ -28,7 +28,8 @@ SCRIPT = textwrap.dedent("""
 def _run(n, tmp_path, script=SCRIPT):
     out = tmp_path / f"r{n}.npy"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    p = subprocess.run([sys.executable, "-c", script, str(n), str(out)], capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run([sys.executable, "-c", script, str(n), str(out)], capture_output=True, text=True, env=env,
+                       timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.split() == [str(n), str(n)]
     return np.load(out)
@@ -47,7 +48,8 @@ ADAPTIVE = textwrap.dedent("""
     from funnel_jax.sim import adaptive
     assert adaptive._sharded_jit._cache_size() == (n > 1)  # the split program ran (and only with devices to split over)
     np.save(sys.argv[2], np.concatenate([np.asarray(res.final.plant.x), np.asarray(res.metrics["iae_1"]),
-                                          np.asarray(res.metrics["n_accepted"], float), np.asarray(res.log.out.xi).ravel()]))
+                                          np.asarray(res.metrics["n_accepted"], float),
+                                          np.asarray(res.log.out.xi).ravel()]))
     print(n, len(jax.local_devices()))
 """)
 
@@ -105,7 +107,8 @@ ROS23 = textwrap.dedent("""
     import jax, funnel_jax as fj
     from funnel_jax.sim.driver import run
     k1 = np.stack([np.linspace(5, 11, 32)] * 2, -1)   # 16 runs per device: split, this program never returned
-    res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), fj.RunConfig(tf=0.01, log_interval=0.01, integrator="ros23"))
+    res = run(fj.Params(controller=fj.ControllerParams(k1=k1)),
+              fj.RunConfig(tf=0.01, log_interval=0.01, integrator="ros23"))
     np.save(sys.argv[2], np.asarray(res.final.plant.x))
     print(n, len(jax.local_devices()))
 """)
@@ -115,7 +118,9 @@ def test_ros23_batches_stay_on_one_device_and_return(tmp_path):
     """ros23's LU inside the loop hung when its batch was split over two host devices (its Solver.splittable)."""
     from funnel_jax.sim.components import components
 
-    split = lambda name: components(fj.RunConfig(integrator=name)).integrator.splittable  # noqa: E731
+    def split(name):
+        return components(fj.RunConfig(integrator=name)).integrator.splittable
+
     assert not split("ros23") and split("rk4") and split("tsit5")
     x = _run(2, tmp_path, ROS23)
     assert x.shape == (32,) and np.all(np.isfinite(x))

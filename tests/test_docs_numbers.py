@@ -362,7 +362,8 @@ def test_maps_initial_conditions_what_did_not_survive():
 def test_maps_lookahead_model_mismatch_funnel_shape_and_neighbourhood():
     la = ds("lookahead_verified")
     big = la[la.lookahead >= 0.28]  # "L ≥ 0.29 m": the grid's 0.287 m and up
-    says(MAPS, "(`lookahead`): ", rf"{NUM} of {NUM} runs with\s+L ≥ 0.29 m are safe at both steps, and {NUM} of them verified",
+    says(MAPS, "(`lookahead`): ",
+         rf"{NUM} of {NUM} runs with\s+L ≥ 0.29 m are safe at both steps, and {NUM} of them verified",
          (safe(big) & safe(big, "fine_")).sum(), len(big), (safe(big) & big.verified).sum())
     med = la.groupby("lookahead").conv_time.median()
     says(MAPS, "the convergence time falls from a median", rf"median {NUM} s \(L = 0.1 m\) to {NUM} s \(L = 4 m\)",

@@ -74,7 +74,8 @@ def test_readme_controller_is_swept_from_the_cli_and_its_unread_or_unknown_names
     # Names the selected law does not have, or never reads: exit 2, nothing written.
     r = cli("simulate", "--controller", "mylaws:pd", "--set", "k1=3", "--tf", "0.4", "--out", "x.parquet", cwd=tmp_path)
     assert r.returncode == 2 and "unknown parameter 'k1'" in r.stderr
-    r = cli("simulate", "--controller", "paper", "--set", "lookahead=2", "--tf", "0.4", "--out", "x.parquet", cwd=tmp_path)
+    r = cli("simulate", "--controller", "paper", "--set", "lookahead=2", "--tf", "0.4", "--out", "x.parquet",
+            cwd=tmp_path)
     assert r.returncode == 2 and "never read" in r.stderr
     (tmp_path / "bad.toml").write_text(SPEC.replace('controller = "mylaws:pd"', 'controller = "no-funnel"')
                                        .replace('name = "kp"', 'name = "lookahead"'))
@@ -110,13 +111,17 @@ def test_a_plant_from_outside_the_package_is_simulated_and_swept(tmp_path):
     assert r.returncode == 0, r.stderr
     df = pd.concat([pd.read_parquet(c) for c in sorted((tmp_path / "out").glob("chunk-*.parquet"))], ignore_index=True)
     assert list(df.c_u) == [0.0, 5.0, 50.0] and df.iae_1.nunique() == 3
-    bad = cli("simulate", "--plant", "myboat:factory", "--set", "c_v=1", "--tf", "0.2", "--out", "x.parquet", cwd=tmp_path)
+    bad = cli("simulate", "--plant", "myboat:factory", "--set", "c_v=1", "--tf", "0.2", "--out", "x.parquet",
+              cwd=tmp_path)
     assert bad.returncode == 2 and "c_v" in bad.stderr and not (tmp_path / "x.parquet").exists()
 
 
 @pytest.mark.slow  # about 1 min of subprocesses, as the controller above
 def test_a_scenario_from_outside_the_package_is_simulated_and_swept(tmp_path):
-    """The documentation's one file: `--scenario myscen:circle` (or an entry point); the logged reference is the analytic circle."""
+    """The documentation's one file: `--scenario myscen:circle` (or an entry point).
+
+    The logged reference is the analytic circle.
+    """
     (tmp_path / "myscen.py").write_text(_example("myscen.py"))
     # An installed distribution's entry point, as `pip install` of a package declaring
     # [project.entry-points."funnel_jax.scenarios"] round = "myscen:circle" would leave it.

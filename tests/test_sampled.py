@@ -33,7 +33,8 @@ def test_off_by_default_and_the_new_groups_change_nothing_when_off():
     assert (cfg.control, cfg.sensor, cfg.actuator) == ("continuous", "exact", "ideal")
     base = fj.simulate_batch(_batch(), CFG)
     odd = fj.simulate_batch(_batch(sensor=SensorParams(sigma_p=1.0, seed=3.0, control_period=0.05),
-                                   actuator=ActuatorParams(tau_sat=np.array([1.0, 1.0]), t_a=np.array([1.0, 1.0]))), CFG)
+                                   actuator=ActuatorParams(tau_sat=np.array([1.0, 1.0]), t_a=np.array([1.0, 1.0]))),
+                            CFG)
     _equal(base, odd)
     assert set(base.metrics) == set(odd.metrics) and "time_saturated" not in base.metrics
     with pytest.raises(ParamError, match="never read"):
@@ -52,12 +53,15 @@ def test_committed_dataset_hashes_are_unchanged():
     df = pd.read_parquet("results/tuned_neighbourhood").sort_values("_run_id")
     assert list(pset_hashes(spec, plan_table(spec))) == df._pset_hash.tolist()
     # A parameter added since (metrics.near_margin) counts once it leaves its default.
-    moved = parse_spec(text.replace("[[axis]]", "[base.params]\nnear_margin = 0.02\n\n[[axis]]", 1), "tuned_neighbourhood")
-    assert moved.base.metrics.near_margin == 0.02 and not set(pset_hashes(moved, plan_table(moved))) & set(df._pset_hash)
+    moved = parse_spec(text.replace("[[axis]]", "[base.params]\nnear_margin = 0.02\n\n[[axis]]", 1),
+                       "tuned_neighbourhood")
+    assert (moved.base.metrics.near_margin == 0.02
+            and not set(pset_hashes(moved, plan_table(moved))) & set(df._pset_hash))
     assert moved.params_digest != spec.params_digest
     # The manifest's params digest of a dataset made before near_margin existed still matches its spec.
     man = json.load(open("results/asv_small_tuned/_manifest.json"))
-    assert parse_spec(open("results/asv_small_tuned/_spec.toml").read(), "asv_small_tuned").params_digest == man["params_sha256"]
+    assert (parse_spec(open("results/asv_small_tuned/_spec.toml").read(), "asv_small_tuned").params_digest
+            == man["params_sha256"])
 
 
 # The batch path in the slow set: test_off_by_default_… runs the sampled loop batched in the quick one.
@@ -91,12 +95,13 @@ def test_zero_order_hold_keeps_tau_constant_between_samples():
 @pytest.mark.slow  # one compile per period alone
 def test_a_swept_control_period_equals_each_period_alone():
     cfg = CFG.replace(control="sampled", sensor="noisy", actuator="lag")
-    sp = SensorParams(control_period=np.array([0.001, 0.02, 0.05]), sigma_p=0.05, sigma_psi=0.02, seed=np.array([0., 1., 2.]))
+    sp = SensorParams(control_period=np.array([0.001, 0.02, 0.05]), sigma_p=0.05, sigma_psi=0.02,
+                      seed=np.array([0., 1., 2.]))
     ap = ActuatorParams(tau_sat=np.array([80.0, 24.0]), rate_max=np.array([400.0, 120.0]), t_a=np.array([0.1, 0.1]))
     batch = fj.simulate_batch(fj.Params(sensor=sp, actuator=ap), cfg)
     for i in range(3):
-        one = fj.simulate(fj.Params(sensor=sp._replace(control_period=sp.control_period[i], seed=sp.seed[i]), actuator=ap),
-                          cfg)
+        one = fj.simulate(fj.Params(sensor=sp._replace(control_period=sp.control_period[i], seed=sp.seed[i]),
+                                    actuator=ap), cfg)
         for k in ("max_ratio", "iae_1", "max_abs_tau_cmd_u", "max_abs_tau_u", "time_saturated"):
             np.testing.assert_allclose(batch.metrics[k][i], one.metrics[k], rtol=1e-12, err_msg=k)
     assert np.all(np.asarray(batch.metrics["max_abs_tau_u"]) <= 80.0)

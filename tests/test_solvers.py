@@ -55,7 +55,10 @@ def test_each_pair_has_its_order_and_so_has_its_error_estimate(name):
 @pytest.mark.parametrize("name", erk.PAIRS)
 def test_fsal_hands_the_last_stage_to_the_next_step(name):
     sv = registry.integrators.get(name)
-    f = lambda t, y, trig=None: (_field(t, y)[0], {"y": y, "t": t})  # noqa: E731
+
+    def f(t, y, trig=None):
+        return _field(t, y)[0], {"y": y, "t": t}
+
     y0 = jnp.array([1.0, 0.0])
     m = sv.init(f, 0.0, y0)
     r = sv.step(f, 0.0, y0, 0.1, None, m)
@@ -193,7 +196,10 @@ def test_ros23_is_second_order_and_its_error_estimate_third_on_a_stiff_problem()
     assert 1.7 < _slope(hs, glob) < 2.4, glob  # order 2 with h λ down to −50: no stability limit
     # One step of the (non-stiff) forced oscillator: the local error of a second-order step and its
     # estimate both go as h³ (with h |λ| ≫ 1 the stiff component is outside that regime: order reduction).
-    osc = lambda t, s, trig=None: (_State(_Plant(s.ctrl), -s.plant.x + jnp.cos(2.0 * t)), s.plant.x)  # noqa: E731
+
+    def osc(t, s, trig=None):
+        return _State(_Plant(s.ctrl), -s.plant.x + jnp.cos(2.0 * t)), s.plant.x
+
     s0 = _State(_Plant(jnp.asarray(1.0)), jnp.asarray(0.0))
     est, loc = [], []
     for h in hs:
@@ -207,7 +213,9 @@ def test_ros23_is_second_order_and_its_error_estimate_third_on_a_stiff_problem()
 
 def test_ros23_is_l_stable_where_an_explicit_step_explodes():
     # x' = λ x with h λ = −10⁶: the step's amplification goes to 0 (ode23s is L-stable), RK4's is ~4 × 10²²
-    f = lambda t, s, trig=None: (_State(_Plant(-1e6 * s.plant.x), 0.0 * s.ctrl), s.plant.x)  # noqa: E731
+    def f(t, s, trig=None):
+        return _State(_Plant(-1e6 * s.plant.x), 0.0 * s.ctrl), s.plant.x
+
     s = _State(_Plant(jnp.asarray(1.0)), jnp.asarray(0.0))
     st = ros23().step(f, jnp.asarray(0.0), s, 1.0)
     assert abs(float(st.x.plant.x)) < 1e-5
@@ -215,7 +223,8 @@ def test_ros23_is_l_stable_where_an_explicit_step_explodes():
     assert abs(float(rk4.x.plant.x)) > 1e20
 
 
-@pytest.mark.slow  # four compiles of the closed loop's Jacobian inside the attempt loop; the solver tests above stay quick
+# four compiles of the closed loop's Jacobian inside the attempt loop; the solver tests above stay quick
+@pytest.mark.slow
 def test_ros23_runs_the_error_controlled_closed_loop_batched_as_one_by_one():
     """The paper law at k1 = 64, k2 = 400 (the stiffest corner) and Table 2's: batch against each run alone."""
     cfg = fj.RunConfig(controller="paper", integrator="ros23", stepsize="pi", rtol=1e-3, atol=1e-5, tf=0.2,
@@ -235,6 +244,9 @@ def test_ros23_runs_the_error_controlled_closed_loop_batched_as_one_by_one():
     # and it converges to the trajectory tsit5 gives at a tight tolerance (a second opinion from an explicit pair)
     ref = adaptive.run(batch, cfg.replace(integrator="tsit5", rtol=1e-8, atol=1e-10))
     tight = adaptive.run(batch, cfg.replace(rtol=1e-6, atol=1e-8))
-    gap = lambda r: max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(r.final.plant, ref.final.plant))  # noqa: E731
+
+    def gap(r):
+        return max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(r.final.plant, ref.final.plant))
+
     # (the loop's non-smooth terms make the convergence in rtol slow and uneven for every low-order pair: bosh3 alike)
     assert gap(rb) < 1e-2 and gap(tight) < 1e-3 and gap(tight) < gap(rb), (gap(rb), gap(tight))

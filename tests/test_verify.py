@@ -7,14 +7,14 @@ import pandas as pd
 import pytest
 
 from funnel_jax.analysis import fig_gain_maps, safe_fraction, verified_fraction
-from funnel_jax.sim.components import default_params
 from funnel_jax.config import RunConfig
+from funnel_jax.sim.components import default_params
 from funnel_jax.sim.driver import run
+from funnel_jax.sim.validate import apply_overrides
+from funnel_jax.sim.verify import STATUSES, Kick, Verification, compare, perturbed, run_verified
 from funnel_jax.sweep import parse_spec, run_sweep
 from funnel_jax.sweep.execute import load_dataset
 from funnel_jax.sweep.spec import SpecError
-from funnel_jax.sim.validate import apply_overrides
-from funnel_jax.sim.verify import STATUSES, Kick, Verification, compare, perturbed, run_verified
 
 
 def _metrics(**cols):
@@ -61,11 +61,15 @@ def test_a_time_whose_near_event_lies_beyond_its_tolerance_is_not_verified():
     assert list(c["verify_status"]) == ["verified", "time not converged", "verified"]
     # Without the near columns (metrics of an older run) nothing changes.
     old = {k: a for k, a in prim.items() if not k.startswith("near_")}
-    assert "time_conditioned" in compare(old, old, None, cfg, v) and list(compare(old, old, None, cfg, v)["verified"]) == [True] * 3
+    assert ("time_conditioned" in compare(old, old, None, cfg, v)
+            and list(compare(old, old, None, cfg, v)["verified"]) == [True] * 3)
 
 
 def test_a_time_decided_by_an_excursion_only_just_past_its_threshold_is_not_verified():
-    """The far side of conditioning: where a |ξ| smaller by δ moves the time beyond its tolerance, or removes the event."""
+    """The far side of conditioning.
+
+    Where a |ξ| smaller by δ moves the time beyond its tolerance, or removes the event.
+    """
     cfg = RunConfig(dt=1e-3, tf=300.0, log_interval=300.0)
     v = Verification(chaos=0.0)
     # run 0: left the band for good at 13.3 s and was δ past ε until 13.2 s; run 1: a graze just past ε at 205.5 s,
@@ -159,7 +163,10 @@ def test_a_mid_run_probe_flags_what_the_probe_at_t0_leaves_alone():
     # converged verdict; the same perturbation at t = 0 is damped by 2 s and leaves it (checked).
     cfg = RunConfig(controller="lookahead", tf=2.0, log_interval=0.1)
     p = default_params(cfg)
-    final_xi = lambda r: float(np.abs(np.asarray(r.log.out.xi[-1])).max())  # noqa: E731
+
+    def final_xi(r):
+        return float(np.abs(np.asarray(r.log.out.xi[-1])).max())
+
     a, b, z = run(p, cfg), run(p, cfg, kick=(1.9, Kick(1e-3))), run(perturbed(p, 1e-3), cfg)
     eps = (final_xi(a) + final_xi(b)) / 2
     assert (final_xi(a) - eps) * (final_xi(z) - eps) > 0  # the t = 0 probe stays on the primary's side
@@ -178,7 +185,10 @@ def test_several_probes_take_the_largest_shift_and_the_earliest_flag():
     base = dict(violated=[True, True, False], diverged=[False] * 3, converged=[True, False, True],
                 first_violation_time=[10.0, 20.0, np.nan], divergence_time=[np.nan] * 3,
                 conv_time=[30.0, np.nan, 40.0])
-    arr = lambda d: {k: np.asarray(x) for k, x in d.items()}  # noqa: E731
+
+    def arr(d):
+        return {k: np.asarray(x) for k, x in d.items()}
+
     p0 = arr(base)
     p1 = arr({**base, "conv_time": [30.0005, np.nan, 90.0]})                    # run 2 moved far: flagged at 50 s
     p2 = arr({**base, "conv_time": [30.001, np.nan, 40.0], "converged": [True, True, True]})  # run 1 flips at 100 s
@@ -352,7 +362,6 @@ def test_verified_progress_counts_every_run_by_its_steps():
 
 def test_a_held_sampled_primary_can_be_checked_with_stagewise_thrusters():
     import funnel_jax as fj
-
     from funnel_jax.sim.verify import Verification, from_table
 
     cfg = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=1.0, log_interval=1.0)
@@ -410,7 +419,9 @@ def test_error_sizes_are_floored_capped_and_the_floor_where_a_run_is_not_finite(
 
     from funnel_jax.sim.verify import CHAOS_MAX, error_sizes
 
-    log = lambda x, y, psi: NS(log=NS(plant=NS(x=np.array(x), y=np.array(y), psi=np.array(psi))))  # noqa: E731
+    def log(x, y, psi):
+        return NS(log=NS(plant=NS(x=np.array(x), y=np.array(y), psi=np.array(psi))))
+
     a = log([[0.0, 10.0]] * 4, [[0.0, 0.0]] * 4, [[0.0, 2.0]] * 4)
     b = log([[0.0, 10.0 + 1e-6], [0.0, 10.0], [0.0, 12.0], [0.0, np.nan]], [[0.0, 0.0]] * 4,
             [[0.0, 2.0], [0.0, 2.0 + 4e-7], [0.0, 2.0], [0.0, 2.0]])
@@ -430,7 +441,6 @@ def test_a_per_run_kick_repeats_the_last_size_over_a_padded_batch():
 
 def test_a_stage_primary_can_be_checked_with_located_zone_crossings():
     import funnel_jax as fj
-
     from funnel_jax.sim.verify import from_table
 
     cfg = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=1.0, log_interval=1.0)
@@ -444,14 +454,14 @@ def test_a_stage_primary_can_be_checked_with_located_zone_crossings():
     assert Verification(current_switch="stage").error_factor(cfg) == pytest.approx(2.0)
     with pytest.raises(ValueError, match="verify.current_switch='exact' is not one of stage, located"):
         Verification(current_switch="exact")
-    with pytest.raises(ValueError, match="verify: the fine run's settings .*current_switch='located'.*control='sampled'"):
+    with pytest.raises(ValueError,
+                       match="verify: the fine run's settings .*current_switch='located'.*control='sampled'"):
         v.fine_config(fj.RunConfig(dt=1e-3, tf=1.0, log_interval=1.0))  # the continuous loop has no located switch
 
 
 def test_a_located_check_runs_the_located_loop():
     """The fine and finer runs are made at the located settings, and on a run that crosses a zone these differ."""
     import funnel_jax as fj
-
     from funnel_jax.sim.driver import run
 
     cfg = fj.RunConfig(control="sampled", actuator="lag", dt=1e-3, tf=12.0, log_interval=0.1)

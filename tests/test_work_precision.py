@@ -83,12 +83,14 @@ def _doc(tmp_points=()):
             "repeats": 2, "grid_dt": 1e-3, "t_floor": 0.2, "map_time_rtol": 0.01, "quick": True, "budget_s": 1.0,
             "total_s": 1.0, "skipped": [],
             "families": {"paper": {"n_runs": 4, "reference": {"method": "rk4", "wall_s": 1.0, "compile_s": 1.0,
-                                                             "run_steps_per_s": 1e5, "coarser": "rk4 2", "coarser_errors": e},
+                                                             "run_steps_per_s": 1e5, "coarser": "rk4 2",
+                                                             "coarser_errors": e},
                                    "reference_outcomes": {}}},
             "points": [{"family": "paper", "kind": "fixed", "method": "rk4", "setting": 1e-3, "label": "rk4 1 ms",
                         "wall_s": 2.0, "compile_s": 1.0, "steps_mean": 1, "steps_max": 1, "errors": e},
-                       {"family": "paper", "kind": "pi", "method": "bosh3", "setting": 1e-4, "label": "bosh3 rtol 1e-04",
-                        "wall_s": 0.5, "compile_s": 1.0, "steps_mean": 1, "steps_max": 1, "errors": e},
+                       {"family": "paper", "kind": "pi", "method": "bosh3", "setting": 1e-4,
+                        "label": "bosh3 rtol 1e-04", "wall_s": 0.5, "compile_s": 1.0, "steps_mean": 1,
+                        "steps_max": 1, "errors": e},
                        {"family": "paper", "kind": "diffrax", "method": "Tsit5", "setting": 1e-4,
                         "label": "diffrax Tsit5 rtol 1e-04", "wall_s": 1.0, "compile_s": 1.0, "steps_mean": 1,
                         "steps_max": 1, "errors": e}]}
@@ -120,9 +122,11 @@ def test_the_rk4_baseline_at_map_accuracy_is_the_cheapest_rk4_that_reaches_it():
 
 
 def test_the_budget_estimate_is_the_methods_last_setting_in_the_family():
-    pts = [{"family": "paper", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-3, "wall_s": 237.0, "compile_s": 24.0},
+    pts = [{"family": "paper", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-3, "wall_s": 237.0,
+            "compile_s": 24.0},
            {"family": "paper", "kind": "diffrax", "method": "Tsit5", "setting": 1e-3, "wall_s": 1.3, "compile_s": 11.0},
-           {"family": "lookahead", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-3, "wall_s": 9.0, "compile_s": 5.0},
+           {"family": "lookahead", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-3, "wall_s": 9.0,
+            "compile_s": 5.0},
            {"family": "paper", "kind": "diffrax", "method": "Kvaerno5", "setting": 1e-4, "error": "failed"}]
     assert wp.estimated_s(pts, "paper", "diffrax", "Kvaerno5", 2) == pytest.approx(24.0 + 2 * 237.0)
     assert wp.estimated_s(pts, "lookahead", "diffrax", "Kvaerno5", 1) == pytest.approx(14.0)
@@ -149,7 +153,8 @@ def test_a_failed_write_leaves_the_old_files(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_quick_mode_writes_the_three_files(tmp_path):
     md = wp.run(tmp_path, log=lambda s: None, quick=True, families=("lookahead",))
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["work_precision.json", "work_precision.md", "work_precision.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work_precision.json", "work_precision.md",
+                                                          "work_precision.png"]
     doc = json.loads((tmp_path / "work_precision.json").read_text())
     assert doc["quick"] and doc["machine"]["cpu"] and doc["families"]["lookahead"]["n_runs"] == 4
     pts = doc["points"]

@@ -36,11 +36,13 @@ from funnel_jax.bench.work_precision_methods import GRID_DT, program
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 T_FLOOR = 0.2  # s: event times are compared relative to max(|T_ref|, T_FLOOR) (1 % of it = 2 ms)
 MAP_TIME_RTOL = 0.01  # "the accuracy the maps need": verdicts all equal, event times within 1 %
-DATASETS = {"paper": (("paper_gains", 32),), "lookahead": (("lookahead_verified", 16), ("initial_conditions_verified", 16))}
+DATASETS = {"paper": (("paper_gains", 32),),
+            "lookahead": (("lookahead_verified", 16), ("initial_conditions_verified", 16))}
 TF = 5.0  # s, the default horizon (module doc of work_precision_report: what the full horizon would cost)
 REF_DT = 5e-5  # s
 RTOLS = (1e-3, 3e-4, 1e-4, 1e-6, 1e-8)  # every error-controlled method, the project's and diffrax's, at the same rtol
-MAX_STEPS = 100_000  # attempted steps per run of an error-controlled method (then it stops: status 2 / diffrax's 'max_steps_reached')
+# attempted steps per run of an error-controlled method (then it stops: status 2 / diffrax's 'max_steps_reached')
+MAX_STEPS = 100_000
 
 
 def methods(family: str, quick: bool = False) -> list[tuple[str, str, object]]:
@@ -50,7 +52,8 @@ def methods(family: str, quick: bool = False) -> list[tuple[str, str, object]]:
     m = [("fixed", "rk4", 1e-3), ("fixed", "euler", 1e-3)]
     m += [("pi", "bosh3", r) for r in RTOLS]
     m += [("diffrax", "Tsit5", r) for r in RTOLS]
-    m += [("fixed", "rk4", dt) for dt in (2e-3, 5e-4, 2.5e-4, 1.25e-4)] + [("fixed", "euler", dt) for dt in (2e-3, 5e-4, 2.5e-4)]
+    m += ([("fixed", "rk4", dt) for dt in (2e-3, 5e-4, 2.5e-4, 1.25e-4)]
+          + [("fixed", "euler", dt) for dt in (2e-3, 5e-4, 2.5e-4)])
     m += [("pi", "tsit5", r) for r in RTOLS]
     m += [("diffrax", "Dopri5", r) for r in RTOLS]
     if family == "paper":  # the stiff family: the project's linearly implicit pair, and diffrax's implicit one
@@ -212,7 +215,8 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
            "families_asked": list(families) if tuple(families) != tuple(DATASETS) else None,
            "only": list(only) if only else None}
     state = {}
-    for fam in families:  # the references first, then the methods in turn for every family (a budget cut hits all alike)
+    # the references first, then the methods in turn for every family (a budget cut hits all alike)
+    for fam in families:
         base, params, table = family_runs(fam, 0.125 if quick else 1.0)
         n = len(table)
         log(f"{fam}: {n} runs, tf {tf:g} s; reference RK4 {ref_dt * 1e3:g} ms")
@@ -259,7 +263,8 @@ def run(out_dir="results/bench", log: Callable[[str], None] = print, quick: bool
         point.update(wall_s=w, compile_s=c, steps_mean=float(steps.mean()), steps_max=float(steps.max()),
                      errors=errors(res, ref))
         if "status" in res:
-            point["status_counts"] = {str(int(s)): int(k) for s, k in zip(*np.unique(res["status"], return_counts=True))}
+            point["status_counts"] = {str(int(s)): int(k)
+                                      for s, k in zip(*np.unique(res["status"], return_counts=True))}
         doc["points"].append(point)
     doc["total_s"] = time.perf_counter() - start
     return report.write(doc, pathlib.Path(out_dir), log)

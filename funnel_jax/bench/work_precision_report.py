@@ -1,4 +1,4 @@
-"""The work-precision bench's outputs: work_precision.json (every point), .md (tables, headline), .png (error vs wall time).
+"""Work-precision bench outputs: work_precision.json (every point), .md (tables, headline), .png (error vs wall time).
 
 All three are written atomically (a temporary file in the same folder, then os.replace).
 """
@@ -13,7 +13,8 @@ import numpy as np
 
 FULL_TF = 1800.0  # s, the maps' horizon (paper_gains, lookahead_verified)
 KINDS = (("verdicts", "1 − fraction of verdicts equal"), ("time_worst", "worst relative event-time error"),
-         ("position_worst_m", "worst final-position error, m"), ("max_ratio_worst", "worst relative error of max |ξ|/ν"))
+         ("position_worst_m", "worst final-position error, m"),
+         ("max_ratio_worst", "worst relative error of max |ξ|/ν"))
 
 
 COLORS = {"euler": "tab:green", "rk4": "tab:red", "bosh3": "tab:purple", "tsit5": "tab:brown", "Tsit5": "tab:orange",
@@ -81,10 +82,12 @@ def headline(doc: dict, fam: str, strict: bool = False) -> dict:
           and (not strict or (p["errors"]["max_ratio_worst"] or 0.0) <= tol)]
     own = min((p for p in ok if p["kind"] != "diffrax"), key=lambda p: p["wall_s"], default=None)
     dfx = min((p for p in ok if p["kind"] == "diffrax"), key=lambda p: p["wall_s"], default=None)
-    rk4 = next((p for p in pts if p["kind"] == "fixed" and p["method"] == "rk4" and abs(p["setting"] - 1e-3) < 1e-12), None)
+    rk4 = next((p for p in pts
+                if p["kind"] == "fixed" and p["method"] == "rk4" and abs(p["setting"] - 1e-3) < 1e-12), None)
     # RK4 at the same accuracy: the cheapest RK4 step of the grid that reaches it (fixed steps, events on the step grid,
     # as the maps run today), so that the speed-up compares equal accuracy, not a faster but wrong RK4.
-    rk4_ok = min((p for p in ok if p["kind"] == "fixed" and p["method"] == "rk4"), key=lambda p: p["wall_s"], default=None)
+    rk4_ok = min((p for p in ok if p["kind"] == "fixed" and p["method"] == "rk4"), key=lambda p: p["wall_s"],
+                 default=None)
     h = {"fastest_project": own and own["label"], "fastest_project_wall_s": own and own["wall_s"],
          "rk4_1ms_wall_s": rk4 and rk4["wall_s"], "rk4_1ms_at_map_accuracy": rk4 and rk4["errors"]["map_accuracy"],
          "rk4_at_accuracy": rk4_ok and rk4_ok["label"], "rk4_at_accuracy_wall_s": rk4_ok and rk4_ok["wall_s"],
@@ -124,7 +127,8 @@ def _md(doc: dict) -> str:
          f"Wall times vary between runs of this bench (±30 % was seen on a machine shared with other work).", ""]
     fams = doc["families"]
     L += ["## Sizes", "",
-          "- Runs: " + ", ".join(f"{f} {v['n_runs']}" for f, v in fams.items()) + " (one batch and one curve per controller "
+          "- Runs: " + ", ".join(f"{f} {v['n_runs']}" for f, v in fams.items())
+          + " (one batch and one curve per controller "
           "family), taken from results/paper_gains (paper) and results/lookahead_verified + "
           "results/initial_conditions_verified (lookahead), stratified over each dataset's verdicts; the rows are "
           "listed in work_precision.json (`families.*.runs`).",
@@ -148,7 +152,8 @@ def _md(doc: dict) -> str:
                  f"{_f(c['position_worst_m'])} m, max |ξ|/ν {_f(c['max_ratio_worst'])}. Reference outcomes in "
                  f"[0, {doc['tf']:g}] s: {v['reference_outcomes']} of {v['n_runs']}.")
     L += ["", "Errors smaller than the reference's own difference to its coarser level (above) are not resolved by "
-          "this reference.", "", "Events are compared only where both the method and the reference have them (the verdicts count the "
+          "this reference.", "",
+          "Events are compared only where both the method and the reference have them (the verdicts count the "
           "rest). Relative time errors are |T − T_ref| / max(|T_ref|, "
           f"{doc['t_floor']:g} s), so that ≤ 1 % is the maps' verification rule max(1 % |T|, 2 steps of 1 ms). "
           "Final position and max |ξ|/ν: over the runs neither diverged.", ""]
@@ -175,7 +180,8 @@ def _md(doc: dict) -> str:
         s += (f"fastest diffrax configuration at that accuracy **{h['fastest_diffrax']}** "
               f"({h['fastest_diffrax_wall_s']:.3g} s), speed-up {_f(h['speedup_over_diffrax'], '{:.2f}')}×."
               if h["fastest_diffrax"] else "no diffrax configuration reached it.")
-        for base, x in (("RK4 at 1 ms", h["speedup_over_rk4_1ms"]), ("RK4 at that accuracy", h["speedup_over_rk4_at_accuracy"]),
+        for base, x in (("RK4 at 1 ms", h["speedup_over_rk4_1ms"]),
+                        ("RK4 at that accuracy", h["speedup_over_rk4_at_accuracy"]),
                         ("diffrax", h["speedup_over_diffrax"])):
             if x is not None:
                 s += f" ≥ 3× over {base}: **{'met' if x >= 3 else 'not met'}**."
@@ -183,22 +189,28 @@ def _md(doc: dict) -> str:
     L += [""]
     for f in fams:
         L += [f"## {f}", "",
-              "| method | wall s | compile s | steps mean / max | verdicts equal | first violation worst / median (n) | "
-              "divergence worst / median (n) | convergence worst / median (n) | max \\|ξ\\|/ν worst | position worst m | "
-              "map accuracy | status |", "|---|---:|---:|---|---:|---|---|---|---:|---:|---|---|"]
-        for p in sorted((p for p in doc["points"] if p["family"] == f), key=lambda p: (p["kind"], p["method"], -p["setting"])):
+              "| method | wall s | compile s | steps mean / max | verdicts equal | "
+              "first violation worst / median (n) | divergence worst / median (n) | convergence worst / median (n) | "
+              "max \\|ξ\\|/ν worst | position worst m | map accuracy | status |",
+              "|---|---:|---:|---|---:|---|---|---|---:|---:|---|---|"]
+        for p in sorted((p for p in doc["points"] if p["family"] == f),
+                        key=lambda p: (p["kind"], p["method"], -p["setting"])):
             if "error" in p:
                 L.append(f"| {p['label']} | failed: {p['error'][:120]} |||||||||||")
                 continue
             e = p["errors"]
-            t = lambda k: f"{_f(e[k + '_worst'])} / {_f(e[k + '_median'])} ({e[k + '_n']})"  # noqa: E731
+
+            def t(k):
+                return f"{_f(e[k + '_worst'])} / {_f(e[k + '_median'])} ({e[k + '_n']})"
+
             st = ", ".join(f"{k}: {v}" for k, v in p.get("status_counts", {}).items())
             L.append(f"| {p['label']} | {p['wall_s']:.3g} | {p['compile_s']:.1f} | {p['steps_mean']:.0f} / "
                      f"{p['steps_max']:.0f} | {e['verdicts_equal']:.3f} | {t('first_violation_time')} | "
                      f"{t('divergence_time')} | {t('conv_time')} | {_f(e['max_ratio_worst'])} | "
                      f"{_f(e['position_worst_m'])} | {'yes' if e['map_accuracy'] else 'no'} | {st} |")
         L.append("")
-    stopped = [f"{p['family']} {p['label']} ({', '.join(f'{v} at status {k}' for k, v in p['status_counts'].items() if k != '0')})"
+    stopped = [f"{p['family']} {p['label']} "
+               f"({', '.join(f'{v} at status {k}' for k, v in p['status_counts'].items() if k != '0')})"
                for p in doc["points"] if any(k != "0" for k in p.get("status_counts", {}))]
     if stopped:
         L += ["Error-controlled points with runs that stopped early (the project's status 1: the step would have to "
@@ -245,7 +257,8 @@ def _png(doc: dict, path: str) -> None:
                 w = [p["wall_s"] for p in cp]
                 v = [_err_value(p, kind) for p in cp]
                 v = [1e-16 if x is None or x == 0 else x for x in v]  # zero (or nothing to compare) drawn at 1e-16
-                ax.plot(w, v, "o-" if c[0] != "diffrax" else "s--", color=COLORS.get(c[1]), label=f"{'diffrax ' if c[0] == 'diffrax' else ''}{c[1]}")
+                ax.plot(w, v, "o-" if c[0] != "diffrax" else "s--", color=COLORS.get(c[1]),
+                        label=f"{'diffrax ' if c[0] == 'diffrax' else ''}{c[1]}")
             if kind == "time_worst":
                 ax.axhline(doc["map_time_rtol"], color="grey", lw=0.8, ls=":")
             ax.set_xscale("log")

@@ -151,7 +151,8 @@ def on_each_device(fn, m: Mesh, in_specs: tuple):
     n = m.devices.size
 
     def wrapped(*args):
-        local = [jax.tree_util.tree_map(lambda a, s: jax.ShapeDtypeStruct(_local(np.shape(a), s, n), a.dtype), arg, spec)
+        local = [jax.tree_util.tree_map(lambda a, s: jax.ShapeDtypeStruct(_local(np.shape(a), s, n), a.dtype),
+                                        arg, spec)
                  for arg, spec in zip(args, in_specs)]
         out_specs = leading_specs(jax.eval_shape(fn, *local))
         return jax.shard_map(fn, mesh=m, in_specs=in_specs, out_specs=out_specs, check_vma=False)(*args)

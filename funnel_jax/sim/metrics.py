@@ -8,7 +8,6 @@ at t_N = tf. "Never happened" times are NaN.
 from __future__ import annotations
 
 import functools
-
 from typing import NamedTuple
 
 import jax
@@ -16,8 +15,8 @@ import jax.numpy as jnp
 
 from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.fastmath import log1p_unit
-from funnel_jax.params import MetricParams, funnel_width
 from funnel_jax.model.plants.base import PlantState
+from funnel_jax.params import MetricParams, funnel_width
 
 Array = jax.Array
 
@@ -262,7 +261,10 @@ def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp
     """
     t1 = t0 + h
     eps = convergence_band(mp)
-    nu = lambda th: funnel_width(t0 + th * h, mp)  # noqa: E731  ν of eq (10)
+
+    def nu(th):  # ν of eq (10)
+        return funnel_width(t0 + th * h, mp)
+
     end = jnp.abs(xi1)
     # (first-crossing field, last-exceed field, threshold factor): the events, then their near and far twins
     pairs = (("first_violation", "last_exceed", 1.0), ("first_near", "last_near", 1.0 - mp.near_margin),
@@ -272,7 +274,10 @@ def locate_crossings(acc: MetricsAcc, t0: Array, h: Array, xi_at, xi1: Array, mp
 
     def refine(acc):
         up, down = jnp.ones(jnp.shape(end), bool), jnp.zeros(jnp.shape(end), bool)
-        at = lambda th: jnp.minimum(t0 + th * h, t1)  # noqa: E731
+
+        def at(th):
+            return jnp.minimum(t0 + th * h, t1)
+
         new = {}
         for (first, last, c), enter, leave in zip(pairs, enters, leaves):
             th_v = bisect(lambda th, c=c: jnp.abs(xi_at(th)) - c * nu(th), up)

@@ -139,9 +139,11 @@ class Verification:
                 raise ValueError(f"verify.integrator={self.integrator!r} must be an integrator name")
             registry.integrators.check(self.integrator)
         if self.actuator_output is not None and self.actuator_output not in ACTUATOR_OUTPUTS:
-            raise ValueError(f"verify.actuator_output={self.actuator_output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
+            raise ValueError(f"verify.actuator_output={self.actuator_output!r} is not one of "
+                             f"{', '.join(ACTUATOR_OUTPUTS)}")
         if self.current_switch is not None and self.current_switch not in CURRENT_SWITCHES:
-            raise ValueError(f"verify.current_switch={self.current_switch!r} is not one of {', '.join(CURRENT_SWITCHES)}")
+            raise ValueError(f"verify.current_switch={self.current_switch!r} is not one of "
+                             f"{', '.join(CURRENT_SWITCHES)}")
         if self.chaos_size not in CHAOS_SIZES:
             raise ValueError(f"verify.chaos_size={self.chaos_size!r} is not one of {', '.join(CHAOS_SIZES)}")
         if isinstance(self.levels, bool) or self.levels not in (2, 3):
@@ -160,7 +162,8 @@ class Verification:
               and all(not isinstance(t, bool) and isinstance(t, (int, float)) and math.isfinite(t) and t >= 0
                       for t in times) and len(set(times)) == len(times))
         if not ok:
-            raise ValueError(f"verify.chaos_times={self.chaos_times!r} must be a non-empty list of distinct times ≥ 0 s")
+            raise ValueError(f"verify.chaos_times={self.chaos_times!r} must be a non-empty list of distinct "
+                             "times ≥ 0 s")
         object.__setattr__(self, "chaos_times", tuple(float(t) for t in times))
 
     def check(self, cfg: RunConfig) -> None:
@@ -177,8 +180,8 @@ class Verification:
                                  "runs none: set chaos > 0 (the smallest probe) or leave chaos_size out")
             return
         if self.chaos_size == "error" and not any(t > 0 for t in self.chaos_times):
-            raise ValueError("verify.chaos_size='error' sizes the probes after t = 0 (at t = 0 the primary and the fine "
-                             "run start from one state): give chaos_times a time > 0")
+            raise ValueError("verify.chaos_size='error' sizes the probes after t = 0 (at t = 0 the primary and the "
+                             "fine run start from one state): give chaos_times a time > 0")
         late = [t for t in self.chaos_times if t >= cfg.tf]
         if late:
             raise ValueError(f"verify.chaos_times: {late[0]:g} s is not inside the run: each time must be in [0, tf) = "
@@ -191,12 +194,12 @@ class Verification:
         for t in self.chaos_times:
             k = 0 if t == 0 else kick_log_index(t, cfg)
             if k >= cfg.n_logs:
-                raise ValueError(f"verify.chaos_times: {t:g} s: the runs log every {cfg.log_interval:g} s, so the first "
-                                 f"log time at or after it is tf = {cfg.tf:g} s; choose a time ≤ "
+                raise ValueError(f"verify.chaos_times: {t:g} s: the runs log every {cfg.log_interval:g} s, so the "
+                                 f"first log time at or after it is tf = {cfg.tf:g} s; choose a time ≤ "
                                  f"{cfg.tf - cfg.log_interval:g} s")
             if k in at:
-                raise ValueError(f"verify.chaos_times: {at[k]:g} s and {t:g} s both apply at {k * cfg.log_interval:g} s "
-                                 f"(the runs log every {cfg.log_interval:g} s); keep one")
+                raise ValueError(f"verify.chaos_times: {at[k]:g} s and {t:g} s both apply at "
+                                 f"{k * cfg.log_interval:g} s (the runs log every {cfg.log_interval:g} s); keep one")
             at[k] = t
 
     def fine_config(self, cfg: RunConfig) -> RunConfig:
@@ -226,7 +229,10 @@ class Verification:
             cfg.integrator, cfg.actuator_output, cfg.current_switch)
 
     def cost(self, cfg: RunConfig) -> float:
-        """Cost of a verified batch in plain batches: primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels)."""
+        """Cost of a verified batch in plain batches.
+
+        Primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels).
+        """
         fine = self.refine * components(self.fine_config(cfg)).integrator.stages / components(cfg).integrator.stages
         probes = len(self.chaos_times) if self.chaos > 0 else 0
         return 1.0 + probes + fine + (self.refine * fine if self.levels == 3 else 0)
@@ -298,7 +304,9 @@ def error_sizes(primary, fine, k: int, floor: float) -> tuple[float, ...]:
     is the larger of the two, at most :data:`CHAOS_MAX`. A run whose state is not finite there (it
     diverged) gets the floor.
     """
-    row = lambda r, f: np.atleast_2d(np.asarray(getattr(r.log.plant, f), float))[:, k]  # noqa: E731
+    def row(r, f):
+        return np.atleast_2d(np.asarray(getattr(r.log.plant, f), float))[:, k]
+
     x, y, psi = (row(primary, f) for f in ("x", "y", "psi"))
     d_p = np.hypot(x - row(fine, "x"), y - row(fine, "y")) / np.maximum(np.hypot(x, y), 1.0)
     d_psi = np.abs(psi - row(fine, "psi")) / np.maximum(np.abs(psi), 1.0)
@@ -343,7 +351,10 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
         out[name] = run(p, c, **kw)
         done += c.n_steps
     primary = out["primary"]
-    rows = lambda m: {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}  # noqa: E731
+
+    def rows(m):
+        return {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}
+
     finer = rows(out["finer"].metrics) if "finer" in out else None
     probe = [rows(out[name].metrics) for name in probes] or None
     return primary, compare(rows(primary.metrics), rows(out["fine"].metrics), probe, cfg, v, finer=finer)
@@ -369,11 +380,13 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
     they have the far-event times (far_violation_time, far_conv_time), ``<time>_far_gap`` (|T − T_far|,
     s; ∞ where the event has no far time); and ``time_conditioned``: every such gap within the time's
     tolerance (else the time is "time not converged": a |ξ| larger or smaller by δ = near_margin would
-    move it by more than the tolerance). With ``finer`` (the h / r² run, levels = 3) also ``finer_<verdict>``,
-    ``finer_<time>`` and, when the finer run is the primary's scheme, ``<time>_order`` (the observed order, NaN where it is not defined).
+    move it by more than the tolerance). With ``finer`` (the h / r² run, levels = 3) also
+    ``finer_<verdict>``, ``finer_<time>`` and, when the finer run is the primary's scheme,
+    ``<time>_order`` (the observed order, NaN where it is not defined).
     """
     if v.levels == 3 and cfg.stepsize != "constant":
-        raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no order to observe")
+        raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no "
+                         "order to observe")
     if (finer is None) != (v.levels == 2):
         raise ValueError(f"verify.levels={v.levels} needs {'no' if v.levels == 2 else 'a'} third-level run")
     factor = v.error_factor(cfg)
