@@ -270,6 +270,47 @@ def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK.rtol, atol=20 * LOOK.rtol)
 
 
+def _assert_same_run(got, want, exact=True):
+    assert set(got.metrics) == set(want.metrics) and "n_accepted" in got.metrics
+    np.testing.assert_array_equal(np.asarray(got.metrics["n_accepted"]), np.asarray(want.metrics["n_accepted"]))
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        if exact:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        else:
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+
+
+def test_every_public_entry_point_runs_the_error_controlled_mode():
+    """fj.simulate, fj.simulate_batch, fj.rollout and fj.rollout_batch give driver.run's error-controlled run."""
+    from funnel_jax.sim.driver import run
+
+    one = run(CLOCK_PARAMS, CLOCK)
+    assert int(one.metrics["n_accepted"]) > 0 and int(one.metrics["solver_status"]) == M.STATUS_OK
+    # the fixed-step program at dt has no step counts: these are the error-controlled loop's
+    assert "n_accepted" not in fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant")).metrics
+    _assert_same_run(fj.simulate(CLOCK_PARAMS, CLOCK), one)
+    _assert_same_run(fj.rollout(CLOCK_PARAMS, CLOCK), one)
+    _assert_same_run(jax.jit(fj.rollout, static_argnums=1)(CLOCK_PARAMS, CLOCK), one, exact=False)
+    batch = CLOCK_PARAMS._replace(controller=CLOCK_PARAMS.controller._replace(omega=np.array([0.5, 0.8])))
+    many = run(batch, CLOCK)
+    assert np.asarray(many.metrics["n_accepted"]).shape == (2,)
+    _assert_same_run(fj.simulate_batch(batch, CLOCK), many)
+    _assert_same_run(fj.rollout_batch(batch, CLOCK), many)
+
+
+def test_reverse_mode_through_the_error_controlled_mode_is_refused_by_name():
+    """grad of a loss on fj.rollout(stepsize="pi") is a ValueError before any compute (the while loop has no
+    reverse-mode derivative); the fixed-step rollout of the same loss differentiates."""
+    def loss(b, cfg):
+        return fj.rollout(CLOCK_PARAMS._replace(controller=CLOCK_PARAMS.controller._replace(b=b)), cfg).metrics["iae_2"]
+
+    for grad in (jax.grad(loss, argnums=0), jax.jit(jax.grad(loss, argnums=0), static_argnums=1)):
+        with pytest.raises(ValueError, match="stepsize='pi' .* no reverse-mode derivative"):
+            grad(2.0, CLOCK)
+    fixed = CLOCK.replace(stepsize="constant", tf=0.5)
+    assert np.isfinite(float(jax.grad(loss)(2.0, fixed)))
+
+
 @pytest.mark.slow  # a whole sweep in the error-controlled mode; the batch tests above stay quick
 def test_the_sweep_path_runs_the_error_controlled_mode_by_name():
     """driver.run (the sweep's path) dispatches stepsize="pi"; the pairs resolve by name in a fresh registry lookup."""

@@ -143,7 +143,8 @@ def test_contract_finite_batch_equals_one_by_one_no_recompile_finite_gradient(co
     simulate(base._replace(controller=base.controller._replace(**{field: 1.2 * v})), cfg)
     assert _rollout_jit._cache_size() == n
     # Gradients of one integration step w.r.t. every controller and plant parameter are finite.
-    from funnel_jax.sim.rollout import increment, initial_state
+    from funnel_jax.sim.loop import initial_state
+    from funnel_jax.sim.rollout import increment
 
     def step_norm(q):
         comps = components(cfg)
@@ -165,7 +166,7 @@ def test_no_controller_reads_the_sway_velocity_except_through_gnss(controller):
 
     from funnel_jax.params import funnel_width
     from funnel_jax.model.plants.base import earth_velocity
-    from funnel_jax.sim.rollout import closed_loop, initial_state
+    from funnel_jax.sim.loop import closed_loop, initial_state
     from funnel_jax.model.scenarios.simulation_a import reference
 
     assert "v" not in Measurement._fields

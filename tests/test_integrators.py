@@ -19,7 +19,7 @@ import funnel_jax as fj
 from funnel_jax import registry
 from funnel_jax.sim.solvers import Integrator, Solver, axpy, fixed_step
 from funnel_jax.sim.components import components
-from funnel_jax.sim.rollout import closed_loop, initial_state
+from funnel_jax.sim.loop import closed_loop, initial_state
 
 ORDERS = {"euler": 1, "heun": 2, "midpoint": 2, "rk4": 4}
 

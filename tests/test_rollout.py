@@ -153,10 +153,8 @@ def test_metrics_match_definitions_on_oracle_trajectory():
 
 @pytest.mark.slow
 def test_batch_in_blocks_equals_whole_batch(monkeypatch):
-    """rollout.in_blocks (cache-sized blocks of a large batch): same numbers, log and metrics, incl. the driver."""
-    import importlib
-
-    R = importlib.import_module("funnel_jax.sim.rollout")  # the module (fj.rollout is the function)
+    """loop.in_blocks (cache-sized blocks of a large batch): same numbers, log and metrics, incl. the driver."""
+    from funnel_jax.sim import loop as R
     cfg = fj.RunConfig(tf=0.37, log_interval=0.01)
     k1 = np.stack([np.linspace(3.0, 12.0, 8)] * 2, -1)
     k2 = np.full((8, 2), 39.5)

@@ -72,8 +72,8 @@ def count_step(cfg, params=None) -> dict[str, int]:
     jaxpr = jax.make_jaxpr(lambda c, q: advance(c, q, cfg, comps, 1))(carry, p).jaxpr
     # advance(…, 1) = one logged row + one step: count both, then take away one log row.
     total = _count(jaxpr, {"flops": 0, "transcendentals": 0})
-    from funnel_jax.sim.rollout import _log_row
+    from funnel_jax.sim.loop import log_row
 
-    row = _count(jax.make_jaxpr(lambda q, x: _log_row(jnp.zeros((), p.scenario.x0.dtype), x, q, cfg, comps))(p, carry.x).jaxpr,
+    row = _count(jax.make_jaxpr(lambda q, x: log_row(jnp.zeros((), p.scenario.x0.dtype), x, q, cfg, comps))(p, carry.x).jaxpr,
                  {"flops": 0, "transcendentals": 0})
     return {k: total.get(k, 0) - row.get(k, 0) for k in set(total) | set(row)}

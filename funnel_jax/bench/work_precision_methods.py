@@ -39,7 +39,8 @@ from funnel_jax.sim import adaptive
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import components
 from funnel_jax.sim.devices import gather, jit, on_each_device, param_specs, split_batch
-from funnel_jax.sim.rollout import closed_loop, initial_state, rollout_batch
+from funnel_jax.sim.loop import closed_loop, initial_state
+from funnel_jax.sim.rollout import rollout_batch
 from funnel_jax.sim.solvers.base import hermite
 
 GRID_DT = 1e-3  # s: where diffrax's dense output is sampled for the metrics (the maps' step)

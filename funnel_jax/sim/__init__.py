@@ -1,4 +1,4 @@
-"""Simulation: components resolved from a RunConfig, integrators, the rollout, metrics, the driver, I/O, checks.
+"""Simulation: components resolved from a RunConfig, solvers, the closed loop and its loops, metrics, I/O, checks.
 
 May import the contract (``registry``, ``config``, ``params``, ``domains``) and ``model``; never
 ``sweep``, ``analysis``, ``bench`` or ``cli``.

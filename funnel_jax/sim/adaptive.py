@@ -1,7 +1,7 @@
 """Error-controlled rollout (``RunConfig(stepsize="pi")``): every run of a batch its own step size.
 
-The same closed loop as funnel_jax.sim.rollout (:func:`~funnel_jax.sim.rollout.closed_loop`), the
-same :class:`~funnel_jax.sim.rollout.LogRecord` rows at t = 0, Δ, …, tf and the same metric
+The same closed loop as funnel_jax.sim.rollout (:func:`~funnel_jax.sim.loop.closed_loop`), the
+same :class:`~funnel_jax.sim.loop.LogRecord` rows at t = 0, Δ, …, tf and the same metric
 names, plus ``solver_status`` (metrics.STATUS_*), ``n_accepted`` and ``n_rejected``. The scheme is an
 embedded pair (funnel_jax.sim.solvers: bosh3, tsit5, ros23); its error estimate drives the PI
 controller of funnel_jax.sim.solvers.stepsize.
@@ -40,7 +40,9 @@ A run whose step would have to shrink below ``cfg.dtmin`` (a healthy but inaccur
 has made ``cfg.max_steps`` attempts stops there: its row carries solver_status 1 or 2, its metrics
 cover [0, t_stop] and its later log rows hold the state it stopped at.
 
-Forward mode only: JAX has no reverse-mode derivative of a while loop (jvp works).
+Forward mode only: JAX has no reverse-mode derivative of a while loop (jvp works). Every public entry
+point runs ``stepsize="pi"`` here (funnel_jax.sim.rollout's rollout, rollout_batch, simulate,
+simulate_batch, and funnel_jax.sim.driver.run), and the rollout refuses reverse mode by name.
 """
 from __future__ import annotations
 
@@ -58,7 +60,16 @@ from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_w
 from funnel_jax.sim import metrics as M
 from funnel_jax.sim.components import Components, components
 from funnel_jax.sim.devices import gather, jit, mesh, on_each_device, param_specs, split_batch
-from funnel_jax.sim.rollout import LogRecord, RolloutResult, SimState, closed_loop, in_blocks, initial_state
+from funnel_jax.sim.loop import (
+    LogRecord,
+    RolloutResult,
+    SimState,
+    append_row,
+    closed_loop,
+    in_blocks,
+    initial_state,
+    log_row,
+)
 from funnel_jax.sim.solvers.base import Solver, hermite
 from funnel_jax.sim.solvers.stepsize import PIController, error_norm, factors, pi_controller
 
@@ -191,17 +202,10 @@ def _norm_at(acc: M.MetricsAcc, t: Array, xi: Array, norm_times: Array) -> M.Met
     return acc._replace(norm_at=jnp.where(hit, jnp.sqrt(xi[0] ** 2 + xi[1] ** 2), acc.norm_at))
 
 
-def _row(t, x: SimState, p: Params, cfg: RunConfig, comps: Components) -> LogRecord:
-    """The logged row of one run at time t (as the fixed-step rollout's)."""
-    _, out = closed_loop(t, x, p, cfg, comps)
-    zone = comps.scenario.zone(x.plant.x, x.plant.y, cfg.current_layout)
-    return LogRecord(t, x.plant, comps.scenario.reference(t, p.scenario).p, funnel_width(t, p.metrics), out,
-                     jnp.asarray(zone, jnp.int32))
-
-
 def _row_of(cfg: RunConfig, comps: Components, axes):
-    """(t, x, params) → the logged row(s): of one run (axes None), or vmapped over a trailing batch."""
-    row = lambda t, x, p: _row(t, x, p, cfg, comps)  # noqa: E731
+    """(t, x, params) → the logged row(s), as the fixed-step rollout's: of one run (axes None), or vmapped over a
+    trailing batch."""
+    row = lambda t, x, p: log_row(t, x, p, cfg, comps)  # noqa: E731
     return row if axes is None else jax.vmap(row, in_axes=(None, -1, axes))
 
 
@@ -298,10 +302,7 @@ def _finish(carry: Carry, rows: LogRecord, params: Params, hot: Params, cfg: Run
     fin = (acc, t_fin, carry.status, carry.n_accepted, carry.n_rejected)
     metrics = named(*fin) if axes is None else jax.vmap(named)(*to_first(fin))
     last = _row_of(cfg, comps, axes)(tf, carry.x, params)
-    if axes is None:
-        log = tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
-    else:
-        log = tree_map(lambda a, b: jnp.concatenate([jnp.moveaxis(a, 0, 1), b[:, None]], 1), rows, last)
+    log = append_row(rows, last, axes is not None)
     trace = None if carry.trace is None else to_first(carry.trace)
     return RolloutResult(log, metrics, to_first(carry.x)), trace
 
@@ -457,6 +458,14 @@ def run(params: Params, cfg: RunConfig) -> RolloutResult:
       ``solver_status``, ``n_accepted``, ``n_rejected``, the final state.
     """
     return _on_devices(params, specialise(cfg, params))
+
+
+def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
+    """:func:`run` as a traceable function, with no jit of its own: for inside a jit, vmap or jvp (one device).
+
+    The same program as :func:`run` (that is this one jitted, split over the devices for concrete values).
+    """
+    return _batched(params, specialise(cfg, params))[0]
 
 
 def step_times(params: Params, cfg: RunConfig, n: int) -> Array:

@@ -26,15 +26,8 @@ from funnel_jax.sim.devices import (
 )
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.sim.components import components
-from funnel_jax.sim.rollout import (
-    Carry,
-    RolloutResult,
-    SimState,
-    advance,
-    finish,
-    in_blocks,
-    init_carry,
-)
+from funnel_jax.sim.loop import RolloutResult, SimState, in_blocks
+from funnel_jax.sim.rollout import Carry, advance, finish, init_carry
 
 
 def _axes(params: Params, batched: bool):
@@ -67,7 +60,7 @@ def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batche
             rows = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
         return c, rows
 
-    if batched:  # large batches in blocks of rollout.BLOCK runs (rollout.in_blocks)
+    if batched:  # large batches in blocks of loop.BLOCK runs (loop.in_blocks)
         return _spmd(lambda c, p: in_blocks(lambda q, d: local(d, q), p, c), m, carry, params)
     return _spmd(local, m, carry, params)
 

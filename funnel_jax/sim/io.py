@@ -14,7 +14,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from funnel_jax.sim.rollout import LogRecord
+from funnel_jax.sim.loop import LogRecord
 
 BASE_COLUMNS = "t x y psi u v r x_d y_d xi_1 xi_2 xi_dot_1 xi_dot_2 nu tau_u tau_r".split()
 TRAJECTORY_COLUMNS = BASE_COLUMNS + (

@@ -14,6 +14,10 @@ A step whose new state is non-finite or beyond ``MetricParams.blowup`` (or whose
 flagged with the time. This is element-wise, so one diverging member never
 touches another. A batch (:func:`rollout_batch`) runs in lock-step on one clock;
 see :class:`Carry` for why the check is applied at the start of the next step.
+
+Every entry point here (:func:`rollout`, :func:`rollout_batch`, :func:`simulate`,
+:func:`simulate_batch`) runs ``stepsize="pi"`` through the error-controlled loop
+(funnel_jax.sim.adaptive), as funnel_jax.sim.driver.run does.
 """
 from __future__ import annotations
 
@@ -23,15 +27,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from funnel_jax.sim import sampled
-from funnel_jax.sim.components import Components, components
 from funnel_jax.config import RunConfig, specialise
-from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
-from funnel_jax.sim.devices import jit
+from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.fastmath import heading_trig, libm_sincos
-from funnel_jax.sim.solvers.base import axpy as _axpy, materialise
-from funnel_jax.sim.zones import split_at_crossing
 from funnel_jax.model.layout import trailing_params
+from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
+from funnel_jax.sim import adaptive, sampled
+from funnel_jax.sim.components import Components, components
+from funnel_jax.sim.devices import jit
+from funnel_jax.sim.loop import (
+    LogRecord,
+    RolloutResult,
+    SimState,
+    append_row,
+    closed_loop,
+    in_blocks,
+    initial_state,
+    log_row,
+)
 from funnel_jax.sim.metrics import (
     MetricsAcc,
     finalize,
@@ -39,72 +52,11 @@ from funnel_jax.sim.metrics import (
     mark_divergence,
     update_metrics,
 )
-from funnel_jax.params import Params, as_dtype, batch_axes, batch_size, funnel_width, leaf_axes
-from funnel_jax.model.plants.base import PlantState
+from funnel_jax.sim.solvers.base import axpy as _axpy
+from funnel_jax.sim.solvers.base import materialise
+from funnel_jax.sim.zones import split_at_crossing
 
 Array = jax.Array
-
-
-class SimState(NamedTuple):
-    """Closed-loop state: plant (6 scalars) and the controller's own state pytree (the paper's: 2 + 18 + 2)."""
-
-    plant: PlantState
-    ctrl: object  # the controller's state (funnel law: funnel_jax.model.controllers.funnel.ControllerState)
-
-
-class LogRecord(NamedTuple):
-    """One logged row (one run); stacked along time by the scan."""
-
-    t: Array  # s
-    plant: PlantState
-    p_d: Array  # (2,) reference, m
-    nu: Array  # () the task's funnel width ν, eq (10), m
-    out: ControlOutput  # τ, ξ, ξ̇ and the law's signals (funnel law: S, Ṡ, z, ρ̂, θ̂)
-    zone: Array  # int, 1..4 (0 when currents are off)
-
-
-class RolloutResult(NamedTuple):
-    """What a rollout returns: logged trajectory, metrics, final state."""
-
-    log: LogRecord  # leaves with leading axis n_logs + 1 (after any batch axis)
-    metrics: dict  # name -> scalar (or (B,) for a batch)
-    final: SimState
-
-
-def initial_state(params: Params, comps: Components) -> SimState:
-    """Plant at the scenario's initial condition (the plant's own rule), controller at its ``init``."""
-    c = comps
-    s = c.plant.initial_state(params.scenario, params.vessel)
-    dtype = jnp.result_type(params.scenario.x0)
-    return SimState(s, c.controller.init(params.controller, dtype))
-
-
-def closed_loop(
-    t: Array, x: SimState, params: Params, cfg: RunConfig, comps: Components, trig: tuple[Array, Array] | None = None,
-    at: tuple[Array, Array] | None = None,
-) -> tuple[SimState, ControlOutput]:
-    """d/dt of the closed-loop state and the controller output at (t, x).
-
-    Order matters only for causality: ṗ (GNSS) does not depend on τ, so it is
-    measured first, then the controller acts, then the plant responds. The scenario gives
-    the environment (current, disturbances) at (t, x, y); the plant turns it into ṗ and ds/dt.
-    comps: the resolved components of cfg (funnel_jax.sim.components.components).
-    trig: (cos ψ, sin ψ) of x if the caller has them (trig.heading_trig for a
-    whole batch); otherwise jnp.cos / jnp.sin. They reach the controller with the measurement.
-    at: a position (x, y) whose zone's current is taken instead of x's own (``current_switch="located"``
-    holds the zone of a step's start; funnel_jax.sim.zones). None: x's position.
-    """
-    c = comps
-    sc, s = params.scenario, x.plant
-    trig = libm_sincos(s.psi) if trig is None else trig
-    px, py = (s.x, s.y) if at is None else at
-    env = c.scenario.environment(t, px, py, sc, cfg.current_layout)
-    p_dot = c.plant.earth_velocity(s, env, trig)
-    meas = Measurement(s.x, s.y, s.psi, s.u, s.r, p_dot[0], p_dot[1], trig[0], trig[1])
-    ref = Reference(*c.scenario.reference(t, sc), funnel_width(t, params.metrics))
-    out, d_ctrl = c.controller.apply(t, meas, ref, x.ctrl, params.controller)
-    d_plant = c.plant.derivative(t, s, out.tau, params.vessel, env, p_dot)
-    return SimState(d_plant, d_ctrl), out
 
 
 def increment(
@@ -175,14 +127,6 @@ def _norm_steps(cfg: RunConfig) -> np.ndarray:
     """Step index of each norm time (-1 if beyond tf, so it is never matched)."""
     idx = np.round(np.asarray(cfg.norm_times, dtype=np.float64) / cfg.dt).astype(np.int64)
     return np.where(idx <= cfg.n_steps, idx, -1).astype(np.int32)
-
-
-def _log_row(t: Array, x: SimState, params: Params, cfg: RunConfig, comps: Components, trig=None) -> LogRecord:
-    _, out = closed_loop(t, x, params, cfg, comps, trig)
-    scenario = comps.scenario
-    zone = scenario.zone(x.plant.x, x.plant.y, cfg.current_layout)
-    ref = scenario.reference(t, params.scenario)
-    return LogRecord(t, x.plant, ref.p, funnel_width(t, params.metrics), out, jnp.asarray(zone, jnp.int32))
 
 
 def _log_row_sampled(t, k, x: SimState, hold, params: Params, cfg: RunConfig, comps: Components, trig=None,
@@ -291,10 +235,10 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_b
     # per-run quantity is a contiguous row of B values, with no vmap, so no transposes.
     hot = params if axes is None else trailing_params(params)
     if cfg.control == "sampled":
-        log_row = _per_run(lambda t, k, x, aux, trig, p: _log_row_sampled(t, k, x, aux, p, cfg, comps, trig),
-                           axes, 2, 3, -1)
+        row_of = _per_run(lambda t, k, x, aux, trig, p: _log_row_sampled(t, k, x, aux, p, cfg, comps, trig),
+                          axes, 2, 3, -1)
     else:
-        log_row = _per_run(lambda t, x, trig, p: _log_row(t, x, p, cfg, comps, trig), axes, 1, 2, -1)
+        row_of = _per_run(lambda t, x, trig, p: log_row(t, x, p, cfg, comps, trig), axes, 1, 2, -1)
 
     def fold(frozen: bool):
         """State update and metrics of one step; ``frozen``: some runs have diverged (mask them)."""
@@ -368,9 +312,9 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_b
     def block(c: Carry, _):
         c = _settle(c, hot, cfg)
         if cfg.control == "sampled":
-            row = log_row(c.k.astype(dtype) * dt, c.k, c.x, c.aux, heading_trig(c.x.plant.psi), params)
+            row = row_of(c.k.astype(dtype) * dt, c.k, c.x, c.aux, heading_trig(c.x.plant.psi), params)
         else:
-            row = log_row(c.k.astype(dtype) * dt, c.x, heading_trig(c.x.plant.psi), params)
+            row = row_of(c.k.astype(dtype) * dt, c.x, heading_trig(c.x.plant.psi), params)
         if axes is not None:  # rows are returned with the batch axis first
             row = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), row)
         if cfg.truncate_blocks:  # truncated backpropagation through time
@@ -416,7 +360,7 @@ def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, axes
         return last, metrics, carry.x
 
     def one(t, k, x, trig, acc, p):
-        last = _log_row(t, x, p, cfg, comps, trig)
+        last = log_row(t, x, p, cfg, comps, trig)
         acc = update_metrics(acc, t, k, last.out, last.nu, x.plant, p.metrics, jnp.zeros((), dtype), norm_steps)
         return last, finalize(acc, t, cfg.norm_times)
 
@@ -429,11 +373,33 @@ def _rollout(params: Params, cfg: RunConfig, axes) -> RolloutResult:
     comps = components(cfg)  # resolved once; every stage below is handed this value
     carry, rows = advance(init_carry(params, cfg, comps, axes), params, cfg, comps, cfg.n_logs, axes)
     last, metrics, final = finish(carry, params, cfg, comps, axes)
-    return RolloutResult(_append(rows, last, axes is not None), metrics, final)
+    return RolloutResult(append_row(rows, last, axes is not None), metrics, final)
+
+
+def _error_controlled(params: Params, cfg: RunConfig) -> RolloutResult:
+    """The run of ``stepsize != "constant"``: funnel_jax.sim.adaptive's, the same program as driver.run's.
+
+    Concrete values run adaptive.run (jitted, over the devices); traced ones (inside a user's jit, vmap or
+    jvp) adaptive.rollout, its traceable form. Forward mode only (a while loop): reverse mode is refused
+    here when the parameters carry JAX's linearisation tracer (grad or vjp of a function that calls this
+    one); where a jit stands between them, JAX's own ValueError on the while loop's transpose says the
+    same, before any compute.
+    """
+    leaves = jax.tree_util.tree_leaves(params)
+    if any(type(a).__name__ == "LinearizeTracer" for a in leaves):
+        raise ValueError(f"stepsize={cfg.stepsize!r} runs the error-controlled loop (funnel_jax.sim.adaptive), a "
+                         "while loop, which has no reverse-mode derivative (grad, vjp): differentiate with "
+                         "stepsize='constant', or in forward mode (jax.jvp, jax.jacfwd)")
+    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return adaptive.rollout(params, cfg)
+    return adaptive.run(params, cfg)
 
 
 def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     """Simulate one closed-loop run from t = 0 to cfg.tf (pure; jit/vmap/grad it).
+
+    ``stepsize="pi"`` runs the error-controlled loop (funnel_jax.sim.adaptive.run, as driver.run):
+    jit, vmap and forward-mode derivatives work, reverse mode is refused (ValueError).
 
     Args:
       params: one run's parameters (every leaf canonical shape); cast to cfg.dtype.
@@ -441,6 +407,8 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     Returns:
       RolloutResult whose log leaves have leading length cfg.n_logs + 1.
     """
+    if cfg.stepsize != "constant":
+        return _error_controlled(params, cfg)
     return _rollout(params, cfg, None)
 
 
@@ -452,60 +420,18 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
 UNROLL = 2
 GRAD_UNROLL = 1  # the same inside a checkpointed (gradient) program, see advance
 
-# Runs simulated together by one scan on a CPU; larger batches go through in blocks (lax.map).
-# In the trailing layout blocks of 64 … 4096 run at the same rate (results/bench/NOTES.md);
-# blocks bound a scan's working set. Accelerators take the whole batch at once.
-BLOCK = 512
-
-
-def in_blocks(fn, params: Params, *per_run, block: int | None = None):
-    """``fn(params, *per_run)`` over consecutive blocks of ``block`` runs (``lax.map``), re-joined.
-
-    Batched parameter leaves and every ``per_run`` leaf with a leading axis are cut
-    into blocks; shared leaves and scalars (the clock) pass whole. Output leaves
-    come back with the batch axis first (a scalar output is taken from the first
-    block: it must not depend on the block). Runs when the batch is a multiple of
-    ``block`` larger than it; otherwise — and on accelerators, unless ``block`` is
-    given — fn is called on the whole batch.
-    """
-    n = batch_size(params)
-    block = block or (BLOCK if jax.default_backend() == "cpu" else None)
-    if n is None or block is None or n <= block or n % block:
-        return fn(params, *per_run)
-    nb = n // block
-    p_leaves, p_def = jax.tree_util.tree_flatten(params)
-    p_cut = [ax == 0 for ax in leaf_axes(params)]
-    r_leaves, r_def = jax.tree_util.tree_flatten(per_run)
-    r_cut = [np.ndim(a) > 0 for a in r_leaves]
-    split = lambda a: a.reshape((nb, block) + a.shape[1:])
-    xs = ([split(a) for a, c in zip(p_leaves, p_cut) if c], [split(a) for a, c in zip(r_leaves, r_cut) if c])
-
-    def one(blk):
-        pb, rb = iter(blk[0]), iter(blk[1])
-        p = jax.tree_util.tree_unflatten(p_def, [next(pb) if c else a for a, c in zip(p_leaves, p_cut)])
-        r = jax.tree_util.tree_unflatten(r_def, [next(rb) if c else a for a, c in zip(r_leaves, r_cut)])
-        return fn(p, *r)
-
-    out = jax.lax.map(one, xs)
-    return jax.tree_util.tree_map(lambda a: a[0] if a.ndim == 1 else a.reshape((n,) + a.shape[2:]), out)
-
-
 def rollout_batch(params: Params, cfg: RunConfig) -> RolloutResult:
     """Simulate a batch in lock-step (pure; jit/grad it): any leaf may carry a leading batch axis.
 
     Same numbers as ``jax.vmap(rollout)`` but faster: the clock and everything
     that depends only on time and shared parameters is computed once per step.
     Leaves without a batch axis are shared by all members; every result leaf gets
-    a leading batch axis. Batches of several :data:`BLOCK` runs go through in blocks.
+    a leading batch axis. Batches of several ``loop.BLOCK`` runs go through in blocks.
+    ``stepsize="pi"`` runs the error-controlled loop, as :func:`rollout`.
     """
+    if cfg.stepsize != "constant":
+        return _error_controlled(params, cfg)
     return in_blocks(lambda p: _rollout(p, cfg, batch_axes(p)), params)
-
-
-def _append(rows: LogRecord, last: LogRecord, batched: bool) -> LogRecord:
-    """Rows (time leading; the scan's axis) + last row → time axis after any batch axis."""
-    if batched:  # the scan stacked time in front of the batch axis
-        return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.moveaxis(a, 0, 1), b[:, None]], 1), rows, last)
-    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), rows, last)
 
 
 _rollout_jit = jit(rollout, static_argnums=1)
@@ -513,7 +439,12 @@ _rollout_batch_jit = jit(rollout_batch, static_argnums=1)
 
 
 def simulate(params: Params, cfg: RunConfig) -> RolloutResult:
-    """Jitted :func:`rollout` of one run (cfg specialised to the values, see config.specialise)."""
+    """Jitted :func:`rollout` of one run (cfg specialised to the values, see config.specialise).
+
+    ``stepsize="pi"``: the error-controlled run (funnel_jax.sim.adaptive.run, as driver.run).
+    """
+    if cfg.stepsize != "constant":
+        return _error_controlled(params, cfg)
     return _rollout_jit(params, specialise(cfg, params))
 
 
@@ -522,5 +453,8 @@ def simulate_batch(params: Params, cfg: RunConfig) -> RolloutResult:
 
     Leaves without a batch axis are shared by all members. Every result leaf gets
     a leading batch axis. Sharded inputs (funnel_jax.sim.devices.shard_batch) run sharded.
+    ``stepsize="pi"``: the error-controlled run (funnel_jax.sim.adaptive.run, as driver.run).
     """
+    if cfg.stepsize != "constant":
+        return _error_controlled(params, cfg)
     return _rollout_batch_jit(params, specialise(cfg, params))
