@@ -32,7 +32,8 @@ _LAZY = {
                                         "batch_axes", "batch_size", "broadcast_batch")},
     "ActuatorParams": "funnel_jax.model.actuators",
     "SensorParams": "funnel_jax.model.sensors",
-    **{n: "funnel_jax.sim.rollout" for n in ("RolloutResult", "rollout", "rollout_batch", "simulate", "simulate_batch")},
+    **{n: "funnel_jax.sim.rollout"
+       for n in ("RolloutResult", "rollout", "rollout_batch", "simulate", "simulate_batch")},
 }
 
 __all__ = sorted(_LAZY)

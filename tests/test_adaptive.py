@@ -15,7 +15,7 @@ from scipy.optimize import brentq
 import funnel_jax as fj
 from funnel_jax import registry
 from funnel_jax.domains import ANY, NONNEG, POS
-from funnel_jax.model.controllers.base import ControlOutput, Controller, vessel_position
+from funnel_jax.model.controllers.base import Controller, ControlOutput, vessel_position
 from funnel_jax.model.layout import stack
 from funnel_jax.params import as_dtype, funnel_width
 from funnel_jax.sim import adaptive
@@ -64,9 +64,11 @@ def test_events_are_located_inside_the_step_to_rtol_level(clock_run):
     m = clock_run.metrics
     mp = fj.MetricParams()
     p = ClockParams()
-    exact_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - float(funnel_width(t, mp)), 0.0, np.pi / (2 * p.omega))
+    exact_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - float(funnel_width(t, mp)), 0.0,
+                             np.pi / (2 * p.omega))
     exact_conv = np.log(p.b / (2 * mp.rho_inf)) / p.lam  # b e^{-λt} = ε = 2 ϱ∞
-    assert abs(float(m["first_violation_time_1"]) - exact_violation) < 1e-7, (float(m["first_violation_time_1"]), exact_violation)
+    got = float(m["first_violation_time_1"])
+    assert abs(got - exact_violation) < 1e-7, (got, exact_violation)
     assert abs(float(m["conv_time_2"]) - exact_conv) < 1e-7, (float(m["conv_time_2"]), exact_conv)
     assert np.isnan(float(m["first_violation_time_2"])) and int(m["solver_status"]) == M.STATUS_OK
     # The steps are long: a time on the accepted grid would be off by far more.
@@ -78,7 +80,10 @@ def test_events_are_located_inside_the_step_to_rtol_level(clock_run):
 
 @pytest.mark.parametrize("mode", ["adaptive", "fixed"])
 def test_near_event_times_are_where_xi_comes_within_delta_of_the_funnel_and_the_band(clock_run, mode):
-    """near_violation_time: first |ξ_i| = (1 − δ) ν; near_conv_time: last |ξ_i| = (1 − δ) ε (closed forms of the clock)."""
+    """near_violation_time: first |ξ_i| = (1 − δ) ν; near_conv_time: last |ξ_i| = (1 − δ) ε.
+
+    Closed forms of the clock.
+    """
     mp, p = fj.MetricParams(), ClockParams()
     d = float(mp.near_margin)
     near_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - (1 - d) * float(funnel_width(t, mp)), 0.0,
@@ -98,7 +103,10 @@ def test_near_event_times_are_where_xi_comes_within_delta_of_the_funnel_and_the_
 
 @pytest.mark.parametrize("mode", ["adaptive", "fixed"])
 def test_far_event_times_are_where_xi_gets_delta_past_the_funnel_and_the_band(clock_run, mode):
-    """far_violation_time: first |ξ_i| = (1 + δ) ν; far_conv_time: last |ξ_i| = (1 + δ) ε (closed forms of the clock)."""
+    """far_violation_time: first |ξ_i| = (1 + δ) ν; far_conv_time: last |ξ_i| = (1 + δ) ε.
+
+    Closed forms of the clock.
+    """
     mp, p = fj.MetricParams(), ClockParams()
     d = float(mp.near_margin)
     far_violation = brentq(lambda t: p.amp * np.sin(p.omega * t) - (1 + d) * float(funnel_width(t, mp)), 0.0,
@@ -207,7 +215,10 @@ def test_the_batch_equals_the_runs_one_by_one():
 
 
 def test_a_batch_larger_than_a_block_is_cut_into_padded_blocks_with_the_same_runs():
-    """adaptive.BLOCK runs per while loop: 19 runs = two blocks of 16 (the last padded), 19 rows back, each its own run."""
+    """adaptive.BLOCK runs per while loop: 19 runs = two blocks of 16 (the last padded), 19 rows back.
+
+    Each row is its own run.
+    """
     n = adaptive.BLOCK + 3
     omega = np.linspace(0.3, 0.9, n)
     batch = CLOCK_PARAMS._replace(controller=ClockParams(omega=omega, q0=np.where(np.arange(n) == n - 1, 0.5, 0.0)))
@@ -235,16 +246,19 @@ def test_a_queue_of_runs_gives_every_run_what_its_block_gives(monkeypatch):
     results = {}
     for lanes in (0, 4):
         monkeypatch.setattr(adaptive, "QUEUE_LANES", lanes)
-        results[lanes] = jax.jit(lambda p: adaptive._batched(p, cfg)[0])(batch)  # traced afresh: QUEUE_LANES is read then
+        # traced afresh: QUEUE_LANES is read then
+        results[lanes] = jax.jit(lambda p: adaptive._batched(p, cfg)[0])(batch)
         if lanes:  # and through adaptive.run, as a sweep calls it (split over the local devices, if several)
             split = adaptive.run(batch, cfg)
     blocks, queue = results[0], results[4]
     for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(queue)):
         assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
     steps = np.asarray(blocks.metrics["n_accepted"])
-    assert len(set(steps.tolist())) > 5 and np.asarray(blocks.metrics["diverged"]).tolist() == [i in (1, 6) for i in range(n)]
+    assert len(set(steps.tolist())) > 5
+    assert np.asarray(blocks.metrics["diverged"]).tolist() == [i in (1, 6) for i in range(n)]
     for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(blocks)[0], jax.tree_util.tree_leaves(queue)):
-        assert np.shape(a) == np.shape(b) and np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True), jax.tree_util.keystr(path)
+        same = np.shape(a) == np.shape(b) and np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+        assert same, jax.tree_util.keystr(path)
     solo = adaptive.run(_one(batch, 9), cfg)  # and a run of the queue is that run
     for a, b in zip(jax.tree_util.tree_leaves(queue.metrics), jax.tree_util.tree_leaves(solo.metrics)):
         np.testing.assert_allclose(np.asarray(a)[9], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
@@ -331,4 +345,5 @@ def test_the_sweep_path_runs_the_error_controlled_mode_by_name():
 
 def test_the_queue_takes_half_a_small_share_in_whole_vectors_and_no_more_than_its_lanes():
     """queue_lanes: at most QUEUE_LANES, at most half the share in multiples of 4, none below 8 runs."""
-    assert [adaptive.queue_lanes(n) for n in (1, 7, 8, 15, 16, 23, 24, 32, 33, 1000)] == [0, 0, 4, 4, 8, 8, 12, 16, 16, 16]
+    sizes = (1, 7, 8, 15, 16, 23, 24, 32, 33, 1000)
+    assert [adaptive.queue_lanes(n) for n in sizes] == [0, 0, 4, 4, 8, 8, 12, 16, 16, 16]

@@ -1,21 +1,20 @@
 """Components as plug-ins: the registries, domains, and a contract every registered component keeps."""
 import importlib
 import itertools
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_numpy as ref
+from helpers import as_dicts
 
 import funnel_jax as fj
-import reference_numpy as ref
 from funnel_jax import registry
-from funnel_jax.sim.components import components, default_params
 from funnel_jax.model.controllers.base import Measurement, Reference
+from funnel_jax.sim.components import components, default_params
 from funnel_jax.sim.rollout import _rollout_jit, simulate
 from funnel_jax.sim.validate import ParamError, apply_overrides, check_read, unread, validate_params
-from helpers import as_dicts
 
 CONTROLLERS = registry.controllers.names()
 PLANTS = registry.plants.names()
@@ -42,7 +41,8 @@ def test_the_paper_components_are_registered_with_the_baselines():
 
 @pytest.mark.parametrize("what, cls", list(_all_param_classes()), ids=lambda x: x if isinstance(x, str) else "")
 def test_every_field_of_every_component_declares_a_domain_its_default_lies_in(what, cls):
-    assert set(cls.DOMAINS) == set(cls._fields), f"{what}: fields without a domain {set(cls._fields) - set(cls.DOMAINS)}"
+    missing = set(cls._fields) - set(cls.DOMAINS)
+    assert set(cls.DOMAINS) == set(cls._fields), f"{what}: fields without a domain {missing}"
     for field, dom in cls.DOMAINS.items():
         lo, hi, lo_in, hi_in = dom
         v = np.asarray(getattr(cls(), field), dtype=np.float64)
@@ -164,14 +164,15 @@ def test_no_controller_reads_the_sway_velocity_except_through_gnss(controller):
     """v_r reaches τ only through the measured ṗ: ∂τ/∂v_r = ∂τ/∂ṗ · ∂ṗ/∂v_r with ∂ṗ/∂v_r = (-sin ψ, cos ψ), eq (1)."""
     import inspect
 
-    from funnel_jax.params import funnel_width
     from funnel_jax.model.plants.base import earth_velocity
-    from funnel_jax.sim.loop import closed_loop, initial_state
     from funnel_jax.model.scenarios.simulation_a import reference
+    from funnel_jax.params import funnel_width
+    from funnel_jax.sim.loop import closed_loop, initial_state
 
     assert "v" not in Measurement._fields
     law = registry.controllers.get(controller)
-    assert list(inspect.signature(law.apply).parameters)[1] == "meas" or len(inspect.signature(law.apply).parameters) == 5
+    sig = inspect.signature(law.apply).parameters
+    assert list(sig)[1] == "meas" or len(sig) == 5
     cfg = _cfg(controller)
     p = jax.tree_util.tree_map(jnp.asarray, default_params(cfg))
     comps = components(cfg)
@@ -216,7 +217,8 @@ def _golden_batch():
 @pytest.mark.parametrize("plant, controller, integrator", VARIANTS)
 def test_existing_variants_are_bit_identical_to_before_and_match_the_oracle(plant, controller, integrator):
     """Rollouts (one run and a batch of 3) equal those of commit af52789 (tests/data/golden_af52789.npz), bit for bit
-    at Euler and to rounding at RK4, and those stored values agree with the independent NumPy oracle (tests/reference_numpy.py)."""
+    at Euler and to rounding at RK4, and those stored values agree with the independent NumPy oracle
+    (tests/reference_numpy.py)."""
     # test_rollout's oracle test runs the Euler variants with this cfg too: one compile serves both
     cfg = fj.RunConfig(plant=plant, controller=controller, integrator=integrator, **GOLDEN_RUN)
     for kind, res in (("one", fj.simulate(fj.Params(), cfg)), ("batch", fj.simulate_batch(_golden_batch(), cfg))):
@@ -236,7 +238,8 @@ def test_existing_variants_are_bit_identical_to_before_and_match_the_oracle(plan
     vd, cd, scd = as_dicts(fj.Params())
     X = ref.simulate(400, 1e-3, vd, cd, scd, plant=plant, variant=controller, integrator=integrator)["X"][-1]
     g = f"{plant}/{controller}/{integrator}/one"
-    mine = np.concatenate([GOLDEN[g + "/plant"], GOLDEN[g + "/integral"], GOLDEN[g + "/theta"].ravel(), GOLDEN[g + "/rho"]])
+    mine = np.concatenate([GOLDEN[g + "/plant"], GOLDEN[g + "/integral"], GOLDEN[g + "/theta"].ravel(),
+                           GOLDEN[g + "/rho"]])
     np.testing.assert_allclose(mine, X, rtol=1e-8, atol=1e-9)
 
 

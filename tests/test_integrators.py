@@ -6,7 +6,6 @@ zones, a start near the path) against a very fine RK4 run of the same field.
 """
 import functools
 import os
-import re
 import sys
 
 import jax
@@ -17,9 +16,9 @@ from scipy.linalg import expm
 
 import funnel_jax as fj
 from funnel_jax import registry
-from funnel_jax.sim.solvers import Integrator, Solver, axpy, fixed_step
 from funnel_jax.sim.components import components
 from funnel_jax.sim.loop import closed_loop, initial_state
+from funnel_jax.sim.solvers import Integrator, Solver, axpy, fixed_step
 
 ORDERS = {"euler": 1, "heun": 2, "midpoint": 2, "rk4": 4}
 

@@ -2,12 +2,12 @@
 import jax
 import numpy as np
 import pytest
+import reference_numpy as ref
+from helpers import as_dicts
 
 import funnel_jax as fj
-import reference_numpy as ref
 from funnel_jax.sim.driver import run
 from funnel_jax.sim.rollout import _rollout_jit, simulate
-from helpers import as_dicts
 
 
 def _state_vector(res):
@@ -37,7 +37,8 @@ def test_rk4_matches_oracle_and_converges_at_fourth_order():
     params = fj.Params(scenario=fj.ScenarioParams(x0=-1.0, y0=0.3, psi0=0.0))
     vd, cd, scd = as_dicts(params)
     res = simulate(params, fj.RunConfig(dt=0.01, log_interval=0.1, **base))
-    want = ref.simulate(200, 0.01, vd, cd, scd, plant="vessel", variant="lookahead", layout="none", integrator="rk4")["X"][-1]
+    want = ref.simulate(200, 0.01, vd, cd, scd, plant="vessel", variant="lookahead", layout="none",
+                        integrator="rk4")["X"][-1]
     np.testing.assert_allclose(_state_vector(res), want, rtol=1e-8, atol=1e-9)
 
     def final(dt):
@@ -90,7 +91,8 @@ def test_float32_agrees_with_float64_on_short_horizon():
     b = simulate(fj.Params(), cfg.replace(dtype="float32"))
     assert b.log.plant.x.dtype == np.float32 and a.log.plant.x.dtype == np.float64
     for name in ("x", "y", "psi"):
-        np.testing.assert_allclose(np.asarray(getattr(b.log.plant, name)), np.asarray(getattr(a.log.plant, name)), atol=2e-3)
+        np.testing.assert_allclose(np.asarray(getattr(b.log.plant, name)), np.asarray(getattr(a.log.plant, name)),
+                                   atol=2e-3)
     np.testing.assert_allclose(np.asarray(b.log.out.xi), np.asarray(a.log.out.xi), atol=2e-3)
 
 

@@ -74,6 +74,7 @@ def count_step(cfg, params=None) -> dict[str, int]:
     total = _count(jaxpr, {"flops": 0, "transcendentals": 0})
     from funnel_jax.sim.loop import log_row
 
-    row = _count(jax.make_jaxpr(lambda q, x: log_row(jnp.zeros((), p.scenario.x0.dtype), x, q, cfg, comps))(p, carry.x).jaxpr,
+    row_jaxpr = jax.make_jaxpr(lambda q, x: log_row(jnp.zeros((), p.scenario.x0.dtype), x, q, cfg, comps))
+    row = _count(row_jaxpr(p, carry.x).jaxpr,
                  {"flops": 0, "transcendentals": 0})
     return {k: total.get(k, 0) - row.get(k, 0) for k in set(total) | set(row)}

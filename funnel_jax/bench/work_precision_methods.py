@@ -74,7 +74,8 @@ def _pi(cfg: RunConfig):
 
 def _max_abs(tree) -> jax.Array:
     """max_j |x_j| per run of a state in the trailing layout (the batch axis last)."""
-    return jnp.max(jnp.stack([jnp.max(jnp.abs(a), axis=tuple(range(a.ndim - 1))) for a in jax.tree_util.tree_leaves(tree)]),
+    leaves = jax.tree_util.tree_leaves(tree)
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(a), axis=tuple(range(a.ndim - 1))) for a in leaves]),
                    axis=0)
 
 
@@ -96,7 +97,8 @@ def _diffrax(cfg: RunConfig, solver_name: str, max_steps: int):
         event = dfx.Event(lambda t, y, args, **kw: ~(leaves(y) < blow))
         ctl = dfx.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts)
         solver = getattr(dfx, solver_name)()
-        sol = dfx.diffeqsolve(dfx.ODETerm(f), solver, 0.0, tf, cfg.dt, x0, saveat=dfx.SaveAt(ts=jnp.asarray(grid, dtype)),
+        sol = dfx.diffeqsolve(dfx.ODETerm(f), solver, 0.0, tf, cfg.dt, x0,
+                              saveat=dfx.SaveAt(ts=jnp.asarray(grid, dtype)),
                               stepsize_controller=ctl, max_steps=max_steps, event=event, throw=False,
                               adjoint=dfx.ForwardMode())
         return sol.ys, sol.stats["num_steps"], sol.result._value
@@ -192,7 +194,8 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
         if key not in _COMPILED:  # rtol, atol are traced: one program per solver and batch
             fn, post = _diffrax(cfg, name, max_steps)
             sc = components(cfg).scenario
-            base_sc = jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(-1)[0] if np.ndim(a) else a, params.scenario)
+            base_sc = jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(-1)[0] if np.ndim(a) else a,
+                                             params.scenario)
             sw = np.asarray(sc.switch_times(base_sc)) if sc.switch_times is not None else np.zeros(0)
             sw = sw[(sw > 0) & (sw < cfg.tf)]
             jump = jnp.asarray(sw, jnp.dtype(cfg.dtype)) if sw.size else None

@@ -171,7 +171,8 @@ def _attempt(c: Carry, target: Array, cx: _Ctx) -> Carry:
     out1 = st.dense.out1
     xi_at = lambda th: hermite(th, h, out0.xi, out1.xi, out0.xi_dot, out1.xi_dot)  # noqa: E731
     acc = M.locate_crossings(acc, c.t, h, xi_at, out1.xi, cx.mp, accept)
-    t_div = _blowup_time(c.t, h, t1, c.x, st, cx.mp, cx.bnd, diverge & small & tau_ok & (_max_abs(st.x, cx.bnd) < jnp.inf))
+    finite = _max_abs(st.x, cx.bnd) < jnp.inf
+    t_div = _blowup_time(c.t, h, t1, c.x, st, cx.mp, cx.bnd, diverge & small & tau_ok & finite)
     acc = M.mark_divergence(acc, diverge, t_div)
 
     dt_acc = fac_acc * h
@@ -243,7 +244,8 @@ def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carr
     if axes is None:
         x0 = initial_state(params, comps)
     else:
-        x0 = tree_map(lambda a: jnp.moveaxis(a, 0, -1), jax.vmap(lambda p: initial_state(p, comps), in_axes=(axes,))(params))
+        x0 = jax.vmap(lambda p: initial_state(p, comps), in_axes=(axes,))(params)
+        x0 = tree_map(lambda a: jnp.moveaxis(a, 0, -1), x0)
     bshape = np.shape(x0.plant.x)
     cx = _ctx(hot, cfg, comps, sv, bshape)
     f = cx.f
@@ -432,8 +434,11 @@ _run_jit = jit(lambda params, cfg: _batched(params, cfg)[0], static_argnums=1)
 _trace_jit = jit(lambda params, cfg, n: _batched(params, cfg, n)[1], static_argnums=(1, 2))
 # The batch split over the local devices (funnel_jax.sim.devices): each device runs its half in blocks, with no
 # communication. The params come padded to a multiple of the device count and placed (shard_batch).
-_sharded_jit = jit(lambda params, cfg: on_each_device(lambda p: _batched(p, cfg)[0], mesh(), (param_specs(params),))(params),
-                   static_argnums=1)
+def _sharded(params: Params, cfg: RunConfig):
+    return on_each_device(lambda p: _batched(p, cfg)[0], mesh(), (param_specs(params),))(params)
+
+
+_sharded_jit = jit(_sharded, static_argnums=1)
 
 
 def _concrete(params: Params) -> bool:

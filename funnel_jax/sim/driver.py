@@ -16,6 +16,8 @@ import jax.numpy as jnp
 from tqdm import tqdm
 
 from funnel_jax.config import RunConfig, specialise
+from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
+from funnel_jax.sim.components import components
 from funnel_jax.sim.devices import (
     gather,
     jit,
@@ -24,8 +26,6 @@ from funnel_jax.sim.devices import (
     param_specs,
     split_batch,
 )
-from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
-from funnel_jax.sim.components import components
 from funnel_jax.sim.loop import RolloutResult, SimState, in_blocks
 from funnel_jax.sim.rollout import Carry, advance, finish, init_carry
 
@@ -83,9 +83,9 @@ def _kick_index(kick, cfg: RunConfig) -> int | None:
         raise ValueError(f"kick time {t_kick!r} must be a number in [0, tf) = [0, {cfg.tf:g}) s")
     k = kick_log_index(t_kick, cfg)
     if k >= cfg.n_logs:
-        raise ValueError(f"kick time {t_kick:g} s: the run logs every {cfg.log_interval:g} s, so its first log time at or "
-                         f"after it is tf = {cfg.tf:g} s, where nothing is left to kick; choose an earlier time or "
-                         "a shorter log_interval")
+        raise ValueError(f"kick time {t_kick:g} s: the run logs every {cfg.log_interval:g} s, so its first log time "
+                         f"at or after it is tf = {cfg.tf:g} s, where nothing is left to kick; choose an earlier "
+                         "time or a shorter log_interval")
     return k
 
 

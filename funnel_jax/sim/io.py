@@ -68,7 +68,8 @@ def metrics_dict(metrics: dict) -> dict:
 
 def metrics_json(metrics: dict) -> str:
     """JSON text of :func:`metrics_dict`, NaN written as null."""
-    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics_dict(metrics).items()}
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+             for k, v in metrics_dict(metrics).items()}
     return json.dumps(clean, indent=2, sort_keys=True)
 
 

@@ -182,7 +182,10 @@ def _per_run(fn, axes, n_shared: int, n_state: int, state_axis: int = 0):
 
 def _move_batch(c: Carry, src: int, dst: int) -> Carry:
     """The carry with its per-run leaves' batch axis moved from ``src`` to ``dst`` (the clock has none)."""
-    move = lambda tree: jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, src, dst), tree)
+
+    def move(tree):
+        return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, src, dst), tree)
+
     return Carry(c.k, *move((c.x, c.acc, c.x_prev, c.tau_bad, c.aux)))
 
 
@@ -282,7 +285,8 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_b
             def apply(x, x_stepped, out, acc, old, new, sat):
                 x_new, new_acc, tau_bad = fold(frozen)(t, c.k, x, x_stepped, out, acc)
                 live = ~acc.diverged if frozen else None
-                hw = sampled.update_hw(old.acc, old.tau_cmd, new.tau_cmd, sat, dt, sampled.hw_scale(hot, cfg, c.k), live)
+                scale = sampled.hw_scale(hot, cfg, c.k)
+                hw = sampled.update_hw(old.acc, old.tau_cmd, new.tau_cmd, sat, dt, scale, live)
                 h = new if not frozen else jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, old)
                 return x_new, new_acc, tau_bad, h._replace(acc=hw)
             return apply
@@ -364,7 +368,8 @@ def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, axes
         acc = update_metrics(acc, t, k, last.out, last.nu, x.plant, p.metrics, jnp.zeros((), dtype), norm_steps)
         return last, finalize(acc, t, cfg.norm_times)
 
-    last, metrics = _per_run(one, axes, 2, 3)(t_end, carry.k, carry.x, heading_trig(carry.x.plant.psi), carry.acc, params)
+    trig = heading_trig(carry.x.plant.psi)
+    last, metrics = _per_run(one, axes, 2, 3)(t_end, carry.k, carry.x, trig, carry.acc, params)
     return last, metrics, carry.x
 
 

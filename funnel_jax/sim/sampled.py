@@ -45,10 +45,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
-from funnel_jax.sim.solvers.base import axpy, materialise
 from funnel_jax.model.fastmath import heading_trig
-from funnel_jax.params import funnel_width
 from funnel_jax.model.sensors import steps_per_sample
+from funnel_jax.params import funnel_width
+from funnel_jax.sim.solvers.base import axpy, materialise
 from funnel_jax.sim.zones import split_at_crossing
 
 Array = jax.Array
@@ -179,7 +179,8 @@ def plant_increment(t, x, tau, p, cfg, comps, p_dot, trig, drive=None):
             env = comps.scenario.environment(tt, px, py, p.scenario, cfg.current_layout)
             tr = heading_trig(s.psi) if tr is None else tr
             pd = comps.plant.earth_velocity(s, env, tr)
-            u = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)[0] if cfg.actuator_output == "stagewise" else tau
+            stagewise = cfg.actuator_output == "stagewise"
+            u = comps.actuator.output(drive[0], drive[1], p.actuator, tt - t)[0] if stagewise else tau
             return comps.plant.derivative(tt, s, u, p.vessel, env, pd), None
 
         incr, _ = inc(f, t + s0, x0, h, heading_trig(x0.psi), **keep)
