@@ -13,6 +13,7 @@ import warnings
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from helpers import SMALL_SWEEP as SMALL  # 9 runs in 3 chunks, the last padded
 
 from funnel_jax.sweep import ChunksFailed, execute, load_dataset, parse_spec, run_sweep
 
@@ -21,8 +22,6 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip("ray")
 ray_executor = pytest.importorskip("funnel_jax.sweep.ray_executor")
 KILL_HOOK, RayExecutor = ray_executor.KILL_HOOK, ray_executor.RayExecutor
-
-from helpers import SMALL_SWEEP as SMALL  # noqa: E402  (9 runs in 3 chunks, the last padded)
 
 
 @pytest.fixture(scope="module")
