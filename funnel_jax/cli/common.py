@@ -89,7 +89,7 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
     g.add_argument("--params", metavar="FILE.toml", action="append", default=[],
                    help="TOML fragment with [vessel], [controller], [scenario], [metrics] (and [run]) tables; "
                         "the output of `funnel-jax tune` works as is (its [run] table holds the tuning's settings; "
-                        "an option that contradicts a [run] setting is an error)")
+                        "an option wins over it, with a note; another plant or controller is an error)")
     g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="override one parameter, e.g. --set k1=8 --set controller.k2=39.5,30 --set psi0=pi/6")
 
