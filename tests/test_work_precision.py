@@ -158,3 +158,48 @@ def test_quick_mode_writes_the_three_files(tmp_path):
         assert p["wall_s"] > 0 and p["compile_s"] > 0 and 0 <= p["errors"]["verdicts_equal"] <= 1
     assert doc["machine"]["cpu"] in pathlib.Path(md).read_text()
     assert (tmp_path / "work_precision.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_sample_fold_gives_the_rollouts_metrics_on_the_rollouts_grid():
+    """The diffrax method's metrics (bench._grid_metrics: samples folded by the error-controlled loop's own
+    adaptive.fold_interval) on RK4 samples at every step of a run: the fixed-step rollout's integrals and
+    verdicts at the same dt, its event times to within a step (they are located between the samples)."""
+    import jax
+    import jax.numpy as jnp
+
+    import funnel_jax as fj
+    from funnel_jax.bench import work_precision_methods as wpm
+    from funnel_jax.model.layout import trailing_params
+    from funnel_jax.params import as_dtype, batch_axes
+    from funnel_jax.sim.components import components
+    from funnel_jax.sim.loop import closed_loop, initial_state
+    from funnel_jax.sim.solvers import axpy
+
+    dt, n = 1e-3, 600
+    cfg = fj.RunConfig(controller="lookahead", integrator="rk4", dt=dt, tf=n * dt, log_interval=n * dt, norm_times=())
+    # a funnel that closes in on the first run's error (a violation inside the horizon), a band both runs enter
+    mp = fj.MetricParams(rho_0=7.0, beta=np.array([20.0, 0.06]), conv_eps=3.0)
+    p = as_dtype(fj.Params(metrics=mp), jnp.float64)
+    comps = components(cfg)
+    hot = trailing_params(p)
+    x0 = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1),
+                                jax.vmap(lambda q: initial_state(q, comps), in_axes=(batch_axes(p),))(p))
+
+    def step(x, i):
+        incr, _ = comps.integrator.increment(lambda t, y, trig=None: closed_loop(t, y, hot, cfg, comps, trig),
+                                             i * dt, x, dt)
+        x = axpy(dt, incr, x)
+        return x, x
+
+    ts = jnp.arange(n + 1) * dt
+    ys = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), x0,
+                                jax.lax.scan(step, x0, jnp.arange(n))[1])
+    got = jax.jit(lambda ts, ys, hot: wpm._grid_metrics(ts, ys, hot, cfg, comps)[0])(ts, ys, hot)
+    want = fj.simulate_batch(p, cfg).metrics
+    for k in ("violated", "diverged", "converged"):
+        assert np.array_equal(np.asarray(got[k]), np.asarray(want[k])), k
+    assert np.asarray(want["violated"]).tolist() == [True, False] and np.all(np.asarray(want["conv_time"]) > 0)
+    np.testing.assert_allclose(np.asarray(got["max_ratio"]), np.asarray(want["max_ratio"]), rtol=1e-6)
+    for k in ("first_violation_time", "conv_time"):
+        a, b = np.asarray(got[k], float), np.asarray(want[k], float)
+        assert np.array_equal(np.isnan(a), np.isnan(b)) and np.all(np.abs(a - b)[~np.isnan(a)] <= dt), (k, a, b)

@@ -104,6 +104,6 @@ def finalize(acc: np.ndarray, t_final: float, norm_times) -> dict[str, np.ndarra
 
 
 def norm_steps(norm_times, dt: float, n_steps: int) -> np.ndarray:
-    """Step index of each norm time, -1 beyond the horizon (as funnel_jax.sim.rollout._norm_steps)."""
+    """Step index of each norm time, -1 beyond the horizon (as funnel_jax.sim.loop.norm_steps)."""
     idx = np.round(np.asarray(norm_times, np.float64) / dt).astype(np.int64)
     return np.where(idx <= n_steps, idx, -1).astype(np.int64)

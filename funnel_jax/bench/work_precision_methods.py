@@ -14,8 +14,9 @@ violated, diverged, converged, first_violation_time, divergence_time, conv_time,
             dense output is sampled on a grid (SaveAt ts, :data:`GRID_DT`) and the project's own
             accumulators (funnel_jax.sim.metrics) are folded over the samples, with the first
             violation and the convergence crossing located between samples on the cubic Hermite
-            interpolant of ξ, ξ̇ (the closed loop's output there) — what the adaptive rollout does
-            inside its steps. The divergence time is the first sample past diffrax's stop.
+            interpolant of ξ, ξ̇ (the closed loop's output there) by the error-controlled loop's own
+            fold of a step (funnel_jax.sim.adaptive.fold_interval). The divergence time is the first
+            sample past diffrax's stop.
 
 A program is compiled ahead of time (``lower(...).compile()``, with the project's XLA options:
 funnel_jax.sim.devices.jit), so compile time and warm wall time are measured apart.
@@ -41,7 +42,6 @@ from funnel_jax.sim.components import components
 from funnel_jax.sim.devices import gather, jit, on_each_device, param_specs, split_batch
 from funnel_jax.sim.loop import closed_loop, initial_state
 from funnel_jax.sim.rollout import rollout_batch
-from funnel_jax.sim.solvers.base import hermite
 
 GRID_DT = 1e-3  # s: where diffrax's dense output is sampled for the metrics (the maps' step)
 KEYS = ("violated", "diverged", "converged", "first_violation_time", "divergence_time", "conv_time", "max_ratio")
@@ -135,6 +135,7 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
     t0 = ts[0]
     y0 = jax.tree_util.tree_map(lambda a: a[0], ys)
     bshape = np.shape(y0.plant.x)
+    no_times = jnp.zeros((0,) + (1,) * len(bshape), dtype)  # no norm times (as adaptive's, batch axes last)
     out0, ok0 = sample(t0, y0)
     acc = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a.reshape(a.shape + (1,)), a.shape + bshape),
                                  M.init_metrics(dtype, 0))
@@ -145,11 +146,9 @@ def _grid_metrics(ts, ys, p: Params, cfg: RunConfig, comps):
         t_b = ts[k + 1]
         y_b = jax.tree_util.tree_map(lambda a: a[k + 1], ys)
         out_b, ok_b = sample(t_b, y_b)
-        h = t_b - t_a
-        acc = M.update_metrics(acc, t_a, k0, out_a, funnel_width(t_a, mp), y_a.plant, mp, h, no_norm)
-        live = ~acc.diverged & ok_b
-        xi_at = lambda th: hermite(th, h, out_a.xi, out_b.xi, out_a.xi_dot, out_b.xi_dot)  # noqa: E731
-        acc = M.locate_crossings(acc, t_a, h, xi_at, out_b.xi, mp, live)
+        # the interval [t_a, t_b] folded as the error-controlled loop folds an accepted step
+        acc = adaptive.fold_interval(acc, t_a, t_b - t_a, out_a, out_b, y_a.plant, mp, no_times, True,
+                                     ~acc.diverged & ok_b)
         acc = M.mark_divergence(acc, ~ok_b, t_b)
         keep = lambda new, old: jax.tree_util.tree_map(lambda u, v: jnp.where(ok_b, u, v), new, old)  # noqa: E731
         return (acc, t_b, keep(y_b, y_a), keep(out_b, out_a)), None

@@ -163,14 +163,7 @@ def _attempt(c: Carry, target: Array, cx: _Ctx) -> Carry:
 
     # Metrics: the sample at the step's start, weighed by the step; events located inside it.
     out0 = ControlOutput(st.out.tau, st.out.xi, st.out.xi_dot)
-    no_norm = jnp.full(cx.norm_times.shape[:1], -1, jnp.int32)
-    new = M.update_metrics(c.acc, c.t, jnp.zeros((), jnp.int32), out0, funnel_width(c.t, cx.mp), c.x.plant, cx.mp,
-                           h, no_norm)
-    fold = accept | diverge
-    acc = _where(fold, _norm_at(new, c.t, out0.xi, cx.norm_times), c.acc)
-    out1 = st.dense.out1
-    xi_at = lambda th: hermite(th, h, out0.xi, out1.xi, out0.xi_dot, out1.xi_dot)  # noqa: E731
-    acc = M.locate_crossings(acc, c.t, h, xi_at, out1.xi, cx.mp, accept)
+    acc = fold_interval(c.acc, c.t, h, out0, st.dense.out1, c.x.plant, cx.mp, cx.norm_times, accept | diverge, accept)
     t_div = _blowup_time(c.t, h, t1, c.x, st, cx.mp, cx.bnd, diverge & small & tau_ok & (_max_abs(st.x, cx.bnd) < jnp.inf))
     acc = M.mark_divergence(acc, diverge, t_div)
 
@@ -194,6 +187,24 @@ def _attempt(c: Carry, target: Array, cx: _Ctx) -> Carry:
         n_rejected=c.n_rejected + reject,
         trace=trace,
     )
+
+
+def fold_interval(acc: M.MetricsAcc, t: Array, h: Array, out0: ControlOutput, out1, plant0, mp, norm_times: Array,
+                  fold: Array, locate: Array) -> M.MetricsAcc:
+    """The metrics of one interval [t, t + h] of the trajectory, from the controller output at both ends.
+
+    The sample at its start is folded with the weight h where ``fold`` (the rectangle rule on the
+    accepted grid; ‖ξ‖ recorded where t is one of ``norm_times``), and where ``locate`` the first
+    violation |ξ_i| = ν (eq 10) and the last crossing of the convergence band are located inside the
+    interval on the cubic Hermite interpolant of ξ from ξ, ξ̇ at both ends (metrics.locate_crossings).
+    out0, out1: ControlOutput at t and t + h; plant0: the plant's state at t; mp: MetricParams. The
+    error-controlled loop folds its accepted steps so, and the work-precision bench its solver's samples.
+    """
+    no_norm = jnp.full(norm_times.shape[:1], -1, jnp.int32)
+    new = M.update_metrics(acc, t, jnp.zeros((), jnp.int32), out0, funnel_width(t, mp), plant0, mp, h, no_norm)
+    acc = _where(fold, _norm_at(new, t, out0.xi, norm_times), acc)
+    xi_at = lambda th: hermite(th, h, out0.xi, out1.xi, out0.xi_dot, out1.xi_dot)  # noqa: E731
+    return M.locate_crossings(acc, t, h, xi_at, out1.xi, mp, locate)
 
 
 def _norm_at(acc: M.MetricsAcc, t: Array, xi: Array, norm_times: Array) -> M.MetricsAcc:

@@ -26,8 +26,8 @@ from funnel_jax.sim.devices import (
 )
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.sim.components import components
-from funnel_jax.sim.loop import RolloutResult, SimState, in_blocks
-from funnel_jax.sim.rollout import Carry, advance, finish, init_carry
+from funnel_jax.sim.loop import Carry, RolloutResult, SimState, in_blocks
+from funnel_jax.sim.rollout import advance, finish, init_carry
 
 
 def _axes(params: Params, batched: bool):

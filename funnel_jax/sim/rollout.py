@@ -4,16 +4,11 @@ The plant, controller, scenario, integrator, sensor and actuator are the compone
 names, resolved once per rollout into a :class:`~funnel_jax.sim.components.Components` value
 (funnel_jax.sim.components) that every stage below is handed; this module only wires them together.
 
-Structure (two nested scans, so memory is O(batch), not O(steps)):
-  outer scan over the ``n_logs`` log intervals  → emits one :class:`LogRecord`
-    inner scan over ``steps_per_log`` steps     → integrates and folds metrics
-The trajectory has ``n_logs + 1`` rows at t = 0, Δ, …, tf.
-
-A step whose new state is non-finite or beyond ``MetricParams.blowup`` (or whose
-τ is non-finite) is rejected: the run freezes at its last good state and is
-flagged with the time. This is element-wise, so one diverging member never
-touches another. A batch (:func:`rollout_batch`) runs in lock-step on one clock;
-see :class:`Carry` for why the check is applied at the start of the next step.
+The stepping loop is funnel_jax.sim.loop's fixed-step scan; this module gives it the continuous
+loop's stage (:data:`CONTINUOUS`: the controller evaluated at every integrator stage, its states
+integrated with the plant's), and :func:`stage_of` chooses that or the sampled loop's
+(funnel_jax.sim.sampled.STAGE) once from ``RunConfig.control``. A batch (:func:`rollout_batch`)
+runs in lock-step on one clock (funnel_jax.sim.loop.Carry).
 
 Every entry point here (:func:`rollout`, :func:`rollout_batch`, :func:`simulate`,
 :func:`simulate_batch`) runs ``stepsize="pi"`` through the error-controlled loop
@@ -21,36 +16,28 @@ Every entry point here (:func:`rollout`, :func:`rollout_batch`, :func:`simulate`
 """
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.model.controllers.base import ControlOutput
-from funnel_jax.model.fastmath import heading_trig, libm_sincos
-from funnel_jax.model.layout import trailing_params
-from funnel_jax.params import Params, as_dtype, batch_axes, funnel_width
-from funnel_jax.sim import adaptive, sampled
+from funnel_jax.model.fastmath import heading_trig
+from funnel_jax.params import Params, as_dtype, batch_axes
+from funnel_jax.sim import adaptive, loop, sampled
 from funnel_jax.sim.components import Components, components
 from funnel_jax.sim.devices import jit
 from funnel_jax.sim.loop import (
+    Carry,
     LogRecord,
     RolloutResult,
     SimState,
+    Stage,
     append_row,
     closed_loop,
+    final_metrics,
+    fold_step,
     in_blocks,
-    initial_state,
     log_row,
-)
-from funnel_jax.sim.metrics import (
-    MetricsAcc,
-    finalize,
-    init_metrics,
-    mark_divergence,
-    update_metrics,
 )
 from funnel_jax.sim.solvers.base import axpy as _axpy
 from funnel_jax.sim.solvers.base import materialise
@@ -108,271 +95,62 @@ def increment(
     return jax.tree_util.tree_map(lambda a, b: (a - b) / dt, x_end, x), out
 
 
-def _healthy(x: SimState, blowup: Array, batch_ndim: int = 0) -> Array:
-    """Finite state within ±blowup (one run, or ``batch_ndim`` trailing batch axes).
-
-    max |x_j| < blowup is that test in one comparison: the maximum propagates NaN and
-    inf, and either compares False. Written as a chain of maxima (no reduce op) so
-    that XLA:CPU fuses it into one loop.
-    """
-    parts = [jnp.abs(a[idx]) for a in jax.tree_util.tree_leaves(x)
-             for idx in np.ndindex(np.shape(a)[:np.ndim(a) - batch_ndim])]
-    m = parts[0]
-    for p in parts[1:]:
-        m = jnp.maximum(m, p)
-    return m < blowup
-
-
-def _norm_steps(cfg: RunConfig) -> np.ndarray:
-    """Step index of each norm time (-1 if beyond tf, so it is never matched)."""
-    idx = np.round(np.asarray(cfg.norm_times, dtype=np.float64) / cfg.dt).astype(np.int64)
-    return np.where(idx <= cfg.n_steps, idx, -1).astype(np.int32)
+def _step(c: Carry, t, hot: Params, cfg: RunConfig, comps: Components, dt, norms) -> Carry:
+    """One step of the continuous loop from the settled carry (funnel_jax.sim.loop.Stage.step)."""
+    incr, out = increment(t, c.x, hot, cfg, comps, heading_trig(c.x.plant.psi))
+    x_stepped = _axpy(dt, incr, c.x)
+    # The branch is real (masks only once a run has diverged), and its operands are
+    # materialised once: XLA:CPU would otherwise recompute the controller inside
+    # every fused consumer of τ, ξ and the new state (NOTES: results/bench/NOTES.md).
+    out = out._replace(signals={})  # the metrics read τ and ξ only; the law's signals are for the log
+    mp = hot.metrics
+    x_new, acc, tau_bad = jax.lax.cond(
+        jnp.any(c.acc.diverged), lambda *a: fold_step(True, t, c.k, *a, mp, dt, norms),
+        lambda *a: fold_step(False, t, c.k, *a, mp, dt, norms), c.x, x_stepped, out, c.acc)
+    return Carry(c.k + 1, x_new, acc, c.x, tau_bad)
 
 
-def _log_row_sampled(t, k, x: SimState, hold, params: Params, cfg: RunConfig, comps: Components, trig=None,
-                     with_hw: bool = False):
-    """The logged row of the sampled loop at step k: the true ξ, the τ applied from t on, the held command."""
-    trig = libm_sincos(x.plant.psi) if trig is None else trig
-    out, _, h, _, sat = sampled.control(t, k, x, hold, params, cfg, comps, trig)
-    zone = comps.scenario.zone(x.plant.x, x.plant.y, cfg.current_layout)
-    ref = comps.scenario.reference(t, params.scenario)
-    row = LogRecord(t, x.plant, ref.p, funnel_width(t, params.metrics), sampled.log_signals(out, h.tau_cmd),
-                    jnp.asarray(zone, jnp.int32))
-    if with_hw:  # the final sample counts for the maxima (weight 0)
-        return row, sampled.update_hw(hold.acc, hold.tau_cmd, h.tau_cmd, sat, jnp.zeros((), jnp.result_type(t)),
-                                      sampled.hw_scale(params, cfg, k))
-    return row
+def _row(t, k, x: SimState, aux, p: Params, cfg: RunConfig, comps: Components, trig=None) -> LogRecord:
+    return log_row(t, x, p, cfg, comps, trig)
 
 
-class Carry(NamedTuple):
-    """Scan carry of a rollout: the shared clock, closed-loop state, metric accumulators.
-
-    All runs of a batch advance in lock-step, so the step counter is one scalar:
-    whatever depends only on time and unbatched parameters (the reference path,
-    disturbances, current phase, funnel width) is computed once per step for the
-    whole batch instead of once per run.
-
-    The divergence check is deferred by one step: a step writes its new state
-    unchecked into ``x`` (keeping the state it started from in ``x_prev``), and the
-    next step first *settles* it — a state that is non-finite or beyond
-    ``blowup``, or that came from a non-finite τ, marks its run diverged at that
-    time and is replaced by ``x_prev``. The numbers are those of checking at once;
-    the check then reads the stored state instead of recomputing it (docs/reference/numerics.md).
-    """
-
-    k: Array  # () int32 step index; t = k dt
-    x: SimState  # per run (a leading batch axis for a batch; last inside advance's scan); state at t, not yet settled
-    acc: MetricsAcc  # per run
-    x_prev: SimState  # per run: the settled state x was stepped from
-    tau_bad: Array  # per run, bool: τ of the step that produced x was non-finite
-    aux: object = None  # per run: the sampled loop's sampled.Hold (None in the continuous loop)
+def _final(t, k, x: SimState, trig, acc, aux, p: Params, cfg: RunConfig, comps: Components, norms):
+    last = log_row(t, x, p, cfg, comps, trig)
+    return last, final_metrics(acc, t, k, last, x, p.metrics, cfg, norms)
 
 
-def _per_run(fn, axes, n_shared: int, n_state: int, state_axis: int = 0):
-    """``fn(*shared, *state, params)`` mapped over the runs of a batch (``axes`` = batch_axes(params)).
-
-    The first ``n_shared`` arguments (time, step index) are shared; the next
-    ``n_state`` carry the batch axis at ``state_axis`` (0, or -1 inside the scan, see
-    :func:`advance`), and so do the results. For one run (axes None) fn is returned as is.
-    """
-    if axes is None:
-        return fn
-    return jax.vmap(fn, in_axes=(None,) * n_shared + (state_axis,) * n_state + (axes,), out_axes=state_axis)
+CONTINUOUS = Stage(lambda p, cfg, comps: None, _step, _row, _final)
+"""The continuous loop's stage of the fixed-step loop (``RunConfig(control="continuous")``)."""
 
 
-def _move_batch(c: Carry, src: int, dst: int) -> Carry:
-    """The carry with its per-run leaves' batch axis moved from ``src`` to ``dst`` (the clock has none)."""
-    move = lambda tree: jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, src, dst), tree)
-    return Carry(c.k, *move((c.x, c.acc, c.x_prev, c.tau_bad, c.aux)))
+def stage_of(cfg: RunConfig) -> Stage:
+    """The stage of the fixed-step loop that ``cfg.control`` selects: :data:`CONTINUOUS` or sampled.STAGE."""
+    return sampled.STAGE if cfg.control == "sampled" else CONTINUOUS
 
 
 def init_carry(params: Params, cfg: RunConfig, comps: Components, axes=None) -> Carry:
-    """Carry at t = 0 (params already cast to cfg.dtype); axes as in :func:`advance`."""
-    dtype = jnp.dtype(cfg.dtype)
-
-    def one(p):
-        aux = sampled.init_hold(p, cfg, comps) if cfg.control == "sampled" else None
-        return initial_state(p, comps), init_metrics(dtype, len(cfg.norm_times)), aux
-
-    x, acc, aux = one(params) if axes is None else jax.vmap(one, in_axes=(axes,))(params)
-    return Carry(jnp.zeros((), jnp.int32), x, acc, x, jnp.zeros_like(acc.diverged), aux)
-
-
-def _settle(c: Carry, params: Params, cfg: RunConfig) -> Carry:
-    """Apply the deferred divergence check to ``c.x`` (see :class:`Carry`); idempotent.
-
-    One run, or a batch in the trailing layout (batch axes last, params by
-    layout.trailing_params).
-    """
-    dtype = jnp.dtype(cfg.dtype)
-    t = c.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
-    unhealthy = ~_healthy(c.x, params.metrics.blowup, np.ndim(c.tau_bad)) | c.tau_bad
-    bad = unhealthy & ~c.acc.diverged & (c.k > 0)  # x(0) is the user's, never rejected
-
-    def reject(c: Carry) -> Carry:
-        x = jax.tree_util.tree_map(lambda a, o: jnp.where(bad, o, a), c.x, c.x_prev)
-        return c._replace(x=x, acc=mark_divergence(c.acc, bad, t), tau_bad=jnp.zeros_like(c.tau_bad))
-
-    return jax.lax.cond(jnp.any(bad), reject, lambda c: c, c)
+    """The fixed-step loop's carry at t = 0 for ``cfg`` (funnel_jax.sim.loop.init_carry of its stage)."""
+    return loop.init_carry(params, cfg, comps, stage_of(cfg), axes)
 
 
 def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, n_blocks: int,
             axes=None) -> tuple[Carry, LogRecord]:
-    """Run ``n_blocks`` log intervals; return the new carry and one row per interval start.
-
-    The inner scan takes ``cfg.steps_per_log`` integration steps; metrics are
-    folded in at every step from the controller output at the step's start.
-
-    Args:
-      axes: None for one run; ``batch_axes(params)`` for a batch (state and
-        accumulators then carry a leading batch axis, the clock is shared; rows
-        have time first, then the batch axis).
-    """
-    dtype = jnp.dtype(cfg.dtype)
-    dt = jnp.asarray(cfg.dt, dtype)
-    norm_steps = jnp.asarray(_norm_steps(cfg))
-    # Inside the scan a batch runs in the trailing layout (funnel_jax.model.layout): every
-    # per-run quantity is a contiguous row of B values, with no vmap, so no transposes.
-    hot = params if axes is None else trailing_params(params)
-    if cfg.control == "sampled":
-        row_of = _per_run(lambda t, k, x, aux, trig, p: _log_row_sampled(t, k, x, aux, p, cfg, comps, trig),
-                          axes, 2, 3, -1)
-    else:
-        row_of = _per_run(lambda t, x, trig, p: log_row(t, x, p, cfg, comps, trig), axes, 1, 2, -1)
-
-    def fold(frozen: bool):
-        """State update and metrics of one step; ``frozen``: some runs have diverged (mask them)."""
-        def apply(t, k, x, x_stepped, out, acc):
-            new_acc = update_metrics(acc, t, k, out, funnel_width(t, hot.metrics), x.plant, hot.metrics, dt, norm_steps,
-                                     not frozen)
-            tau_bad = ~(jnp.isfinite(out.tau[0]) & jnp.isfinite(out.tau[1]))
-            if not frozen:  # every run live: no masks
-                return x_stepped, new_acc, tau_bad
-            live = ~acc.diverged  # a diverged run keeps its state exactly
-            x_new = jax.tree_util.tree_map(lambda a, b: jnp.where(live, b, a), x, x_stepped)
-            return x_new, new_acc, live & tau_bad
-
-        return apply
-
-    def step(c: Carry, _):
-        c = _settle(c, hot, cfg)
-        t = c.k.astype(dtype) * dt
-        incr, out = increment(t, c.x, hot, cfg, comps, heading_trig(c.x.plant.psi))
-        x_stepped = _axpy(dt, incr, c.x)
-        # The branch is real (masks only once a run has diverged), and its operands are
-        # materialised once: XLA:CPU would otherwise recompute the controller inside
-        # every fused consumer of τ, ξ and the new state (NOTES: results/bench/NOTES.md).
-        out = out._replace(signals={})  # the metrics read τ and ξ only; the law's signals are for the log
-        x_new, acc, tau_bad = jax.lax.cond(
-            jnp.any(c.acc.diverged), lambda *a: fold(True)(t, c.k, *a), lambda *a: fold(False)(t, c.k, *a),
-            c.x, x_stepped, out, c.acc)
-        return Carry(c.k + 1, x_new, acc, c.x, tau_bad), None
-
-    def step_sampled(c: Carry, _):
-        """One step of the sampled loop (funnel_jax.sim.sampled): sample if due, hold, actuate, integrate the plant."""
-        c = _settle(c, hot, cfg)
-        t = c.k.astype(dtype) * dt
-        trig = heading_trig(c.x.plant.psi)
-        out, p_dot, hold, ctrl, sat = sampled.control(t, c.k, c.x, c.aux, hot, cfg, comps, trig)
-        incr = sampled.plant_increment(t, c.x, out.tau, hot, cfg, comps, p_dot, trig, (hold.tau_cmd, c.aux.actuator))
-        x_stepped = SimState(_axpy(dt, incr, c.x.plant), ctrl)
-        out = out._replace(signals={})
-
-        def fold_s(frozen: bool):
-            def apply(x, x_stepped, out, acc, old, new, sat):
-                x_new, new_acc, tau_bad = fold(frozen)(t, c.k, x, x_stepped, out, acc)
-                live = ~acc.diverged if frozen else None
-                hw = sampled.update_hw(old.acc, old.tau_cmd, new.tau_cmd, sat, dt, sampled.hw_scale(hot, cfg, c.k), live)
-                h = new if not frozen else jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, old)
-                return x_new, new_acc, tau_bad, h._replace(acc=hw)
-            return apply
-
-        x_new, acc, tau_bad, hold = jax.lax.cond(
-            jnp.any(c.acc.diverged), fold_s(True), fold_s(False), c.x, x_stepped, out, c.acc, c.aux, hold, sat)
-        return Carry(c.k + 1, x_new, acc, c.x, tau_bad, hold), None
-
-    if cfg.control == "sampled":
-        step = step_sampled  # noqa: F811
-
-    # A checkpointed (gradient) program compiles the step into the forward, recomputed and transposed
-    # scans: one step per iteration there compiles in 3/4 of the time and runs as fast. Each step is
-    # rematerialised too (two-level checkpointing): the backward pass of a block stores only the
-    # per-step carries and recomputes each step's intermediates just before transposing it, which
-    # keeps them in cache; 20 % less CPU time per gradient than storing every step's residuals
-    # (results/bench/NOTES.md). Values are unchanged; gradients agree to rounding.
-    unroll = GRAD_UNROLL if cfg.checkpoint else UNROLL
-    block_step = jax.checkpoint(step) if cfg.checkpoint else step
-
-    def inner(c: Carry) -> Carry:
-        return jax.lax.scan(block_step, c, None, length=cfg.steps_per_log, unroll=unroll)[0]
-
-    if cfg.checkpoint:  # backward pass recomputes each block from its starting carry
-        inner = jax.checkpoint(inner)
-
-    def block(c: Carry, _):
-        c = _settle(c, hot, cfg)
-        if cfg.control == "sampled":
-            row = row_of(c.k.astype(dtype) * dt, c.k, c.x, c.aux, heading_trig(c.x.plant.psi), params)
-        else:
-            row = row_of(c.k.astype(dtype) * dt, c.x, heading_trig(c.x.plant.psi), params)
-        if axes is not None:  # rows are returned with the batch axis first
-            row = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), row)
-        if cfg.truncate_blocks:  # truncated backpropagation through time
-            cut = (c.k // cfg.steps_per_log) % cfg.truncate_blocks == 0
-
-            def sg(tree):
-                return jax.tree_util.tree_map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), tree)
-
-            # Only the closed-loop state is cut. The running loss integrals (acc, and the sampled loop's hardware
-            # accumulators) keep their gradient, so that the truncated gradient is the sum over windows of each
-            # window's gradient from its starting state held fixed, and not the last window's alone.
-            aux = None if c.aux is None else sg(c.aux)._replace(acc=c.aux.acc)
-            c = c._replace(x=sg(c.x), x_prev=sg(c.x_prev), aux=aux)
-        return inner(c), row
-
-    if axes is None:
-        return jax.lax.scan(block, carry, None, length=n_blocks)
-    carry, rows = jax.lax.scan(block, _move_batch(carry, 0, -1), None, length=n_blocks)
-    return _move_batch(carry, -1, 0), rows
+    """``n_blocks`` log intervals of the fixed-step loop for ``cfg`` (funnel_jax.sim.loop.advance of its stage)."""
+    return loop.advance(carry, params, cfg, comps, stage_of(cfg), n_blocks, axes)
 
 
-def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, axes=None) -> tuple[LogRecord, dict]:
-    """Final logged row (t = k dt) and the named metrics; axes as in :func:`advance`.
-
-    The final state counts for maxima, crossings and convergence, not for integrals.
-    """
-    dtype = jnp.dtype(cfg.dtype)
-    if axes is None:
-        carry = _settle(carry, params, cfg)
-    else:
-        carry = _move_batch(_settle(_move_batch(carry, 0, -1), trailing_params(params), cfg), -1, 0)
-    t_end = carry.k.astype(dtype) * jnp.asarray(cfg.dt, dtype)
-    norm_steps = jnp.asarray(_norm_steps(cfg))
-
-    if cfg.control == "sampled":
-        def one_s(t, k, x, trig, acc, aux, p):
-            last, hw = _log_row_sampled(t, k, x, aux, p, cfg, comps, trig, with_hw=True)
-            acc = update_metrics(acc, t, k, last.out, last.nu, x.plant, p.metrics, jnp.zeros((), dtype), norm_steps)
-            return last, {**finalize(acc, t, cfg.norm_times), **sampled.finalize_hw(hw)}
-
-        last, metrics = _per_run(one_s, axes, 2, 4)(t_end, carry.k, carry.x, heading_trig(carry.x.plant.psi),
-                                                     carry.acc, carry.aux, params)
-        return last, metrics, carry.x
-
-    def one(t, k, x, trig, acc, p):
-        last = log_row(t, x, p, cfg, comps, trig)
-        acc = update_metrics(acc, t, k, last.out, last.nu, x.plant, p.metrics, jnp.zeros((), dtype), norm_steps)
-        return last, finalize(acc, t, cfg.norm_times)
-
-    last, metrics = _per_run(one, axes, 2, 3)(t_end, carry.k, carry.x, heading_trig(carry.x.plant.psi), carry.acc, params)
-    return last, metrics, carry.x
+def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, axes=None):
+    """The last row, the metrics and the final state (funnel_jax.sim.loop.finish of the stage of ``cfg``)."""
+    return loop.finish(carry, params, cfg, comps, stage_of(cfg), axes)
 
 
 def _rollout(params: Params, cfg: RunConfig, axes) -> RolloutResult:
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     comps = components(cfg)  # resolved once; every stage below is handed this value
-    carry, rows = advance(init_carry(params, cfg, comps, axes), params, cfg, comps, cfg.n_logs, axes)
-    last, metrics, final = finish(carry, params, cfg, comps, axes)
+    stage = stage_of(cfg)  # chosen once
+    carry, rows = loop.advance(loop.init_carry(params, cfg, comps, stage, axes), params, cfg, comps, stage, cfg.n_logs,
+                               axes)
+    last, metrics, final = loop.finish(carry, params, cfg, comps, stage, axes)
     return RolloutResult(append_row(rows, last, axes is not None), metrics, final)
 
 
@@ -411,14 +189,6 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
         return _error_controlled(params, cfg)
     return _rollout(params, cfg, None)
 
-
-# Integration steps per iteration of the inner scan. With one, XLA:CPU copies 34 buffers per step
-# (the branches' outputs into the carry, the state into x_prev: a while loop keeps each carry slot
-# in one buffer); with two it alternates the buffers and 1 copy per iteration is left. Bit for bit
-# the same numbers, 1.2x for a batch, 1.3x for one run; more steps compile slower and run no
-# faster (results/bench/NOTES.md).
-UNROLL = 2
-GRAD_UNROLL = 1  # the same inside a checkpointed (gradient) program, see advance
 
 def rollout_batch(params: Params, cfg: RunConfig) -> RolloutResult:
     """Simulate a batch in lock-step (pure; jit/grad it): any leaf may carry a leading batch axis.

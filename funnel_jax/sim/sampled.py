@@ -1,7 +1,7 @@
 """Sampled-data control: the controller evaluated every T_c, τ held (zero-order hold), sensors and thrusters.
 
-With ``RunConfig(control="sampled")`` the rollout (funnel_jax.sim.rollout.advance) steps this loop
-instead of the continuous one. Per integration step k (t = k dt), with N = T_c / dt
+With ``RunConfig(control="sampled")`` the fixed-step loop (funnel_jax.sim.loop.advance) steps this
+loop instead of the continuous one: :data:`STAGE` gives its step, its logged row and its end. Per integration step k (t = k dt), with N = T_c / dt
 (``sensor.control_period``; 0 = every step):
 
 1. the true measurement at t (the same ṗ, trig and reference as the continuous loop);
@@ -45,10 +45,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from funnel_jax.model.controllers.base import ControlOutput, Measurement, Reference
-from funnel_jax.sim.solvers.base import axpy, materialise
-from funnel_jax.model.fastmath import heading_trig
-from funnel_jax.params import funnel_width
+from funnel_jax.model.fastmath import heading_trig, libm_sincos
 from funnel_jax.model.sensors import steps_per_sample
+from funnel_jax.params import funnel_width
+from funnel_jax.sim.loop import Carry, LogRecord, SimState, Stage, final_metrics, fold_step
+from funnel_jax.sim.solvers.base import axpy, materialise
 from funnel_jax.sim.zones import split_at_crossing
 
 Array = jax.Array
@@ -247,3 +248,54 @@ def finalize_hw(acc: HwAcc) -> dict:
 def log_signals(out: ControlOutput, tau_cmd) -> ControlOutput:
     """The logged output: τ applied, plus the commanded τ as signal ``tau_cmd``."""
     return out._replace(signals={**out.signals, "tau_cmd": tau_cmd})
+
+
+# ---- the sampled loop as a stage of the fixed-step loop (funnel_jax.sim.loop.advance) ----
+
+
+def log_row(t, k, x: SimState, hold: Hold, p, cfg, comps, trig=None, with_hw: bool = False):
+    """The logged row of the sampled loop at step k: the true ξ, the τ applied from t on, the held command.
+
+    with_hw: also the hardware accumulators with the final sample folded in (weight 0: it counts for the maxima).
+    """
+    trig = libm_sincos(x.plant.psi) if trig is None else trig
+    out, _, h, _, sat = control(t, k, x, hold, p, cfg, comps, trig)
+    zone = comps.scenario.zone(x.plant.x, x.plant.y, cfg.current_layout)
+    ref = comps.scenario.reference(t, p.scenario)
+    row = LogRecord(t, x.plant, ref.p, funnel_width(t, p.metrics), log_signals(out, h.tau_cmd),
+                    jnp.asarray(zone, jnp.int32))
+    if with_hw:  # the final sample counts for the maxima (weight 0)
+        return row, update_hw(hold.acc, hold.tau_cmd, h.tau_cmd, sat, jnp.zeros((), jnp.result_type(t)),
+                              hw_scale(p, cfg, k))
+    return row
+
+
+def _step(c: Carry, t, hot, cfg, comps, dt, norms) -> Carry:
+    """One step of the sampled loop from the settled carry: sample if due, hold, actuate, integrate the plant."""
+    trig = heading_trig(c.x.plant.psi)
+    out, p_dot, hold, ctrl, sat = control(t, c.k, c.x, c.aux, hot, cfg, comps, trig)
+    incr = plant_increment(t, c.x, out.tau, hot, cfg, comps, p_dot, trig, (hold.tau_cmd, c.aux.actuator))
+    x_stepped = SimState(axpy(dt, incr, c.x.plant), ctrl)
+    out = out._replace(signals={})
+
+    def fold_s(frozen: bool):
+        def apply(x, x_stepped, out, acc, old, new, sat):
+            x_new, new_acc, tau_bad = fold_step(frozen, t, c.k, x, x_stepped, out, acc, hot.metrics, dt, norms)
+            live = ~acc.diverged if frozen else None
+            hw = update_hw(old.acc, old.tau_cmd, new.tau_cmd, sat, dt, hw_scale(hot, cfg, c.k), live)
+            h = new if not frozen else jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, old)
+            return x_new, new_acc, tau_bad, h._replace(acc=hw)
+        return apply
+
+    x_new, acc, tau_bad, hold = jax.lax.cond(
+        jnp.any(c.acc.diverged), fold_s(True), fold_s(False), c.x, x_stepped, out, c.acc, c.aux, hold, sat)
+    return Carry(c.k + 1, x_new, acc, c.x, tau_bad, hold)
+
+
+def _final(t, k, x, trig, acc, hold, p, cfg, comps, norms):
+    last, hw = log_row(t, k, x, hold, p, cfg, comps, trig, with_hw=True)
+    return last, {**final_metrics(acc, t, k, last, x, p.metrics, cfg, norms), **finalize_hw(hw)}
+
+
+STAGE = Stage(init_hold, _step, log_row, _final)
+"""The sampled loop's stage of the fixed-step loop (``RunConfig(control="sampled")``)."""
