@@ -31,7 +31,7 @@ from funnel_jax.study.precision.sample import OUTCOMES, Job, confirm_subset
 
 
 def report_stem(truth_output: str = "held", truth_switch: str = "stage") -> str:
-    """The report's file name without suffix: verified_precision[_stagewise][_located]."""
+    """The report's file name without suffix: ``verified_precision``, with ``_stagewise``, ``_located`` as apply."""
     return ("verified_precision" + ("" if truth_output == "held" else f"_{truth_output}")
             + ("" if truth_switch == "stage" else f"_{truth_switch}"))
 
