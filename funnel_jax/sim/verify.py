@@ -27,6 +27,8 @@ of each primary event time's error, and a status:
   verdict changed     a verdict (violated, diverged, converged) differs at the finer integration;
   chaotic             the probe changes a verdict or moves an event time beyond the tolerance:
                       the answer is not reproducible at all, only a statistical statement is;
+  time not settled    (the ladder only) verdicts agree at every rung tried, and an event time is
+                      still unsettled at the last rung: the ladder ran out of rungs (its verdict is kept);
   time not converged  verdicts agree, an event time's estimated error exceeds the tolerance (the
                       class of a time that no step tried settles; its verdict is kept);
   verified            none of these.
@@ -52,6 +54,34 @@ is the fine scheme again at h / r², and it asks whether the check itself is set
 only where |T_{h/r} − T_{h/r²}| ≤ max(``settle_rtol`` |T_{h/r²}|, resolution) and the primary is within
 the time's tolerance of T_{h/r²}.
 
+The ladder (``ladder = true``). The checks above pay every level for every run at full horizon. A ladder
+pays the finer steps only where they are needed: the primary (rung 0), the probes and rung 1 at
+dt / r (r = ``refine``) for every run, then rung k at dt / r^k (up to ``rungs`` − 1) only for the runs
+that the last two rungs leave unsettled and the probes do not flag as chaotic (no rung changes a chaotic
+run's status); those are gathered into a batch of their own (:func:`rung_lanes`: a power of two ≥ 2,
+padded with the last run) whose lanes carry each run's own bits. A run is settled at its finest rung
+when its verdicts there equal those of the rung before, and for every event time T neither of the two
+rungs has it, or both do, |T_k − T_{k−1}| ≤ tol and band ≤ tol, tol = max(time_rtol |T_k|,
+time_atol_steps · dt). The band is Roache's grid convergence index (P. J. Roache, *Verification and
+Validation in Computational Science and Engineering*, Hermosa, 1998; ASME V&V 20-2009, *Standard for
+Verification and Validation in Computational Fluid Dynamics and Heat Transfer*):
+
+    GCI = Fs |T_k − T_{k−1}| / (r^p − 1),
+
+with p = p_obs of the last three rungs (the formula above) and Fs = 1.25 where P_OBS_MIN < p_obs ≤ p +
+``order_tol``; elsewhere, or with two rungs only, the scheme's formal order with Fs = 3. Noise floor
+(``noise_floor``): the closed loop amplifies rounding, so near the loop's own sensitivity the differences
+between rungs are noise and so is p_obs (it can come out anywhere, a small band included). With
+``noise_floor = "probe"`` the band is at least the probe's shift of the time, |T_primary − T_probe|,
+the loop's sensitivity measured for that run; with "none" it is not floored by the probe. Always
+band = max(GCI, floor, time_atol_steps · h_k): an event is detected at step times. A time whose band
+is within the tolerance is settled, whatever p_obs. The primary's error is max(|T_primary − T_finest|
++ GCI, the probe floor), and the primary's time passes within max(time_rtol |T_finest|,
+time_atol_steps · dt). Statuses: "verdict changed" where a verdict differs at any rung tried;
+"chaotic"; "time not settled" where the last rung leaves a time unsettled; "time not converged"
+where every time is settled but the primary's is off by more than its tolerance (the finest rung's
+columns then hold the settled time) or ill-conditioned (below); else "verified".
+
 Conditioning. Agreement between levels does not make a time well defined: where |ξ| grazes ν or ε
 every integration, however fine, puts the time somewhere else. The metrics keep the near-event times
 with a margin δ = ``MetricParams.near_margin`` (default 1 %): the first t with |ξ_i| ≥ (1 − δ) ν and the
@@ -66,6 +96,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -78,10 +109,14 @@ VERDICTS = ("violated", "diverged", "converged")
 EVENT_TIMES = ("first_violation_time", "divergence_time", "conv_time")
 NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_conv_time"}  # metrics.finalize
 FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
-STATUSES = ("verified", "time not converged", "chaotic", "verdict changed")
+STATUSES = ("verified", "time not converged", "time not settled", "chaotic", "verdict changed")
 KEYS = {"refine", "integrator", "actuator_output", "current_switch", "time_rtol", "time_atol_steps", "chaos",
-        "chaos_times", "chaos_size", "levels", "order_tol", "settle_rtol"}
+        "chaos_times", "chaos_size", "levels", "order_tol", "settle_rtol", "ladder", "rungs", "noise_floor"}
 CHAOS_SIZES = ("fixed", "error")
+NOISE_FLOORS = ("probe", "none")  # the ladder's floor of a time's band (module doc, "The ladder")
+RUNGS_MAX = 8  # the ladder's most rungs: dt / refine^7 at most
+GCI_FS = {3: 1.25, 2: 3.0}  # Roache's safety factor by the rungs behind the order (observed from 3, formal from 2)
+P_OBS_MIN = 0.5  # an observed order at or below it is noise, not convergence
 CHAOS_MAX = 1e-3  # the largest probe, relative: beyond it a probe is a different run, not a perturbation
 
 
@@ -116,6 +151,12 @@ class Verification:
       order_tol: with 3 levels of one scheme, how far the observed order may be from the scheme's (> 0); default 1.
       settle_rtol: with 3 levels of another fine scheme, how far apart the fine and the finer run's
         event times may be, relative (0 < rtol ≤ 1; at least time_atol_steps primary steps); default 1 %.
+      ladder: check by a ladder of rungs dt / refine^k that escalates only the runs not yet settled
+        (module doc, "The ladder"); default False. The primary's scheme only, fixed steps, levels 2.
+      rungs: the ladder's most rungs, the primary included (integer 2 … 8): rung k runs at dt / refine^k;
+        default 4 (down to dt / 8 at refine = 2). Only with ``ladder``.
+      noise_floor: the floor of a ladder time's error band: "probe" (the chaos probe's shift of the
+        time, which needs chaos > 0) or "none" (the resolution alone); default "probe". Only with ``ladder``.
     """
 
     refine: int = 2
@@ -130,6 +171,9 @@ class Verification:
     order_tol: float = 1.0
     current_switch: str | None = None
     settle_rtol: float = 0.01
+    ladder: bool = False
+    rungs: int = 4
+    noise_floor: str = "probe"
 
     def __post_init__(self):
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 2 <= self.refine <= 64:
@@ -165,12 +209,41 @@ class Verification:
             raise ValueError(f"verify.chaos_times={self.chaos_times!r} must be a non-empty list of distinct "
                              "times ≥ 0 s")
         object.__setattr__(self, "chaos_times", tuple(float(t) for t in times))
+        self._check_ladder()
+
+    def _check_ladder(self) -> None:
+        """Refuse ladder settings out of range, or given without ``ladder`` (what runs is then not what was asked)."""
+        if not isinstance(self.ladder, bool):
+            raise ValueError(f"verify.ladder={self.ladder!r} must be true or false")
+        if isinstance(self.rungs, bool) or not isinstance(self.rungs, int) or not 2 <= self.rungs <= RUNGS_MAX:
+            raise ValueError(f"verify.rungs={self.rungs!r} must be an integer in [2, {RUNGS_MAX}] (the primary and "
+                             "at least one finer rung)")
+        if self.noise_floor not in NOISE_FLOORS:
+            raise ValueError(f"verify.noise_floor={self.noise_floor!r} is not one of {', '.join(NOISE_FLOORS)}")
+        if not self.ladder:
+            if (self.rungs, self.noise_floor) != (4, "probe"):
+                raise ValueError("verify.rungs and verify.noise_floor set the ladder: add ladder = true or leave them "
+                                 "out")
+            return
+        if self.levels != 2:
+            raise ValueError(f"verify.levels={self.levels} and verify.ladder: the ladder chooses its own levels "
+                             "(rungs); leave levels out")
+        other = [k for k in ("integrator", "actuator_output", "current_switch") if getattr(self, k) is not None]
+        if other:
+            raise ValueError(f"verify.ladder observes the order of the primary's own scheme: leave verify.{other[0]} "
+                             "out (another fine scheme is checked with levels = 2 or 3)")
+        if self.noise_floor == "probe" and self.chaos == 0:
+            raise ValueError("verify.noise_floor='probe' floors each band by the chaos probe's shift, and "
+                             "verify.chaos = 0 runs no probe: set chaos > 0 or noise_floor = 'none'")
 
     def check(self, cfg: RunConfig) -> None:
         """Refuse, before any compute, settings that cannot be verified with ``cfg`` (as the runs will use it)."""
         from funnel_jax.sim.driver import kick_log_index
 
         self.fine_config(cfg)
+        if self.ladder and cfg.stepsize != "constant":
+            raise ValueError("verify.ladder needs a fixed step (stepsize 'constant'): an error-controlled run has no "
+                             "order to observe")
         if self.levels == 3 and cfg.stepsize != "constant":
             raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no "
                              "order to observe")
@@ -218,6 +291,10 @@ class Verification:
             raise ValueError(f"verify: the fine run's settings ({', '.join(f'{k}={v!r}' for k, v in out.items())}) "
                              f"do not apply to this run: {e}") from None
 
+    def rung_config(self, cfg: RunConfig, k: int) -> RunConfig:
+        """The ladder's rung k (0 = the primary): cfg at dt / refine^k."""
+        return cfg if k == 0 else cfg.replace(dt=cfg.dt / self.refine**k)
+
     def finer_config(self, cfg: RunConfig) -> RunConfig:
         """The third level's settings (levels = 3): the fine run's scheme at dt / refine²."""
         return self.fine_config(cfg).replace(dt=cfg.dt / self.refine**2)
@@ -231,7 +308,8 @@ class Verification:
     def cost(self, cfg: RunConfig) -> float:
         """Cost of a verified batch in plain batches.
 
-        Primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels).
+        Primary + probe + refine × the fine scheme's stages (+ refine² at 3 levels). A ladder's is its
+        least, every run settled at the first rung (each run escalated to rung k adds refine^k / batch size).
         """
         fine = self.refine * components(self.fine_config(cfg)).integrator.stages / components(cfg).integrator.stages
         probes = len(self.chaos_times) if self.chaos > 0 else 0
@@ -319,45 +397,133 @@ def run_verified(params: Params, cfg: RunConfig, v: Verification, run=None, **ru
 
     ``run`` is the rollout driver (funnel_jax.sim.driver.run by default); every run gets ``run_kw``.
     An ``on_segment(fraction)`` in it sees the fraction of the whole verified work done: each run's
-    share is its number of steps (the fine run at dt / 2 counts twice the primary). A single run (no
-    batch axis) gives columns of length 1.
+    share is its number of steps (the fine run at dt / 2 counts twice the primary); with a ladder,
+    the fraction of the most work the ladder can take (every run at every rung), 1 at its end. A
+    single run (no batch axis) gives columns of length 1. With ``v.ladder`` the columns are those of
+    :func:`compare_ladder`.
     """
     if run is None:
         from funnel_jax.sim.driver import run
     v.check(cfg)
     report = run_kw.pop("on_segment", None)
+    if v.ladder:
+        return _run_ladder(params, cfg, v, run, report, run_kw)
+    plan, probes, sized = _plan(params, cfg, v)
+    if v.levels == 3:
+        plan["finer"] = (params, v.finer_config(cfg), {})
+    total = sum(c.n_steps for _, c, _ in plan.values())
+    out = _run_plan(plan, sized, cfg, v, run, run_kw, None if report is None else lambda s: report(s / total))
+    primary = out["primary"]
+    finer = _rows(out["finer"].metrics) if "finer" in out else None
+    probe = [_rows(out[name].metrics) for name in probes] or None
+    return primary, compare(_rows(primary.metrics), _rows(out["fine"].metrics), probe, cfg, v, finer=finer)
+
+
+def _rows(m: dict) -> dict[str, np.ndarray]:
+    """Metrics as (n,) arrays (a single run's as length 1)."""
+    return {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}
+
+
+def _plan(params: Params, cfg: RunConfig, v: Verification) -> tuple[dict, list[str], bool]:
+    """(name → (params, cfg, driver extras) of the primary, the probes and the fine run in the order they run,
+    the probes' names, whether the probes are sized by the fine run)."""
     # The probe at t = 0 has the primary's shapes and settings, so it reuses the compiled program; run
     # apart (not stacked in one batch with the primary) its numbers cannot touch the primary's. A later
     # probe is the primary's run kicked at its time (driver.run's ``kick``).
     # Error-sized probes read the fine run's state at their times, so the fine run goes before them.
-    from funnel_jax.sim.driver import kick_log_index
-
     sized = v.chaos > 0 and v.chaos_size == "error"
     probes = [f"probe{j}" for j in range(len(v.chaos_times))] if v.chaos > 0 else []
     probe_plan = {name: (perturbed(params, v.chaos), cfg, {}) if t == 0 else (params, cfg, {"kick": (t, Kick(v.chaos))})
                   for t, name in zip(v.chaos_times, probes)}
     fine = {"fine": (params, v.fine_config(cfg), {})}
-    plan = {"primary": (params, cfg, {}), **(fine | probe_plan if sized else probe_plan | fine)}
-    if v.levels == 3:
-        plan["finer"] = (params, v.finer_config(cfg), {})
-    total, done, out = sum(c.n_steps for _, c, _ in plan.values()), 0, {}
+    return {"primary": (params, cfg, {}), **(fine | probe_plan if sized else probe_plan | fine)}, probes, sized
+
+
+def _run_plan(plan: dict, sized: bool, cfg: RunConfig, v: Verification, run, run_kw: dict, report) -> dict:
+    """Run a :func:`_plan` (name → RolloutResult); ``report(steps)``, if given, sees the steps done so far."""
+    from funnel_jax.sim.driver import kick_log_index
+
+    done, out = 0, {}
     for name, (p, c, extra) in plan.items():  # primary, probes, fine, finer (fine first for sized probes)
         if sized and "kick" in extra:
             t = extra["kick"][0]
             extra = {"kick": (t, Kick(error_sizes(out["primary"], out["fine"], kick_log_index(t, cfg), v.chaos)))}
         kw = dict(run_kw, **extra)
         if report is not None:
-            kw["on_segment"] = lambda f, d=done, w=c.n_steps: report((d + f * w) / total)
+            kw["on_segment"] = lambda f, d=done, w=c.n_steps: report(d + f * w)
         out[name] = run(p, c, **kw)
         done += c.n_steps
+    return out
+
+
+def rung_lanes(n_runs: int, n_batch: int | None) -> int:
+    """Lanes of a rung's gathered batch of ``n_runs`` runs: the next power of two, at least 2, at most
+    max(n_batch, 2) (n_batch: the whole batch's size).
+
+    Powers of two bound the programs a rung compiles to log2(batch) sizes, reused from chunk to
+    chunk. At least 2 lanes: a batch of one lane is vectorised otherwise, and its last bits differ from
+    the same run in any batch of two or more (each lane of which carries its run's own bits).
+    """
+    lanes = max(2, 1 << max(0, n_runs - 1).bit_length())
+    return min(lanes, max(n_batch or 2, 2))
+
+
+def gather_runs(params: Params, idx: np.ndarray, lanes: int) -> Params:
+    """Runs ``idx`` of a batch as a batch of ``lanes`` of their own (padded by repeating the last run)."""
+    from funnel_jax.params import batch_axes
+
+    idx = np.asarray(idx, int)
+    take = np.concatenate([idx, np.repeat(idx[-1:], lanes - len(idx))])
+    return jax.tree_util.tree_map(lambda a, ax: a if ax is None else np.asarray(a)[take], params, batch_axes(params))
+
+
+def _run_ladder(params: Params, cfg: RunConfig, v: Verification, run, report, run_kw: dict):
+    """The ladder (module doc): primary, probes and rung 1 for all runs, then each finer rung for the runs
+    the last rungs leave unsettled, gathered into a batch of :func:`rung_lanes`."""
+    from funnel_jax.params import batch_size
+
+    n_batch = batch_size(params)
+    plan, probes, sized = _plan(params, cfg, v)
+    # progress: the fraction of the most work (every run at every rung), reported monotonically
+    most = sum(c.n_steps for _, c, _ in plan.values()) + sum(v.rung_config(cfg, k).n_steps
+                                                              for k in range(2, v.rungs))
+    state = {"done": 0.0}
+
+    def steps(s):
+        if report is not None:
+            report(min(1.0, (state["done"] + s) / most))
+
+    out = _run_plan(plan, sized, cfg, v, run, run_kw, steps)
+    state["done"] = sum(c.n_steps for _, c, _ in plan.values())
     primary = out["primary"]
-
-    def rows(m):
-        return {k: np.atleast_1d(np.asarray(a)) for k, a in m.items()}
-
-    finer = rows(out["finer"].metrics) if "finer" in out else None
-    probe = [rows(out[name].metrics) for name in probes] or None
-    return primary, compare(rows(primary.metrics), rows(out["fine"].metrics), probe, cfg, v, finer=finer)
+    probe = [_rows(out[name].metrics) for name in probes] or None
+    rungs = [_rows(primary.metrics), _rows(out["fine"].metrics)]
+    n = len(rungs[0]["violated"])
+    used = np.full(n, 2)
+    shifts, chaotic = _probe_shifts(rungs[0], rungs[1], probe, cfg, v)
+    keys = VERDICTS + EVENT_TIMES + (("max_ratio",) if "max_ratio" in rungs[1] else ())
+    for k in range(2, v.rungs):
+        settled = _ladder_times(rungs, used, shifts, cfg, v)["settled"]
+        idx = np.flatnonzero((used == k) & ~settled & ~chaotic)
+        c = v.rung_config(cfg, k)
+        if len(idx) == 0:
+            break
+        rung = {name: np.zeros(n, bool) if name in VERDICTS else np.full(n, np.nan) for name in keys}
+        rungs.append(rung)
+        lanes = rung_lanes(len(idx), n_batch)
+        sub = params if n_batch is None else gather_runs(params, idx, lanes)
+        w = c.n_steps * (1.0 if n_batch is None else min(1.0, lanes / n_batch))  # this rung's share of its most
+        kw = dict(run_kw)
+        if report is not None:
+            kw["on_segment"] = lambda f, w=w: steps(f * w)
+        got = _rows(run(sub, c, **kw).metrics)
+        for name in keys:
+            rung[name][idx] = got[name][:len(idx)]
+        used[idx] = k + 1
+        state["done"] += w
+    if report is not None:
+        report(1.0)
+    return primary, compare_ladder(rungs, used, probe, cfg, v)
 
 
 def _times_differ(a: np.ndarray, b: np.ndarray, tol: np.ndarray) -> np.ndarray:
@@ -460,11 +626,133 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
             for t, f in sorted(zip(v.chaos_times, flagged), key=lambda tf: -tf[0]):  # earliest wins
                 at = np.where(f, t, at)
             out["chaotic_at"] = at
-    status = np.where(changed, STATUSES[3], np.where(chaotic, STATUSES[2],
-                                                     np.where(~converged, STATUSES[1], STATUSES[0])))
+    status = np.where(changed, "verdict changed", np.where(chaotic, "chaotic",
+                                                           np.where(~converged, "time not converged", "verified")))
     out.update(verdict_changed=changed, time_converged=converged, time_conditioned=conditioned,
                verify_status=status.astype(object),
-               verified=status == STATUSES[0])
+               verified=status == "verified")
+    return out
+
+
+def _probe_shifts(primary: dict, fine: dict, probe: list[dict] | None, cfg: RunConfig,
+                  v: Verification) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """(time → the probes' largest shift |T_probe − T| (NaN where none has the event), the runs the probes flag)."""
+    base = compare(primary, fine, probe, cfg, v)
+    n = len(primary["violated"])
+    return ({name: base.get(f"chaos_{name}_shift", np.full(n, np.nan)) for name in EVENT_TIMES},
+            base.get("chaotic", np.zeros(n, bool)))
+
+
+def _pick(rungs: list[dict], name: str, j: np.ndarray) -> np.ndarray:
+    """Per run i, rungs[j_i][name][i]; NaN (False for a verdict) where j_i < 0."""
+    stack = np.stack([np.asarray(r[name]) for r in rungs])
+    got = stack[np.clip(j, 0, None), np.arange(stack.shape[1])]
+    return np.where(j >= 0, got, False if stack.dtype == bool else np.nan)
+
+
+def ladder_band(a, b, c, h: np.ndarray, shift, order: int, v: Verification) -> tuple[np.ndarray, np.ndarray,
+                                                                                        np.ndarray]:
+    """(band, GCI, the observed order where it was used) of the finest rung's event time c (s).
+
+    a, b, c: the time at rungs k − 2, k − 1 and k (steps h r², h r and h; a NaN where there is no third rung
+    or the event is not at it); h: the finest rung's step, s; shift: the probes' shift of the time (NaN = no
+    event in either); order: the scheme's formal order. Grid convergence index (Roache 1998): the order
+    p_obs = log(|a − b| / |b − c|) / log r where P_OBS_MIN < p_obs ≤ order + order_tol, with Fs = 1.25;
+    else the formal order with Fs = 3; GCI = Fs |c − b| / (r^p − 1). The band is the largest of the GCI,
+    the resolution time_atol_steps · h and, with noise_floor "probe", the probe's shift. NaN where neither
+    b nor c has the event; inf where one of them only has it.
+    """
+    r = float(v.refine)
+    p_obs = _observed_order(a, b, c, v.refine)
+    sane = (p_obs > P_OBS_MIN) & (p_obs <= order + v.order_tol)  # NaN compares False: the formal order
+    d = np.abs(c - b)
+    p = np.where(sane, p_obs, order)
+    gci = np.where(sane, GCI_FS[3], GCI_FS[2]) * d / (r**p - 1.0)
+    floor = v.time_atol_steps * np.asarray(h, float)
+    if v.noise_floor == "probe":
+        floor = np.fmax(floor, np.nan_to_num(np.asarray(shift, float), nan=0.0))
+    one, none = np.isnan(b) != np.isnan(c), np.isnan(b) & np.isnan(c)
+    band = np.where(none, np.nan, np.where(one, np.inf, np.fmax(gci, floor)))
+    gci = np.where(none, np.nan, np.where(one, np.inf, gci))
+    return band, gci, np.where(sane, p_obs, np.nan)
+
+
+def _ladder_times(rungs: list[dict], used: np.ndarray, shifts: dict, cfg: RunConfig, v: Verification) -> dict:
+    """Each time's finest and coarser value, band, GCI, observed order and whether it is settled at the run's
+    finest rung (``used`` rungs per run); ``settled``: every time settled and the last two rungs' verdicts equal.
+
+    A time is settled where neither of the last two rungs has it, or both have it, they are within the
+    tolerance max(time_rtol |T|, time_atol_steps · dt) of each other and the band is within it too.
+    """
+    order = components(cfg).integrator.order
+    last = used - 1
+    h = cfg.dt / float(v.refine) ** last
+    atol = v.time_atol_steps * cfg.dt
+    out = {}
+    settled = np.ones(len(used), bool)
+    for name in VERDICTS:
+        settled &= _pick(rungs, name, last) == _pick(rungs, name, last - 1)
+    for name in EVENT_TIMES:
+        a, b, c = (_pick(rungs, name, last - j) for j in (2, 1, 0))
+        band, gci, p_obs = ladder_band(a, b, c, h, shifts[name], order, v)
+        tol = np.maximum(v.time_rtol * np.abs(c), atol)
+        ok = np.isnan(band) | ((band <= tol) & (np.abs(c - b) <= tol))
+        out[name] = {"finest": c, "coarser": b, "band": band, "gci": gci, "order": p_obs, "settled": ok}
+        settled &= ok
+    out["settled"] = settled
+    return out
+
+
+def compare_ladder(rungs: list[dict], used: np.ndarray, probe: dict | list[dict] | None, cfg: RunConfig,
+                   v: Verification) -> dict[str, np.ndarray]:
+    """Verification columns of a ladder (module doc, "The ladder") from the rungs' metrics.
+
+    rungs: rung k's metrics (name → (n,) arrays; rung 0 the primary, rung 1 at dt / r for every run, later
+    rungs valid only where ``used`` > k); used: (n,) the rungs each run took (≥ 2). Returns the columns of
+    :func:`compare` against rung 1 (``fine_*``, the probes', the conditioning) with, per run: ``rungs``,
+    ``finest_dt`` (s), ``finest_<verdict>``; per event time ``finest_<time>`` and ``coarser_<time>`` (the
+    last two rungs), ``<time>_band`` (s, :func:`ladder_band`), ``<time>_order`` (the observed order where
+    the band used it, else NaN) and ``<time>_err``, the primary's error, max(|T_primary − T_finest| + GCI,
+    the noise floor's probe shift), which passes within max(time_rtol |T_finest|, time_atol_steps · dt);
+    ``time_settled`` and the status, first that applies of "verdict changed" (a verdict differs at any
+    rung), "chaotic", "time not settled" (unsettled at the last rung: the ladder ran out), "time not
+    converged" (settled, but the primary's time is off by more than the tolerance, or ill-conditioned),
+    "verified".
+    """
+    used = np.asarray(used, int)
+    if len(rungs) < 2 or np.any(used < 2) or np.any(used > len(rungs)):
+        raise ValueError(f"a ladder needs the primary and rung 1 for every run, and at most {len(rungs)} rungs a run")
+    probes = [probe] if isinstance(probe, dict) else probe
+    out = compare(rungs[0], rungs[1], probes, cfg, v)
+    n = len(used)
+    shifts = {name: out.get(f"chaos_{name}_shift", np.full(n, np.nan)) for name in EVENT_TIMES}
+    chaotic = out.get("chaotic", np.zeros(n, bool))
+    lt = _ladder_times(rungs, used, shifts, cfg, v)
+    changed = np.zeros(n, bool)
+    for name in VERDICTS:
+        prim = np.asarray(rungs[0][name], bool)
+        for k in range(1, len(rungs)):
+            changed |= (used > k) & (np.asarray(rungs[k][name], bool) != prim)
+        out["finest_" + name] = _pick(rungs, name, used - 1)
+    atol = v.time_atol_steps * cfg.dt
+    converged = out["time_conditioned"].copy()
+    for name in EVENT_TIMES:
+        t = lt[name]
+        a, c = np.asarray(rungs[0][name], float), t["finest"]
+        floor = np.nan_to_num(shifts[name], nan=0.0) if v.noise_floor == "probe" else np.zeros(n)
+        with np.errstate(invalid="ignore"):
+            err = np.where(np.isnan(a) & np.isnan(c), np.nan,
+                           np.where(np.isnan(a) != np.isnan(c), np.inf, np.fmax(np.abs(a - c) + t["gci"], floor)))
+        tol = np.maximum(v.time_rtol * np.abs(np.where(np.isnan(c), a, c)), atol)
+        converged &= ~(np.nan_to_num(err, nan=0.0) > tol)
+        out.update({f"finest_{name}": c, f"coarser_{name}": t["coarser"], f"{name}_band": t["band"],
+                    f"{name}_order": t["order"], f"{name}_err": err})
+    settled = lt["settled"]
+    status = np.where(changed, "verdict changed", np.where(chaotic, "chaotic", np.where(
+        ~settled, "time not settled", np.where(~converged, "time not converged", "verified"))))
+    out.update(rungs=used.astype(np.int64), finest_dt=cfg.dt / float(v.refine) ** (used - 1), verdict_changed=changed,
+               time_converged=converged, time_settled=settled, verify_status=status.astype(object),
+               verified=status == "verified")
     return out
 
 
