@@ -4,6 +4,18 @@ Memory is O(1) per run whatever the horizon. Definitions (README, "Metrics"):
 integrals use the rectangle rule at the step times t_k = k dt, k = 0 … N-1; maxima,
 first/last crossing times and the convergence test also include the final state
 at t_N = tf. "Never happened" times are NaN.
+
+Chattering (``tau_u_tv_rate`` N/s, ``tau_r_tv_rate`` N m/s): the total variation of τ per second,
+Σ_k |τ_k - τ_{k-1}| over the run's samples divided by its duration, for each axis. It measures how
+much τ moves per second whatever the law; a robust term that has become ρ̂ sign(z) (eq 19) and is
+stepped explicitly flips τ across z = 0 nearly every step, and the sum grows with the flips, while a
+smooth τ gives about ∫|τ̇| dt / T. The samples are those :func:`update_metrics` folds, in order: on
+the fixed-step grid t_0 … t_N (the final state included; τ applied, so a held sampled-control τ moves
+at its samples only, and a lagging actuator's output at every step), on the error-controlled loop's
+accepted grid (a lower bound of the continuous τ's variation that the tolerance sets). The first
+sample has no predecessor and adds nothing; a non-finite τ adds nothing and is skipped (the next
+finite one is compared with the last finite one). A diverged run's frozen steps add nothing, and it is
+divided by its divergence time instead of the end time, so it is the rate up to its divergence.
 """
 from __future__ import annotations
 
@@ -44,6 +56,8 @@ class MetricsAcc(NamedTuple):
     last_near: Array  # (2,) last t with |ξ_i| ≥ (1 - δ) ε, -inf if never, s
     first_far: Array  # (2,) first t with |ξ_i| ≥ (1 + δ) ν, NaN if never, s
     last_far: Array  # (2,) last t with |ξ_i| ≥ (1 + δ) ε, -inf if never, s
+    tau_last: Array  # (2,) τ of the last folded sample with a finite τ (per axis), NaN before the first, N, N m
+    tau_tv: Array  # (2,) Σ |τ_k - τ_{k-1}| over the folded samples (the total variation of τ), N, N m
 
 
 def init_metrics(dtype, n_times: int) -> MetricsAcc:
@@ -71,6 +85,8 @@ def init_metrics(dtype, n_times: int) -> MetricsAcc:
         last_near=jnp.full(2, -jnp.inf, dtype),
         first_far=jnp.full(2, jnp.nan, dtype),
         last_far=jnp.full(2, -jnp.inf, dtype),
+        tau_last=jnp.full(2, jnp.nan, dtype),
+        tau_tv=z2,
     )
 
 
@@ -94,6 +110,16 @@ def _sum2(a: Array) -> Array:
     return a[0] + a[1]
 
 
+def _tau_step(tau: Array, tau_last: Array) -> Array:
+    """|τ - τ_last| per axis, 0 where either is non-finite (the first sample: τ_last is NaN), N, N m.
+
+    The difference is masked before the absolute value, so that no NaN reaches a gradient (a masked
+    |NaN| would still send 0 · NaN back to τ).
+    """
+    ok = jnp.isfinite(tau) & jnp.isfinite(tau_last)
+    return jnp.abs(jnp.where(ok, tau - tau_last, 0.0))
+
+
 def convergence_band(mp: MetricParams) -> Array:
     """ε of the finite-time convergence metric: conv_eps if > 0, else 2 ϱ∞ (the task's funnel), m."""
     return jnp.where(mp.conv_eps > 0, mp.conv_eps, 2.0 * mp.rho_inf)
@@ -114,7 +140,8 @@ def update_metrics(
     """Fold the sample at (t, step k) into the accumulators; frozen once diverged.
 
     nu is the task's funnel width ν(t) of eq (10) that ξ is measured against.
-    weight is dt for the steps 0 … N-1 and 0 for the final state (no integral part).
+    weight is dt for the steps 0 … N-1 and 0 for the final state (no integral part); the total
+    variation of τ counts every sample alike (the final one's step from the last), so it reads no weight.
     norm_steps (n_times,) are the step indices where ‖ξ‖ is recorded.
     all_live: static promise that the run has not diverged (no freeze masks).
     """
@@ -145,6 +172,8 @@ def update_metrics(
         last_near=jnp.where(abs_xi >= (1.0 - mp.near_margin) * eps, t, acc.last_near),
         first_far=jnp.where((ratio >= 1.0 + mp.near_margin) & jnp.isnan(acc.first_far), t, acc.first_far),
         last_far=jnp.where(abs_xi >= (1.0 + mp.near_margin) * eps, t, acc.last_far),
+        tau_last=jnp.where(jnp.isfinite(out.tau), out.tau, acc.tau_last),
+        tau_tv=acc.tau_tv + _tau_step(out.tau, acc.tau_last),
     )
     if all_live:
         return new
@@ -210,6 +239,11 @@ def finalize(acc: MetricsAcc, t_final: Array, norm_times: tuple[float, ...]) -> 
     m["far_violation_time"] = _far_violation(far_any, first_any, acc)
     m["far_conv_time"] = jnp.where(acc.diverged | ~jnp.all(converged), jnp.nan,
                                    jnp.max(jnp.maximum(acc.last_far, 0.0)))
+    # Chattering: the total variation of τ per second of the run, up to its divergence (module docstring).
+    duration = jnp.where(acc.diverged, acc.divergence_time, t_final)
+    tv_rate = jnp.where(duration > 0, acc.tau_tv / jnp.where(duration > 0, duration, 1.0), jnp.nan)
+    m["tau_u_tv_rate"] = tv_rate[0]
+    m["tau_r_tv_rate"] = tv_rate[1]
     return m
 
 
