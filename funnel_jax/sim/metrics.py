@@ -6,16 +6,17 @@ first/last crossing times and the convergence test also include the final state
 at t_N = tf. "Never happened" times are NaN.
 
 Chattering (``tau_u_tv_rate`` N/s, ``tau_r_tv_rate`` N m/s): the total variation of τ per second,
-Σ_k |τ_k - τ_{k-1}| over the run's samples divided by its duration, for each axis. It measures how
-much τ moves per second whatever the law; a robust term that has become ρ̂ sign(z) (eq 19) and is
-stepped explicitly flips τ across z = 0 nearly every step, and the sum grows with the flips, while a
-smooth τ gives about ∫|τ̇| dt / T. The samples are those :func:`update_metrics` folds, in order: on
-the fixed-step grid t_0 … t_N (the final state included; τ applied, so a held sampled-control τ moves
-at its samples only, and a lagging actuator's output at every step), on the error-controlled loop's
-accepted grid (a lower bound of the continuous τ's variation that the tolerance sets). The first
-sample has no predecessor and adds nothing; a non-finite τ adds nothing and is skipped (the next
-finite one is compared with the last finite one). A diverged run's frozen steps add nothing, and it is
-divided by its divergence time instead of the end time, so it is the rate up to its divergence.
+Σ_k |τ_k - τ_{k-1}| over the run's samples divided by its duration, for each axis, whatever the law.
+The paper law's robust term of eq (19) becomes ρ̂ sign(z) as δ_r e^{-σ_r t} decays, and an explicit
+fixed step then flips τ back and forth across z = 0: each flip adds twice its height, so the rate grows
+with the flips, while a smooth τ gives about ∫|τ̇| dt / T. The samples are those :func:`update_metrics`
+folds, in order: the fixed-step grid t_0 … t_N (the final state included; τ as applied, so a held
+sampled-control τ moves at its samples only and a lagging actuator's output at every step), or the
+error-controlled loop's accepted grid (its sum is at most the variation of the continuous τ between
+the samples; the tolerance sets the grid). The first sample has no predecessor and adds nothing; a
+non-finite τ adds nothing and is skipped (the next finite one is compared with the last finite one).
+The duration is the run's end (tf, or where the error-controlled loop stopped); a diverged run's frozen
+steps add nothing and it is divided by its divergence time, the rate up to its divergence.
 """
 from __future__ import annotations
 
