@@ -58,8 +58,14 @@ def integration_labels(spec_text: str) -> dict[str, str | None]:
            "checked with": None}
     if v is not None:
         refine = int(v.get("refine", 2))
-        out["checked with"] = (f"{v.get('integrator', integ)} {dt * 1e3 / refine:g}"
-                               + (f" and {dt * 1e3 / refine ** 2:g}" if int(v.get("levels", 2)) == 3 else "") + " ms"
+        if v.get("ladder", False):  # the escalating check: dt/r for every run, finer rungs where needed
+            rungs = int(v.get("rungs", 4))
+            steps = f"ladder {dt * 1e3 / refine:g} … {dt * 1e3 / refine ** (rungs - 1):g}" if rungs > 2 else \
+                f"ladder {dt * 1e3 / refine:g}"
+        else:
+            steps = f"{dt * 1e3 / refine:g}" + (f" and {dt * 1e3 / refine ** 2:g}" if int(v.get("levels", 2)) == 3
+                                                else "")
+        out["checked with"] = (f"{v.get('integrator', integ)} {steps} ms"
                                + (", stagewise thrusters"
                                   if v.get("actuator_output", base.get("actuator_output")) == "stagewise" else "")
                                + (", located zone crossings"
@@ -150,7 +156,9 @@ def run(results: str | pathlib.Path = HERE, log: Callable[[str], None] = print) 
             "(docs/guide/verification.md). Statuses (funnel_jax.sim.verify): *verdict changed* — a verdict (violated, "
             "diverged, converged) differs at the finer step; *chaotic* — the probe (initial state moved by 1e-10) "
             "changes a verdict or moves an event time by more than the tolerance (5 %, 2 steps); *time not "
-            "converged* — verdicts agree but an event time's estimated error exceeds the tolerance. The last "
+            "converged* — verdicts agree but an event time's estimated error exceeds the tolerance; *time not "
+            "settled* — (the escalating check, docs/guide/verification-ladder.md) verdicts held at every rung "
+            "tried and an event time was still not settled at the last. The last "
             "column compares only the safe / unsafe verdict (neither violated nor diverged), what a safe-set map "
             "shows.\n\n" + "\n".join(lines) + "\n")
     dirs = sorted(p.parent for p in root.rglob("_manifest.json"))
