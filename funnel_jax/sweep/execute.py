@@ -69,6 +69,8 @@ class SweepResult:
     chunks_run: list[int]
     chunks_skipped: list[int]
     wall_s: float
+    complete: bool = True  # False: a refined sweep's level waits for chunks of other shards
+    levels: list[dict] | None = None  # a refined sweep: each level's record (runs, chunks, cells split)
 
 
 def n_chunks(spec: SweepSpec) -> int:
@@ -131,11 +133,11 @@ def _machine(cpuinfo: str | None = None) -> dict:
     return {"cpu": cpu, "vector": _vector_width(flags), "cores": usable, "cores_total": os.cpu_count() or usable}
 
 
-def _session(spec: SweepSpec, started: str, wall_s: float, chunks: list[int], executor: str) -> dict:
-    """The record of one ``run_sweep`` call that computed ``chunks``: when, how long, where, with what."""
+def _session(spec: SweepSpec, started: str, wall_s: float, chunks: list[int], executor: str, runs: int) -> dict:
+    """The record of one ``run_sweep`` call that computed ``chunks`` (``runs`` runs): when, how long, where, with
+    what."""
     here = process_info()
-    return {"started_utc": started, "wall_s": round(wall_s, 1), "chunks": sorted(chunks),
-            "runs": sum(min(spec.chunk_size, spec.n_runs - j * spec.chunk_size) for j in chunks),
+    return {"started_utc": started, "wall_s": round(wall_s, 1), "chunks": sorted(chunks), "runs": runs,
             "executor": executor, "machine": _machine(), "jax_version": here["jax_version"],
             "device": here["device"], "funnel_jax_version": __version__, "git_commit": _git_commit()}
 
@@ -198,17 +200,31 @@ def prepare_output(spec: SweepSpec, out: pathlib.Path, resume: bool, shard) -> S
         raise SpecError(f"output directory {out} holds this sweep run with other base parameters (params sha256 "
                         f"{str(old.get('params_sha256'))[:12]}…): a file its spec reads (params_file) has changed "
                         "since; choose another --out, or remove the directory to run it afresh")
-    stray = stray_chunks(out, n_chunks(spec))
+    total = planned_chunks(spec, old)
+    stray = stray_chunks(out, total)
     if stray:
         raise integrity.DatasetError(
-            f"{out / stray[0]} is not a chunk of this sweep (it has {n_chunks(spec)} chunks, chunk-000000 … "
-            f"{chunk_file(out, n_chunks(spec) - 1).stem}){f' (and {len(stray) - 1} more)' if len(stray) > 1 else ''}; "
+            f"{out / stray[0]} is not a chunk of this sweep (it has {total} chunks, chunk-000000 … "
+            f"{chunk_file(out, total - 1).stem}){f' (and {len(stray) - 1} more)' if len(stray) > 1 else ''}; "
             "move it out of the dataset directory, then rerun")
-    done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
-    if not resume and shard is None and done < n_chunks(spec):  # a complete sweep is simply left as it is
-        raise SpecError(f"output directory {out} already holds this sweep ({done} of {n_chunks(spec)} chunks); "
+    done = sum(chunk_file(out, j).exists() for j in range(total))
+    if spec.refine is not None:  # a refined sweep is complete once its last level is written
+        if not resume and shard is None and not (old.get("refine") or {}).get("complete"):
+            raise SpecError(f"output directory {out} already holds this refined sweep, unfinished ({done} chunks of "
+                            f"the levels planned so far); pass --resume to continue it")
+        return spec
+    if not resume and shard is None and done < total:  # a complete sweep is simply left as it is
+        raise SpecError(f"output directory {out} already holds this sweep ({done} of {total} chunks); "
                         "pass --resume to continue it")
     return spec
+
+
+def planned_chunks(spec: SweepSpec, manifest: dict | None) -> int:
+    """The chunks of ``spec``'s dataset: all of a grid's; of a refined sweep, those of the levels its manifest
+    has planned so far (its coarse grid's before)."""
+    if spec.refine is not None and manifest:
+        return max(int(manifest.get("n_chunks", 0)), n_chunks(spec))
+    return n_chunks(spec)
 
 
 class SweepWriteError(WriteError):
@@ -306,58 +322,102 @@ def run_sweep(
     plan = plan_table(spec)
     inside = check_plan(spec, plan)
     spec = prepare_output(spec, out, resume, shard)
+    go = _run_sweep if spec.refine is None else _run_refined
     try:
-        return _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs)
+        return go(spec, out, plan, inside, shard, progress, log, runner, on_runs)
     except WriteError as e:
-        done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec))) if out.is_dir() else 0
+        total = planned_chunks(spec, integrity.read_manifest(out) if out.is_dir() else None)
+        done = sum(chunk_file(out, j).exists() for j in range(total)) if out.is_dir() else 0
         raise SweepWriteError(e.errno, e.reason, e.path,
-                              f"{done} of {n_chunks(spec)} chunks are complete in {out}; free space (or fix the "
+                              f"{done} of {total} chunks are complete in {out}; free space (or fix the "
                               "file system), then rerun with --resume to continue") from e
 
 
 def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -> SweepResult:
     started, clock = _utc_now(), time.perf_counter()
+    _prepare_plan(spec, plan, inside, log)
+    mine = shard_chunks(spec, shard)
+    with runner.session(), contextlib.ExitStack() as stack:
+        out.mkdir(parents=True, exist_ok=True)
+        call = _Call(spec, out, runner, started, clock)
+        stack.callback(call.record)
+        t0 = time.perf_counter()
+        skipped = call.compute(mine, lambda j: plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size],
+                               lambda: _manifest(spec, integrity.read_manifest(out)), progress, log, on_runs)
+    return SweepResult(out, spec.n_runs, n_chunks(spec), sorted(call.done), skipped, time.perf_counter() - t0)
+
+
+def _prepare_plan(spec: SweepSpec, plan: pd.DataFrame, inside: np.ndarray, log, what: str = "") -> None:
+    """Add the bookkeeping columns (``_pset_hash`` second, ``_initially_inside``) to ``plan``; warn of outside
+    starts."""
     if not inside.all():
-        log(f"warning: {int((~inside).sum())} of {len(plan)} runs start outside the funnel "
+        log(f"warning: {int((~inside).sum())} of {len(plan)} runs{what} start outside the funnel "
             "(|ξ_i(0)| ≥ ϱ0); see the _initially_inside column")
     plan.insert(1, "_pset_hash", pset_hashes(spec, plan))
     plan["_initially_inside"] = inside
-    mine = shard_chunks(spec, shard)
-    found: dict[str, list[int]] = {}
 
-    def decide() -> list[int]:  # under the claims lock: what is intact, what is left to compute
-        good, bad = integrity.verify(out, mine, integrity.read_manifest(out))
-        for j, why in bad.items():
-            log(f"chunk {j} ({chunk_file(out, j).name}) is damaged: {why}; recomputing it")
-        found["good"] = good
-        return [j for j in mine if j not in good]
 
-    with runner.session(), contextlib.ExitStack() as stack:
-        out.mkdir(parents=True, exist_ok=True)
-        todo = stack.enter_context(integrity.claim(out, decide))
-        skipped = found["good"]
-        if todo:  # with nothing to do, a dataset is left exactly as it is (its manifest too)
-            integrity.write_manifest(out, _manifest(spec, integrity.read_manifest(out)))
-            recorded = (integrity.read_manifest(out) or {}).get("chunks", {})
-            for j in skipped:  # intact chunks from before checksums: record them now
-                if str(j) not in recorded:
-                    integrity.record_chunk(out, j)
-            write_text_atomic(spec.text, out / SPEC_COPY)
-            log(f"compiling the chunk program ({min(spec.chunk_size, spec.n_runs)} runs, {spec.cfg.integrator}"
-                f"{', sampled control' if spec.cfg.control == 'sampled' else ''}); the first chunk compiles, "
-                "tens of seconds")
-        meta = _metadata(spec)
+class _Call:
+    """One ``run_sweep`` call: computes chunks (:meth:`compute`, once or once per refinement level) and records
+    the session that wrote them in the manifest when it ends (:meth:`record`)."""
+
+    def __init__(self, spec: SweepSpec, out: pathlib.Path, runner, started: str, clock: float):
+        self.spec, self.out, self.runner, self.started, self.clock = spec, out, runner, started, clock
+        self.done: list[int] = []
+        self.runs = 0
+        self.compiled = False
+        self.meta = _metadata(spec)
+
+    def record(self) -> None:  # a session that wrote chunks is recorded however it ends; a resume adds its own
+        if self.done:
+            kind = "local" if isinstance(self.runner, LocalExecutor) else type(self.runner).__name__
+            _record_session(self.out, _session(self.spec, self.started, time.perf_counter() - self.clock, self.done,
+                                               kind, self.runs))
+
+    def compute(self, mine: list[int], rows_of: Callable[[int], pd.DataFrame], manifest: Callable[[], dict],
+                progress: bool, log, on_runs, desc: str = "") -> list[int]:
+        """Compute the chunks among ``mine`` not yet intact (chunk j's plan rows: ``rows_of(j)``); the intact ones.
+
+        Under a claim on them (integrity.claim). Only when there is something to compute is ``manifest()``
+        written and the spec copied; each chunk file is written here, atomically, and recorded.
+        """
+        spec, out = self.spec, self.out
+        found: dict[str, list[int]] = {}
+
+        def decide() -> list[int]:  # under the claims lock: what is intact, what is left to compute
+            good, bad = integrity.verify(out, mine, integrity.read_manifest(out))
+            for j, why in bad.items():
+                log(f"chunk {j} ({chunk_file(out, j).name}) is damaged: {why}; recomputing it")
+            found["good"] = good
+            return [j for j in mine if j not in good]
+
+        with integrity.claim(out, decide) as todo:
+            skipped = found["good"]
+            if todo:  # with nothing to do, a dataset is left exactly as it is (its manifest too)
+                integrity.write_manifest(out, manifest())
+                recorded = (integrity.read_manifest(out) or {}).get("chunks", {})
+                for j in skipped:  # intact chunks from before checksums: record them now
+                    if str(j) not in recorded:
+                        integrity.record_chunk(out, j)
+                write_text_atomic(spec.text, out / SPEC_COPY)
+                if not self.compiled:
+                    log(f"compiling the chunk program ({min(spec.chunk_size, spec.n_runs)} runs, "
+                        f"{spec.cfg.integrator}{', sampled control' if spec.cfg.control == 'sampled' else ''}); the "
+                        "first chunk compiles, tens of seconds")
+                    self.compiled = True
+            self._run(todo, rows_of, progress, on_runs, desc)
+        return skipped
+
+    def _run(self, todo: list[int], rows_of, progress: bool, on_runs, desc: str) -> None:
         from tqdm import tqdm
 
-        jobs = {j: plan.iloc[j * spec.chunk_size:(j + 1) * spec.chunk_size].reset_index(drop=True) for j in todo}
-        t0 = time.perf_counter()
-        done: list[int] = []
+        spec, out = self.spec, self.out
+        jobs = {j: rows_of(j).reset_index(drop=True) for j in todo}
         written: set[int] = set()
         finished = 0  # runs of the chunks written
         partial: dict[int, float] = {}  # runs simulated so far of unfinished chunks
-        with tqdm(total=sum(map(len, jobs.values())), unit="run", desc=spec.name, disable=not progress,
-                  smoothing=0.1) as bar:
-            total = sum(map(len, jobs.values()))
+        total = sum(map(len, jobs.values()))
+        with tqdm(total=total, unit="run", desc=spec.name + desc, disable=not progress, smoothing=0.1) as bar:
 
             def on_progress(j: int, runs: float) -> None:
                 partial[j] = runs
@@ -366,21 +426,15 @@ def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -
                     on_runs(int(finished + sum(partial.values())), total)
 
             watch = progress or on_runs is not None
-
-            def record() -> None:  # a session that wrote chunks is recorded however it ends; a resume adds its own
-                if done:
-                    kind = "local" if isinstance(runner, LocalExecutor) else type(runner).__name__
-                    _record_session(out, _session(spec, started, time.perf_counter() - clock, done, kind))
-
-            stack.callback(record)
-            with contextlib.closing(runner.run(spec, list(jobs.items()), on_progress if watch else None)) as chunks:
+            with contextlib.closing(self.runner.run(spec, list(jobs.items()),
+                                                    on_progress if watch else None)) as chunks:
                 for j, metrics, where in chunks:
                     if j in written:
                         raise RuntimeError(f"executor returned chunk {j} twice")
                     rows = jobs[j]
                     table = pd.concat([rows, metrics], axis=1)
                     table["_chunk"] = np.int32(j)
-                    write_parquet_atomic(table, chunk_file(out, j), metadata={**meta, **where})
+                    write_parquet_atomic(table, chunk_file(out, j), metadata={**self.meta, **where})
                     integrity.record_chunk(out, j)
                     partial.pop(j, None)
                     finished += len(rows)
@@ -388,8 +442,140 @@ def _run_sweep(spec, out, plan, inside, shard, progress, log, runner, on_runs) -
                     if on_runs is not None:
                         on_runs(int(finished + sum(partial.values())), total)
                     written.add(j)
-                    done.append(j)
-    return SweepResult(out, spec.n_runs, n_chunks(spec), sorted(done), skipped, time.perf_counter() - t0)
+                    self.done.append(j)
+                    self.runs += len(rows)
+
+
+def _plan_digest(plan: pd.DataFrame) -> str:
+    """sha256 of a level's plan: its columns' names and float64 / int64 bytes (what the level runs, exactly)."""
+    h = hashlib.sha256()
+    for c in plan.columns:
+        h.update(c.encode())
+        h.update(np.ascontiguousarray(plan[c].to_numpy()).tobytes())
+    return h.hexdigest()
+
+
+def _refined_manifest(spec: SweepSpec, levels: list[dict], complete: bool, old: dict | None) -> dict:
+    """The manifest of a refined sweep: the grid's (:func:`_manifest`) counting the runs and chunks of the levels
+    planned so far, and under ``"refine"`` the finest grid, each level's record and whether the last is written."""
+    from funnel_jax.sweep.refine import geometry
+
+    doc = _manifest(spec, old)
+    doc["n_runs"] = sum(lv["runs"] for lv in levels)
+    doc["n_chunks"] = sum(lv["chunks"] for lv in levels)
+    doc["refine"] = {**geometry(spec).to_json(), "times": list(spec.refine.times),
+                     "time_rtol": spec.refine.time_rtol, "planned": levels, "complete": complete}
+    return doc
+
+
+def _same(a: dict | None, b: dict) -> bool:
+    """Whether two manifests say the same, their chunk records and sessions aside."""
+    def strip(d):
+        return {k: v for k, v in (d or {}).items() if k not in ("chunks", "made")}
+    return strip(a) == strip(b)
+
+
+def _read_level(out: pathlib.Path, chunks: list[int]) -> pd.DataFrame:
+    """The rows of a level's chunks (each verified against the manifest), in ``_run_id`` order."""
+    man = integrity.read_manifest(out)
+    frames = []
+    for j in chunks:
+        why = integrity.chunk_problem(out, j, man)
+        if why is not None:
+            raise integrity.DatasetError(f"{chunk_file(out, j)}: damaged: {why}; rerun the sweep with --resume")
+        frames.append(pd.read_parquet(chunk_file(out, j)))
+    return pd.concat(frames, ignore_index=True).sort_values("_run_id", ignore_index=True)
+
+
+def _record_unrecorded(out: pathlib.Path, chunks: list[int], rows_of) -> None:
+    """Record the checksum of each chunk file of ``chunks`` that holds exactly its planned runs but has no record
+    (its writer stopped between the file and the record); integrity's own content check expects a grid's layout."""
+    import pyarrow.parquet as pq
+
+    man = integrity.read_manifest(out) or {}
+    for j in chunks:
+        path = chunk_file(out, j)
+        if str(j) in man.get("chunks", {}) or not path.exists():
+            continue
+        try:
+            got = pq.read_table(path, columns=["_run_id", "_chunk"]).to_pandas()
+        except Exception:  # pyarrow raises several types for a damaged file: recomputed by integrity.verify
+            continue
+        if got["_run_id"].tolist() == rows_of(j)["_run_id"].tolist() and (got["_chunk"] == j).all():
+            integrity.record_chunk(out, j)
+
+
+def _run_refined(spec, out, plan, inside, shard, progress, log, runner, on_runs) -> SweepResult:
+    """A sweep with a [refine] table: its coarse grid (``plan``), then each level planned from the rows before.
+
+    Each level's runs are chunks numbered on from the level before (a level starts a chunk); this shard
+    computes its chunks of each level, and stops where a level waits for chunks of other shards.
+    """
+    from funnel_jax.sweep.refine import level_plan
+
+    started, clock = _utc_now(), time.perf_counter()
+    cs = spec.chunk_size
+    i, n = shard or (0, 1)
+    old = integrity.read_manifest(out) if out.exists() else None
+    before = ((old or {}).get("refine") or {}).get("planned", []) if (old or {}).get("spec_sha256") == spec.digest \
+        else []
+    levels: list[dict] = []
+    rows: list[pd.DataFrame] = []
+    skipped: list[int] = []
+    first_chunk = first_run = 0
+    complete = True
+    with runner.session(), contextlib.ExitStack() as stack:
+        out.mkdir(parents=True, exist_ok=True)
+        call = _Call(spec, out, runner, started, clock)
+        stack.callback(call.record)
+        t0 = time.perf_counter()
+        for level in range(spec.refine.levels + 1):
+            if level:
+                plan = level_plan(spec, pd.concat(rows, ignore_index=True), level)
+                if not len(plan):
+                    log(f"refinement level {level}: no cell splits; the map is complete")
+                    break
+                inside = check_plan(spec, plan)
+            k = -(-len(plan) // cs)
+            rec = {"level": level, "runs": len(plan), "first_run": first_run, "first_chunk": first_chunk,
+                   "chunks": k, "plan_sha256": _plan_digest(plan)}
+            if level < len(before) and before[level] != rec:
+                raise integrity.DatasetError(
+                    f"{out}: refinement level {level} was planned otherwise when it was written ({before[level]}, "
+                    f"now {rec}); the code that plans it has changed: choose another --out")
+            levels.append(rec)
+            _prepare_plan(spec, plan, inside, log, f" of refinement level {level}" if level else "")
+            ids = list(range(first_chunk, first_chunk + k))
+
+            def rows_of(j, plan=plan, first=first_chunk):
+                return plan.iloc[(j - first) * cs:(j - first + 1) * cs]
+
+            doc = _refined_manifest(spec, levels, False, integrity.read_manifest(out))
+            if not _same(integrity.read_manifest(out), doc):
+                integrity.write_manifest(out, doc)
+            log(f"refinement level {level}: {len(plan)} runs in {k} chunk(s)" if level else
+                f"refinement: the coarse grid, {len(plan)} runs in {k} chunk(s), then up to {spec.refine.levels} "
+                "levels")
+            _record_unrecorded(out, ids, rows_of)
+            mine = [j for j in ids if j % n == i]
+            skipped += call.compute(mine, rows_of, lambda doc=doc: doc, progress, log, on_runs, f" level {level}")
+            good, _ = integrity.verify(out, ids, integrity.read_manifest(out))
+            missing = [j for j in ids if j not in good]
+            if missing:
+                log(f"refinement level {level} waits for chunk(s) {', '.join(map(str, missing[:8]))}"
+                    f"{'…' if len(missing) > 8 else ''} of other shards; rerun with --resume once they are written "
+                    "to plan the next level")
+                complete = False
+                break
+            rows.append(_read_level(out, ids))
+            first_chunk, first_run = first_chunk + k, first_run + len(plan)
+        if complete:
+            doc = _refined_manifest(spec, levels, True, integrity.read_manifest(out))
+            if not _same(integrity.read_manifest(out), doc):
+                integrity.write_manifest(out, doc)
+    total_runs, total_chunks = sum(lv["runs"] for lv in levels), sum(lv["chunks"] for lv in levels)
+    return SweepResult(out, total_runs, total_chunks, sorted(call.done), sorted(skipped), time.perf_counter() - t0,
+                       complete, levels)
 
 
 def load_dataset(out: str | pathlib.Path) -> pd.DataFrame:

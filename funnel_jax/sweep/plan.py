@@ -13,11 +13,20 @@ from funnel_jax.params import Params, canonical_ndim
 from funnel_jax.sim.validate import ParamError, initially_inside, set_param, validate_params
 from funnel_jax.sweep.spec import SpecError, SweepSpec, at_later_default, target
 
+LEVEL = "level"  # a refined sweep's column: the refinement level that ran the row (0: the coarse grid)
+
+
+def index_column(name: str) -> str:
+    """The column of a refined sweep that holds a refined axis's index on the finest grid (``i_x0``)."""
+    return f"i_{name}"
+
 
 def plan_table(spec: SweepSpec) -> pd.DataFrame:
     """Product of the axes (zipped names within an axis), in C order: the last axis varies fastest.
 
-    Columns: ``_run_id`` then one column per swept name (float64).
+    Columns: ``_run_id`` then one column per swept name (float64). A refined sweep's plan is its
+    coarse grid, level 0 (the levels after it: :func:`funnel_jax.sweep.refine.level_plan`), with the
+    columns ``level`` (0) and, per refined axis, its index on the finest grid (``i_x0``, int64).
     """
     sizes = [len(a.values) for a in spec.axes]
     idx = np.indices(sizes).reshape(len(sizes), -1) if sizes else np.zeros((0, 1), dtype=int)
@@ -25,6 +34,11 @@ def plan_table(spec: SweepSpec) -> pd.DataFrame:
     for j, axis in enumerate(spec.axes):
         for c, name in enumerate(axis.names):
             cols[name] = axis.values[idx[j], c]
+    if spec.refine is not None:
+        cols[LEVEL] = np.zeros(spec.n_runs, dtype=np.int64)
+        for name in spec.refine.axes:
+            j = next(j for j, a in enumerate(spec.axes) if a.names == (name,))
+            cols[index_column(name)] = idx[j].astype(np.int64) * spec.refine.stride
     return pd.DataFrame(cols)
 
 
@@ -107,4 +121,4 @@ def pset_hashes(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
     return out.astype(str)
 
 
-__all__ = ["SpecError", "batch_params", "check_plan", "plan_table", "pset_hashes"]
+__all__ = ["LEVEL", "SpecError", "batch_params", "check_plan", "index_column", "plan_table", "pset_hashes"]

@@ -26,6 +26,12 @@ A spec is a base run plus axes::
     integrator = "rk4"                  # the fine run's scheme (default: the base's)
     chaos_times = [0, 90]               # chaos probes: the state moved at t = 0 and at the log time ≥ 90 s
 
+    [refine]                            # optional: a grid refined at the boundary (funnel_jax.sweep.refine)
+    levels = 3                          # each level halves the spacing: 9 × 9 becomes an effective 65 × 65
+    axes = ["x0", "y0"]                 # linspace / logspace axes (1 to 3); the other axes are kept as they are
+    times = ["divergence_time"]         # event times that split a cell too (default none: the classes only) …
+    time_rtol = 0.05                    # … when its corners' times differ by more than this, relative
+
 Axis kinds: ``values`` (a list; a list of lists for zipped names), ``linspace`` /
 ``logspace`` ([start, stop, num]; logspace in decades), ``random`` (uniform),
 ``lhs`` (Latin hypercube) and ``sobol`` (scrambled Sobol'), the last three as
@@ -50,7 +56,7 @@ from funnel_jax.params import Params
 from funnel_jax.sim.inputs import InputError, build_run
 from funnel_jax.sim.validate import ParamError, check_read, groups_of, resolve
 
-TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify"}
+TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify", "refine"}
 BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times",
              "params", "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile",
              *STEP_SETTINGS}  # the error-controlled mode: stepsize = "pi" and its controller's settings
@@ -58,6 +64,11 @@ AXIS_KEYS = {"name", "names", "values", "linspace", "logspace", "random", "lhs",
 SAMPLERS = ("values", "linspace", "logspace", "random", "lhs", "sobol")
 SAMPLER_KEYS = {"low", "high", "n", "seed"}
 LOGSPACE_MAX_DECADE = 308  # 10^308 is the largest power of ten a float64 holds
+REFINE_KEYS = {"levels", "axes", "times", "time_rtol"}
+REFINE_TIMES = ("first_violation_time", "divergence_time", "conv_time")  # event times that may split a cell
+REFINE_MAX_LEVELS = 12
+REFINE_MAX_POINTS = 1 << 24  # points of the finest lattice of one slice (one value of every other axis)
+REFINE_TIME_RTOL = 0.05
 
 
 class SpecError(ValueError):
@@ -93,6 +104,28 @@ class Axis:
 
 
 @dataclasses.dataclass(frozen=True)
+class Refinement:
+    """A [refine] table: which grid axes are refined, how often, and what splits a cell.
+
+    ``fine`` holds each refined axis's values at the finest resolution, (num − 1)·2^levels + 1 of
+    them (logspace axes spaced in log); the axis of the spec keeps every 2^levels-th, its coarse grid.
+    ``axes`` are in the order of the spec's axes.
+    """
+
+    levels: int
+    axes: tuple[str, ...]
+    fine: tuple[np.ndarray, ...]
+    log: tuple[bool, ...]
+    times: tuple[str, ...] = ()
+    time_rtol: float = REFINE_TIME_RTOL
+
+    @property
+    def stride(self) -> int:
+        """Fine-grid points per coarse spacing: 2^levels."""
+        return 1 << self.levels
+
+
+@dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """A parsed, validated sweep spec."""
 
@@ -104,6 +137,7 @@ class SweepSpec:
     axes: tuple[Axis, ...]
     chunk_size: int
     verify: Any = None  # funnel_jax.sim.verify.Verification of a [verify] table, or None
+    refine: Refinement | None = None  # a [refine] table: the grid refined at the boundary
 
     @property
     def digest(self) -> str:
@@ -133,6 +167,7 @@ class SweepSpec:
 
     @property
     def n_runs(self) -> int:
+        """Runs of the product of the axes (of a refined sweep: its coarse grid, level 0)."""
         return int(np.prod([len(a.values) for a in self.axes])) if self.axes else 1
 
     @property
@@ -274,6 +309,70 @@ def parse_axis(i: int, table: Any, params: Params | None = None) -> Axis:
     return Axis(tuple(names), values)
 
 
+def parse_refine(table: Any, axes_doc: list, axes: tuple[Axis, ...]) -> tuple[Refinement, tuple[Axis, ...]]:
+    """The Refinement of a [refine] table and the axes with each refined one on its coarse grid.
+
+    ``axes_doc`` are the [[axis]] tables, ``axes`` their parsed values. Raises SpecError naming
+    ``refine.<key>`` and what is allowed, before any compute.
+    """
+    if not isinstance(table, dict):
+        raise SpecError("refine: expected a table [refine]")
+    unknown_keys(table, REFINE_KEYS, "refine")
+    if "levels" not in table:
+        raise SpecError(f"refine: missing 'levels' (an integer in [1, {REFINE_MAX_LEVELS}]: each halves the spacing)")
+    levels = table["levels"]
+    if not isinstance(levels, int) or isinstance(levels, bool) or not 1 <= levels <= REFINE_MAX_LEVELS:
+        raise SpecError(f"refine.levels: {levels!r} must be an integer in [1, {REFINE_MAX_LEVELS}]")
+    names = table.get("axes")
+    if not isinstance(names, list) or not 1 <= len(names) <= 3 or not all(isinstance(n, str) for n in names):
+        raise SpecError(f"refine.axes: {names!r} must be a list of 1 to 3 axis names, e.g. [\"x0\", \"y0\"]")
+    if len(set(names)) != len(names):
+        raise SpecError(f"refine.axes: {names!r} names an axis twice")
+    grid = {}  # name -> (axis position, kind, [start, stop, num])
+    for i, t in enumerate(axes_doc):
+        kind = next((k for k in SAMPLERS if k in t), None)
+        for n in axes[i].names:
+            grid[n] = (i, kind, t.get(kind))
+    for n in names:
+        if n not in grid:
+            raise SpecError(f"refine.axes: {n!r} is not an axis of this sweep (axes: {', '.join(grid)})")
+        i, kind, arg = grid[n]
+        if kind not in ("linspace", "logspace") or len(axes[i].names) != 1:
+            raise SpecError(f"refine.axes: {n!r} is a {kind} axis; only a linspace or logspace grid axis can be "
+                            "refined (the other axes are kept as they are)")
+        if arg[2] < 2:
+            raise SpecError(f"refine.axes: {n!r} has {arg[2]} value; a refined axis needs at least 2 (one cell)")
+    times = table.get("times", [])
+    if not isinstance(times, list) or any(t not in REFINE_TIMES for t in times) or len(set(times)) != len(times):
+        raise SpecError(f"refine.times: {times!r} must be a list of distinct event times among "
+                        f"{', '.join(REFINE_TIMES)} (default [], the outcome classes only)")
+    rtol = table.get("time_rtol", REFINE_TIME_RTOL)
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float)) or not (math.isfinite(rtol) and rtol > 0):
+        raise SpecError(f"refine.time_rtol: {rtol!r} must be a finite number > 0 (a relative tolerance of "
+                        "event times)")
+    order = sorted(names, key=lambda n: grid[n][0])  # as the axes of the spec
+    stride = 1 << levels
+    size = 1
+    fine, log, new_axes = [], [], list(axes)
+    for n in order:
+        i, kind, (start, stop, num) = grid[n]
+        size *= (num - 1) * stride + 1
+        if size > REFINE_MAX_POINTS:
+            raise SpecError(f"refine.levels: {levels} makes a finest grid of more than {REFINE_MAX_POINTS} points "
+                            f"over {', '.join(order)}; lower levels or the axes' num")
+        with np.errstate(over="raise", under="ignore"):
+            try:
+                f = (np.linspace if kind == "linspace" else np.logspace)(float(start), float(stop),
+                                                                         (num - 1) * stride + 1)
+            except FloatingPointError:
+                raise SpecError(f"axis[{i}].{kind}: the refined values overflow a float64") from None
+        fine.append(f)
+        log.append(kind == "logspace")
+        new_axes[i] = Axis(axes[i].names, f[::stride, None].copy())
+    refine = Refinement(levels, tuple(order), tuple(fine), tuple(log), tuple(times), float(rtol))
+    return refine, tuple(new_axes)
+
+
 def segmented(cfg: RunConfig) -> tuple[RunConfig, int]:
     """(cfg logging every tf / k, k) for the first k of 20, 10, 8, 5, 4, 2 that divides the steps; else (cfg, 1).
 
@@ -360,6 +459,9 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
     except ParamError as e:
         raise SpecError(str(e)) from None
     check_distinct_targets(cols, "axis", params)
+    refine = None
+    if "refine" in doc:  # the grid refined at the boundary (funnel_jax.sweep.refine)
+        refine, axes = parse_refine(doc["refine"], axes_doc, axes)
     verify = None
     if "verify" in doc:  # every run repeated at a finer integration (funnel_jax.sim.verify)
         from funnel_jax.sim.verify import from_table
@@ -369,4 +471,4 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
             verify.check(segmented(cfg)[0])  # the settings a chunk runs with (its log times place the probes)
         except ValueError as e:
             raise SpecError(str(e)) from None
-    return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify)
+    return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify, refine)
