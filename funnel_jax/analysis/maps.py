@@ -6,9 +6,9 @@ import pandas as pd
 
 from funnel_jax.sweep.execute import load_dataset
 
-__all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_safe_initial_conditions", "funnel_start_region", "grid",
-           "hatch_unverified", "load_dataset", "safe_fraction", "shrink_spec", "verdicts_verified", "verified_fraction",
-           "verified_only_rows"]
+__all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_refined_maps", "fig_safe_initial_conditions",
+           "funnel_start_region", "grid", "hatch_unverified", "load_dataset", "refined_outcome_grid", "run_cells",
+           "safe_fraction", "shrink_spec", "verdicts_verified", "verified_fraction", "verified_only_rows"]
 
 
 def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.DataFrame:
@@ -172,6 +172,150 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
         title = (title + "; " if title else "") + "not checked (no [verify] table: one integration, no finer one)"
     if title:
         fig.suptitle(title)
+    return fig
+
+
+def refined_outcome_grid(df: pd.DataFrame, x: str, y: str, geom, by: list[str]) -> pd.DataFrame:
+    """The class index (0 … 4) of every point of a refined dataset's finest grid over (x, y): rows y, columns x.
+
+    Each slice (a combination of the values of ``by``, the swept columns not refined) is filled first
+    (funnel_jax.sweep.refine.fine_classes: a point not run takes the class of the unsplit cell around it);
+    a point then shows the worst class over the slices and over a third refined axis, as a grid cell shows
+    the worst of its runs (funnel_jax.analysis.outcomes.cell_outcome). ``geom``: the dataset's
+    :class:`funnel_jax.sweep.refine.Geometry`.
+    """
+    from funnel_jax.sweep.refine import fine_classes, worst
+
+    if x not in geom.axes or y not in geom.axes or x == y:
+        raise ValueError(f"x = {x!r}, y = {y!r}: a refined map is drawn over two of its refined axes "
+                         f"({', '.join(geom.axes)})")
+    lattices = np.stack(list(fine_classes(df, geom, by).values()))  # (slices, N_1, …, N_D)
+    ix, iy = geom.axes.index(x), geom.axes.index(y)
+    other = tuple(k + 1 for k in range(len(geom.axes)) if k not in (ix, iy))
+    w = worst(lattices, axis=(0, *other))  # the two axes left, in the geometry's order
+    w = w.T if ix < iy else w  # rows y, columns x
+    return pd.DataFrame(w, index=pd.Index(geom.fine[iy], name=y), columns=pd.Index(geom.fine[ix], name=x))
+
+
+def run_cells(df: pd.DataFrame, x: str, y: str, geom, value: str | None = None):
+    """Each run's cell at its level over (x, y): (x0, x1, y0, y1, mean ``value``, level) per distinct cell.
+
+    A run of level ℓ stands for a cell 2^(levels − ℓ) finest-grid steps wide, centred on it (half-steps
+    in log on a logspace axis); runs of the same level at the same (x, y) — other slices — share a cell,
+    whose value is their mean. Sorted coarse first, so that drawn in order the finer cells lie on top.
+    """
+    from funnel_jax.sweep.plan import LEVEL, index_column
+
+    cols = [LEVEL, index_column(x), index_column(y)]
+    v = (df[value].astype(float) if value is not None else pd.Series(np.nan, index=df.index)).rename("_value")
+    g = v.groupby([df[c] for c in cols]).mean().reset_index().sort_values(cols, kind="stable")
+    out = {"level": g[LEVEL].to_numpy(), "value": g["_value"].to_numpy(float)}
+    for axis, name in ((x, "x"), (y, "y")):
+        k = geom.axes.index(axis)
+        f, lg = geom.fine[k], geom.log[k]
+        w = np.log10(f) if lg else f
+        dw = (w[-1] - w[0]) / (len(w) - 1)
+        h = (1 << (geom.levels - out["level"])) / 2.0
+        p = g[index_column(axis)].to_numpy(float)
+        lo, hi = w[0] + (p - h) * dw, w[0] + (p + h) * dw
+        out[name + "0"], out[name + "1"] = (10**lo, 10**hi) if lg else (lo, hi)
+    return pd.DataFrame(out)
+
+
+def _draw_cells(ax, cells: pd.DataFrame, cmap, norm=None, **kw):
+    """The cells of :func:`run_cells` as one PatchCollection coloured by their value (NaN white)."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    rects = [Rectangle((a, c), b - a, d - c) for a, b, c, d in cells[["x0", "x1", "y0", "y1"]].to_numpy()]
+    coll = PatchCollection(rects, cmap=cmap, norm=norm, linewidth=0.0, **kw)
+    coll.set_array(np.ma.masked_invalid(cells["value"].to_numpy(float)))
+    ax.add_collection(coll)
+    return coll
+
+
+def _leaf_outlines(ax, df: pd.DataFrame, x: str, y: str, geom, by: list[str]) -> None:
+    """Thin outlines of the cells that were not split, at their own size (each slice's; 2-D refinements)."""
+    from matplotlib.collections import LineCollection
+
+    from funnel_jax.sweep.plan import index_column
+    from funnel_jax.sweep.refine import leaf_cells
+
+    if len(geom.axes) != 2:
+        return
+    ix, iy = geom.axes.index(x), geom.axes.index(y)
+    fx, fy = geom.fine[ix], geom.fine[iy]
+    segs = set()
+    groups = df.groupby(list(by)).indices if by else {(): np.arange(len(df))}
+    for sel in groups.values():
+        ran = np.zeros(geom.shape, dtype=bool)
+        ran[tuple(df[[index_column(a) for a in geom.axes]].to_numpy(np.int64)[sel].T)] = True
+        for level, corners in leaf_cells(ran, geom.levels):
+            s = 1 << (geom.levels - level)
+            for c in corners:
+                a, b = int(c[ix]), int(c[iy])
+                segs.update({((a, b), (a + s, b)), ((a, b), (a, b + s)), ((a + s, b), (a + s, b + s)),
+                             ((a, b + s), (a + s, b + s))})
+    lines = [[(fx[p], fy[q]), (fx[r], fy[t])] for (p, q), (r, t) in sorted(segs)]
+    ax.add_collection(LineCollection(lines, colors="0.15", linewidths=0.3, alpha=0.5))
+
+
+def fig_refined_maps(df: pd.DataFrame, x: str, y: str, geom, by: list[str], title: str = "",
+                     mark: tuple | None = None, log: bool = True):
+    """:func:`fig_gain_maps` for a refined dataset: the outcome on its finest grid, the times at each run's level.
+
+    The outcome panel fills every point of the finest grid (:func:`refined_outcome_grid`) and outlines
+    the cells that were not split at their own size; the time panels draw each run as the cell of its
+    level (:func:`run_cells`), finer levels on top. Cells with a run whose verification did not pass are
+    hatched at that run's level. ``geom``: the dataset's Geometry (:func:`funnel_jax.sweep.refine.Geometry`,
+    kept in its manifest); ``by``: its swept columns that are not refined.
+    """
+    from funnel_jax.analysis.outcomes import fig_outcome_map
+    from funnel_jax.analysis.plots import plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)
+    g = refined_outcome_grid(df, x, y, geom, by)
+    fig_outcome_map(df, x, y, title=f"outcome on the finest grid ({g.shape[1]} × {g.shape[0]}; worst over "
+                    f"{', '.join(by) or 'runs'})", log=log, ax=axes[0], grid=g)
+    _leaf_outlines(axes[0], df, x, y, geom, by)
+    for ax, (col, label, cmap) in zip(axes[1:], (("first_violation_time", "first violation time [s]", "viridis"),
+                                                  ("divergence_time", "divergence time [s]", "magma"))):
+        cells = run_cells(df, x, y, geom, col)
+        vals = cells["value"].to_numpy(float)
+        cm = plt.get_cmap(cmap).with_extremes(bad="white")
+        if np.isfinite(vals).any():
+            from matplotlib.colors import Normalize
+
+            coll = _draw_cells(ax, cells, cm, Normalize(np.nanmin(vals), np.nanmax(vals)))
+            fig.colorbar(coll, ax=ax, label=label + "\n(white: never)")
+        else:
+            _draw_cells(ax, cells, cm)
+            ax.text(0.5, 0.5, f"no run: {label.split(' [')[0]}", transform=ax.transAxes, ha="center", va="center",
+                    bbox={"facecolor": "white", "edgecolor": "0.6"})
+        ax.set_title(f"{label.split(' [')[0]}, each run at its level")
+    lims = (g.columns.to_numpy(float), g.index.to_numpy(float))
+    for ax in axes:
+        if "verified" in df:
+            bad = df[~df["verified"].astype(bool)]
+            if len(bad):
+                _draw_cells(ax, run_cells(bad, x, y, geom), None, facecolor=(0.5, 0.5, 0.5, 0.35), edgecolor="0.2",
+                            hatch="///")
+        if log:
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        ax.set_xlim(_edges(lims[0], log)[[0, -1]])
+        ax.set_ylim(_edges(lims[1], log)[[0, -1]])
+        if mark is not None:
+            ax.plot(*mark, marker="*", color="cyan", markersize=14, markeredgecolor="k")
+        ax.set_xlabel(x)
+        ax.set_ylabel(y)
+    levels = df["level"].value_counts().sort_index()
+    runs = ", ".join(f"{int(n)} at level {lv}" for lv, n in levels.items())
+    full = int(np.prod(geom.shape)) * max(1, len(df.groupby(list(by)).indices) if by else 1)
+    note = f"refined: {len(df)} runs ({runs}) for an effective {g.shape[1]} × {g.shape[0]} ({full} runs uniform)"
+    if "verified" not in df:
+        _say_not_checked(axes[0], len(df))
+    fig.suptitle((title + "; " if title else "") + note)
     return fig
 
 

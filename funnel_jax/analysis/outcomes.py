@@ -55,12 +55,14 @@ def _cell_edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 
 def fig_outcome_map(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tuple | None = None,
-                    log: bool | tuple[bool, bool] = True, ax=None):
+                    log: bool | tuple[bool, bool] = True, ax=None, grid: pd.DataFrame | None = None):
     """One categorical map of the outcome classes over (x, y); returns the figure.
 
     Args:
       df: sweep dataset; x, y: swept columns for the axes; mark: a point to mark (e.g. Table 2's gains);
-      log: logarithmic axes (one flag, or one per axis); ax: draw into this axes.
+      log: logarithmic axes (one flag, or one per axis); ax: draw into this axes;
+      grid: the class index of each cell to draw (rows y, columns x; default :func:`outcome_grid`): a refined
+        dataset's, every point of its finest grid (funnel_jax.analysis.maps.refined_outcome_grid).
     """
     from matplotlib.colors import BoundaryNorm, ListedColormap
     from matplotlib.patches import Patch
@@ -68,7 +70,7 @@ def fig_outcome_map(df: pd.DataFrame, x: str, y: str, title: str = "", mark: tup
     from funnel_jax.analysis.plots import plt
 
     lx, ly = (log, log) if isinstance(log, bool) else log
-    g = outcome_grid(df, x, y)
+    g = outcome_grid(df, x, y) if grid is None else grid
     xs, ys = g.columns.to_numpy(float), g.index.to_numpy(float)
     if ax is None:
         fig, ax = plt.subplots(figsize=(6.4, 5.2), constrained_layout=True)

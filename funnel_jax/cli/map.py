@@ -3,6 +3,10 @@
 example:
   funnel-jax map results/paper_gains --x k1 --y k2 --mark 8,39.5 --out results/paper_gains.png
   funnel-jax map results/realistic_gains --x k1 --y k2 --probability --out results/realistic_gains.png
+  funnel-jax map results/initial_conditions_refined --x x0 --y y0 --linear --out results/initial_conditions_refined.png
+
+A refined dataset (a sweep with a [refine] table) is drawn on its finest grid: every point takes its
+run's class, or the class of the unsplit cell around it; the time panels draw each run at its level.
 """
 from __future__ import annotations
 
@@ -77,7 +81,20 @@ def run(args: argparse.Namespace) -> int:
         if not args.linear and np.any(v <= 0):
             raise UsageError(f"{flag} {c!r} has values ≤ 0, which a logarithmic axis cannot show; pass --linear")
     spec_name = pathlib.Path(args.dataset).name
-    if getattr(args, "probability", False):
+    if manifest.get("refine"):  # a refined dataset: drawn on its finest grid, each run at its level
+        from funnel_jax.analysis.maps import fig_refined_maps
+        from funnel_jax.sweep.refine import Geometry
+
+        geom = Geometry.from_json(manifest["refine"])
+        if args.x not in geom.axes or args.y not in geom.axes:
+            raise UsageError(f"{args.dataset} is refined over {', '.join(geom.axes)}: --x and --y must be two of "
+                             f"those (got {args.x!r}, {args.y!r})")
+        if getattr(args, "probability", False):
+            raise UsageError(f"--probability: {args.dataset} is a refined dataset, whose cells hold one run per "
+                             "slice; probability maps need a grid of repeated runs")
+        by = [c for c in swept if c not in geom.axes]
+        fig = fig_refined_maps(df, args.x, args.y, geom, by, title=spec_name, mark=mark, log=not args.linear)
+    elif getattr(args, "probability", False):
         from funnel_jax.analysis.probability import fig_probability_maps
 
         fig = fig_probability_maps(df, args.x, args.y, title=f"{spec_name}: {len(df)} runs", mark=mark,

@@ -9,6 +9,7 @@ example:
   funnel-jax sweep sweeps/paper_gains.toml --resume  # continue an interrupted sweep
   funnel-jax sweep sweeps/paper_gains.toml --shard 3/16 --out /shared/paper_gains   # one slice of a job array
   funnel-jax sweep sweeps/paper_gains.toml --executor ray --address auto             # a Ray task per chunk
+  funnel-jax sweep sweeps/initial_conditions_refined.toml   # a [refine] grid: coarse first, then its boundary
 
 Progress: a bar on a terminal, plain lines every 10 s (or tenth of the runs) otherwise, e.g. in a
 Slurm or CI log. A full disk (or quota, or an I/O error) stops the sweep with the file it could not
@@ -129,10 +130,11 @@ def run(args: argparse.Namespace) -> int:
         ExecutorError,
         get_executor,
         n_chunks,
+        planned_chunks,
         run_sweep,
         shard_chunks,
     )
-    from funnel_jax.sweep.integrity import ChunksClaimed, chunk_file
+    from funnel_jax.sweep.integrity import ChunksClaimed, chunk_file, read_manifest
     from funnel_jax.sweep.plan import check_plan, plan_table
     from funnel_jax.sweep.spec import SpecError, parse_spec
 
@@ -162,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
                   f"tf = {spec.cfg.tf:g} s, {spec.cfg.dtype})")
             print(f"chunks: {n_chunks(spec)} of {spec.chunk_size} runs; this shard: {len(mine)}, "
                   f"not yet written in {out}: {len(left)}")
+            if spec.refine is not None:
+                print(_refine_line(spec))
             rate = _throughput(padded)
             from funnel_jax.sim.components import components
 
@@ -197,8 +201,10 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_progress and not tty:  # a log file: plain lines instead of a bar
             lines, t0 = {}, time.monotonic()
 
-            def on_runs(done, total):
-                return lines.setdefault("p", PlainProgress(total, spec.name, "runs", t0=t0)).update(done)
+            def on_runs(done, total):  # a refined sweep reports each level's runs: a new total, a new line of counts
+                if lines.get("total") != total:
+                    lines.update(total=total, p=PlainProgress(total, spec.name, "runs", t0=t0))
+                return lines["p"].update(done)
 
         try:
             executor = get_executor(args.executor, **({"address": args.address} if args.executor == "ray" else {}))
@@ -211,16 +217,36 @@ def run(args: argparse.Namespace) -> int:
             print(f"funnel-jax: error: {e}", file=sys.stderr)
             return 1
         except KeyboardInterrupt:
-            done = sum(chunk_file(out, j).exists() for j in range(n_chunks(spec)))
-            print(f"funnel-jax: interrupted; {done} of {n_chunks(spec)} chunks are written in {out}; "
-                  "rerun with --resume to continue", file=sys.stderr)
+            total = planned_chunks(spec, read_manifest(out) if out.is_dir() else None)
+            done = sum(chunk_file(out, j).exists() for j in range(total))
+            print(f"funnel-jax: interrupted; {done} of {total} chunks{' planned so far' if spec.refine else ''} are "
+                  f"written in {out}; rerun with --resume to continue", file=sys.stderr)
             return 130
     except SpecError as e:
         raise UsageError(f"{args.spec}: {e}") from None
-    print(json.dumps({"out": str(res.out), "n_runs": res.n_runs, "n_chunks": res.n_chunks,
-                      "chunks_run": len(res.chunks_run), "chunks_skipped": len(res.chunks_skipped),
-                      "wall_s": round(res.wall_s, 2)}, indent=1))
+    summary = {"out": str(res.out), "n_runs": res.n_runs, "n_chunks": res.n_chunks,
+               "chunks_run": len(res.chunks_run), "chunks_skipped": len(res.chunks_skipped),
+               "wall_s": round(res.wall_s, 2)}
+    if res.levels is not None:  # a refined sweep: the runs of each level, and whether its last level is written
+        summary.update(runs_per_level=[lv["runs"] for lv in res.levels], complete=res.complete)
+    print(json.dumps(summary, indent=1))
     return 0
+
+
+def _refine_line(spec) -> str:
+    """What the dry run says of a [refine] table: the effective grid, and the bound on the runs."""
+    import numpy as np
+
+    r = spec.refine
+    fine = " × ".join(str(len(f)) for f in r.fine)
+    coarse = " × ".join(str((len(f) - 1) // r.stride + 1) for f in r.fine)
+    slices = spec.n_runs // max(1, int(np.prod([(len(f) - 1) // r.stride + 1 for f in r.fine])))
+    bound = slices * int(np.prod([len(f) for f in r.fine]))
+    split = f"outcome class{' or ' + ', '.join(r.times) + f' (rtol {r.time_rtol:g})' if r.times else ''}"
+    return (f"refinement: {coarse} over {', '.join(r.axes)} refined {r.levels} level(s) to an effective {fine} "
+            f"({slices} slice(s) of the other axes), splitting cells whose corners differ in {split}; the runs "
+            f"above are the coarse grid's (level 0): the levels add those of the split cells, at most {bound} runs in "
+            f"all (the uniform {fine} grid's); the estimate below is the coarse grid's")
 
 
 def _errors_only(log):

@@ -508,13 +508,15 @@ def _record_unrecorded(out: pathlib.Path, chunks: list[int], rows_of) -> None:
 def _run_refined(spec, out, plan, inside, shard, progress, log, runner, on_runs) -> SweepResult:
     """A sweep with a [refine] table: its coarse grid (``plan``), then each level planned from the rows before.
 
-    Each level's runs are chunks numbered on from the level before (a level starts a chunk); this shard
-    computes its chunks of each level, and stops where a level waits for chunks of other shards.
+    Each level's runs are chunks numbered on from the level before (a level starts a chunk) of at most
+    min(chunk_size, coarse runs) runs, the size every chunk is padded to (chunk.run_chunk), so one compiled
+    program runs them all; this shard computes its chunks of each level, and stops where a level waits for
+    chunks of other shards.
     """
     from funnel_jax.sweep.refine import level_plan
 
     started, clock = _utc_now(), time.perf_counter()
-    cs = spec.chunk_size
+    cs = min(spec.chunk_size, spec.n_runs)
     i, n = shard or (0, 1)
     old = integrity.read_manifest(out) if out.exists() else None
     before = ((old or {}).get("refine") or {}).get("planned", []) if (old or {}).get("spec_sha256") == spec.digest \
