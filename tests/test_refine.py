@@ -369,3 +369,19 @@ def test_the_refined_figure_draws_three_panels():
     fig = fig_refined_maps(df, "x0", "y0", geometry(spec), ["psi0"], title="synthetic", log=False)
     assert len(fig.axes) >= 3 and "refined:" in fig._suptitle.get_text()
     assert "effective 33 × 33" in fig._suptitle.get_text()
+
+
+@pytest.mark.slow  # Ray starts workers, which compile again
+def test_the_ray_executor_gives_the_local_refined_dataset(refined, tmp_path):
+    pytest.importorskip("ray")
+    out, _ = refined
+    spec_path = tmp_path / "small.toml"
+    spec_path.write_text(SMALL)
+    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""), RAY_ADDRESS="local")
+    r = subprocess.run([sys.executable, "-m", "funnel_jax.cli.main", "sweep", str(spec_path), "--out",
+                        str(tmp_path / "ray"), "--executor", "ray", "--no-progress"], capture_output=True, text=True,
+                       cwd=tmp_path, env=env, timeout=1200)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["complete"] and summary["n_runs"] == len(load_dataset(out))
+    pd.testing.assert_frame_equal(load_dataset(tmp_path / "ray"), load_dataset(out))

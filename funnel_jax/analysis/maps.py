@@ -7,8 +7,9 @@ import pandas as pd
 from funnel_jax.sweep.execute import load_dataset
 
 __all__ = ["dataset_or_run", "fig_gain_maps", "fig_map", "fig_refined_maps", "fig_safe_initial_conditions",
-           "funnel_start_region", "grid", "hatch_unverified", "load_dataset", "refined_outcome_grid", "run_cells",
-           "safe_fraction", "shrink_spec", "verdicts_verified", "verified_fraction", "verified_only_rows"]
+           "funnel_start_region", "grid", "hatch_unverified", "load_dataset", "refine_comparison",
+           "refined_outcome_grid", "run_cells", "safe_fraction", "shrink_spec", "verdicts_verified",
+           "verified_fraction", "verified_only_rows", "write_refine_comparison"]
 
 
 def grid(df: pd.DataFrame, x: str, y: str, value: str, agg: str = "mean") -> pd.DataFrame:
@@ -443,3 +444,121 @@ def fig_map(df: pd.DataFrame, x: str, y: str, value: str, label: str, title: str
     if title:
         ax.set_title(title)
     return fig
+
+
+def refine_comparison(refined: str, uniform: str) -> dict:
+    """How a refined dataset's finest-grid classes compare with a uniform grid's at the same points.
+
+    ``refined``: a dataset of a sweep with a [refine] table; ``uniform``: one of the same settings on its
+    finest grid. For every slice (value of the axes not refined) found in both, each point of the finest
+    grid gets the refined dataset's class (:func:`funnel_jax.sweep.refine.fine_classes`) and the uniform
+    run's class there. Returns the agreement (fraction of points in the same class), the run counts, the
+    runs of each level, the points that differ, and whether the runs both made agree with each other.
+    """
+    import pathlib
+
+    from funnel_jax.sweep.classes import CLASSES, classify
+    from funnel_jax.sweep.integrity import read_manifest
+    from funnel_jax.sweep.refine import Geometry, fine_classes
+
+    man_r, man_u = read_manifest(pathlib.Path(refined)), read_manifest(pathlib.Path(uniform))
+    if not (man_r or {}).get("refine"):
+        raise ValueError(f"{refined}: not a refined dataset (its manifest has no 'refine' record)")
+    geom = Geometry.from_json(man_r["refine"])
+    r, u = load_dataset(refined), load_dataset(uniform)
+    by = [c for c in man_r["columns"] if c not in geom.axes]
+    lattices = fine_classes(r, geom, by)
+    u = u.assign(_class=classify(u).cat.codes.to_numpy())
+    pos = []
+    for a, f in zip(geom.axes, geom.fine):
+        k = np.searchsorted(f, u[a].to_numpy(float))
+        k = np.clip(k, 0, len(f) - 1)
+        if not np.array_equal(f[k], u[a].to_numpy(float)):
+            raise ValueError(f"{uniform}: its {a} values are not the refined dataset's finest grid")
+        pos.append(k)
+    u_idx = np.stack(pos, axis=1)
+    points = agree = 0
+    differ, per_slice = [], []
+    for key, lat in lattices.items():
+        sel = np.ones(len(u), dtype=bool)
+        for c, v in zip(by, key):
+            sel &= u[c].to_numpy(float) == v
+        if sel.sum() != lat.size:
+            raise ValueError(f"{uniform}: slice {dict(zip(by, key))} has {int(sel.sum())} runs, the finest grid "
+                             f"{lat.size} points")
+        want = np.full(lat.shape, np.nan)
+        want[tuple(u_idx[sel].T)] = u["_class"].to_numpy()[sel]
+        same = lat == want
+        points += lat.size
+        agree += int(same.sum())
+        in_r = np.logical_and.reduce([r[c].to_numpy(float) == v for c, v in zip(by, key)]) if by \
+            else np.ones(len(r), dtype=bool)
+        per_slice.append({**dict(zip(by, key)), "points": int(lat.size), "agree": int(same.sum()),
+                          "runs": int(in_r.sum())})
+        for p in np.argwhere(~same):
+            differ.append({**dict(zip(by, key)), **{a: float(geom.fine[k][p[k]]) for k, a in enumerate(geom.axes)},
+                           "refined": CLASSES[int(lat[tuple(p)])] if np.isfinite(lat[tuple(p)]) else "unknown",
+                           "uniform": CLASSES[int(want[tuple(p)])]})
+    # the runs both datasets made: the same simulation, so the same class
+    cols = by + list(geom.axes)
+    both = r.merge(u[cols + ["_class", "max_ratio"]], on=cols, suffixes=("", "_u"))
+    both_same = classify(both).cat.codes.to_numpy() == both["_class"].to_numpy()
+    levels = r["level"].value_counts().sort_index()
+    made = {name: float(((m or {}).get("made") or {}).get("wall_s", float("nan")))
+            for name, m in (("refined", man_r), ("uniform", man_u))}
+    return {"refined": str(refined), "uniform": str(uniform), "effective_grid": list(geom.shape),
+            "levels": geom.levels, "slices": per_slice, "points": points, "agree": agree,
+            "agreement": agree / points, "runs_refined": int(len(r)), "runs_uniform": int(len(u)),
+            "run_fraction": len(r) / len(u), "runs_per_level": {int(k): int(v) for k, v in levels.items()},
+            "shared_runs": int(len(both)), "shared_runs_same_class": int(both_same.sum()),
+            "shared_runs_max_ratio_max_abs_diff": float(np.max(np.abs(both["max_ratio"] - both["max_ratio_u"])))
+            if len(both) else float("nan"), "wall_s": made, "differ": differ}
+
+
+def write_refine_comparison(refined: str = "results/initial_conditions_refined",
+                            uniform: str = "results/initial_conditions_uniform65",
+                            out: str = "results/refine_comparison") -> tuple[str, str]:
+    """Write :func:`refine_comparison` as ``out``.json and a short report ``out``.md; returns their paths."""
+    import json
+    import pathlib
+
+    from funnel_jax.sim.io import write_text_atomic
+
+    c = refine_comparison(refined, uniform)
+    grid = " × ".join(map(str, c["effective_grid"]))
+    lines = [
+        "# A grid refined at the boundary against the uniform grid",
+        "",
+        f"Made by `funnel_jax.analysis.maps.write_refine_comparison()` from `{c['refined']}` "
+        f"(sweeps/{pathlib.Path(c['refined']).name}.toml) and `{c['uniform']}` "
+        f"(sweeps/{pathlib.Path(c['uniform']).name}.toml): the same runs, the first on a coarse grid refined "
+        f"{c['levels']} levels at the outcome boundary, the second on the uniform {grid} grid.",
+        "",
+        "| | refined | uniform |",
+        "|---|---:|---:|",
+        f"| runs | {c['runs_refined']} | {c['runs_uniform']} |",
+        f"| share of the uniform grid's runs | {100 * c['run_fraction']:.1f} % | 100 % |",
+        f"| sweep wall time (this machine, shared) | {c['wall_s']['refined']:.0f} s | {c['wall_s']['uniform']:.0f} s |",
+        "",
+        f"**Agreement: {c['agree']} of {c['points']} finest-grid points ({100 * c['agreement']:.2f} %) get the "
+        f"uniform grid's class**, with {100 * c['run_fraction']:.1f} % of its runs.",
+        "",
+        "Runs per level: " + ", ".join(f"level {k}: {v}" for k, v in c["runs_per_level"].items()) + ".",
+        "",
+        f"The {c['shared_runs']} points both sweeps ran agree in class at {c['shared_runs_same_class']} (same "
+        f"simulation; their peak ratios differ by at most {c['shared_runs_max_ratio_max_abs_diff']:.3g}).",
+        "",
+    ]
+    if c["differ"]:
+        lines += ["Points that differ (the refined class is that of an unsplit cell whose corners agree):", "",
+                  "| " + " | ".join(k for k in c["differ"][0]) + " |",
+                  "|" + "---|" * len(c["differ"][0])]
+        lines += ["| " + " | ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in d.values()) + " |"
+                  for d in c["differ"][:40]]
+        if len(c["differ"]) > 40:
+            lines.append(f"| … {len(c['differ']) - 40} more (in the .json) |")
+        lines.append("")
+    md, js = pathlib.Path(out + ".md"), pathlib.Path(out + ".json")
+    write_text_atomic("\n".join(lines), md)
+    write_text_atomic(json.dumps(c, indent=1) + "\n", js)
+    return str(md), str(js)
