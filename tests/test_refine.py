@@ -188,17 +188,18 @@ def test_every_verify_option_is_accepted_with_refine():
     assert spec.verify is not None and spec.refine.levels == 2
 
 
-def test_the_cli_exits_2_on_a_bad_refine_table(tmp_path):
-    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    for i, (old, new) in enumerate([('axes = ["x0", "y0"]', 'axes = ["psi0", "x0"]'), ("levels = 2", "levels = 0"),
-                                    ("levels = 2", "levels = 2\ntime_rtol = 0")]):
-        path = tmp_path / f"bad{i}.toml"
-        path.write_text(GRID.replace(old, new))
-        r = subprocess.run([sys.executable, "-m", "funnel_jax.cli.main", "sweep", str(path), "--out",
-                            str(tmp_path / f"out{i}")], capture_output=True, text=True, cwd=tmp_path, env=env,
-                           timeout=300)
-        assert r.returncode == 2 and "refine." in r.stderr, r.stderr
-        assert not (tmp_path / f"out{i}").exists()
+@pytest.mark.parametrize("edit", [('axes = ["x0", "y0"]', 'axes = ["psi0", "x0"]'), ("levels = 2", "levels = 0"),
+                                  ("levels = 2", "levels = 2\ntime_rtol = 0"),
+                                  ("levels = 2", 'levels = 2\ntimes = ["effort"]')])
+def test_the_cli_exits_2_on_a_bad_refine_table(edit, tmp_path, capsys, monkeypatch):
+    from funnel_jax.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "bad.toml"
+    path.write_text(GRID.replace(*edit))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "refine." in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 # ---- with simulation: a tiny refined sweep (3 × 3 starts far outside and inside the funnel, 0.4 s) -------------
@@ -284,6 +285,8 @@ def test_resume_after_an_interrupt_gives_the_same_rows(refined, tmp_path):
     assert res.complete and res.chunks_skipped == [0, 1, 2, 3]
     a, b = load_dataset(part), load_dataset(out)
     pd.testing.assert_frame_equal(a, b)
+    plans = [json.loads((d / "_manifest.json").read_text())["refine"]["planned"] for d in (part, out)]
+    assert plans[0] == plans[1]  # the same plan of every level, to the byte (its sha256)
     assert run_sweep(spec, part).chunks_run == []  # complete: left as it is
 
 

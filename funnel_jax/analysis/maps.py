@@ -354,7 +354,8 @@ def shrink_spec(spec, max_per_axis: int = 3, tf: float | None = 2.0):
         idx = np.unique(np.linspace(0, len(a.values) - 1, min(max_per_axis, len(a.values))).round().astype(int))
         axes.append(Axis(a.names, a.values[idx]))
     cfg = spec.cfg if tf is None else spec.cfg.replace(tf=min(tf, spec.cfg.tf), log_interval=min(tf, spec.cfg.tf))
-    return dataclasses.replace(spec, axes=tuple(axes), cfg=cfg, name=spec.name + "-small",
+    # a refined spec shrinks to a plain grid of a few of its coarse values
+    return dataclasses.replace(spec, axes=tuple(axes), cfg=cfg, name=spec.name + "-small", refine=None,
                                text=spec.text + f"\n# shrunk: {max_per_axis} per axis, tf = {cfg.tf}\n")
 
 
