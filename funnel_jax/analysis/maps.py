@@ -502,8 +502,11 @@ def refine_comparison(refined: str, uniform: str) -> dict:
                            "uniform": CLASSES[int(want[tuple(p)])]})
     # the runs both datasets made: the same simulation, so the same class
     cols = by + list(geom.axes)
-    both = r.merge(u[cols + ["_class", "max_ratio"]], on=cols, suffixes=("", "_u"))
+    both = r.merge(u[cols + ["_class", "max_ratio", "divergence_time"]], on=cols, suffixes=("", "_u"))
     both_same = classify(both).cat.codes.to_numpy() == both["_class"].to_numpy()
+    identical = (both["max_ratio"] == both["max_ratio_u"]) & (
+        (both["divergence_time"] == both["divergence_time_u"])
+        | (both["divergence_time"].isna() & both["divergence_time_u"].isna()))
     levels = r["level"].value_counts().sort_index()
     made = {name: float(((m or {}).get("made") or {}).get("wall_s", float("nan")))
             for name, m in (("refined", man_r), ("uniform", man_u))}
@@ -512,6 +515,9 @@ def refine_comparison(refined: str, uniform: str) -> dict:
             "agreement": agree / points, "runs_refined": int(len(r)), "runs_uniform": int(len(u)),
             "run_fraction": len(r) / len(u), "runs_per_level": {int(k): int(v) for k, v in levels.items()},
             "shared_runs": int(len(both)), "shared_runs_same_class": int(both_same.sum()),
+            "shared_runs_identical": int(identical.sum()),
+            "shared_differ_left": int(both["violated"][~identical].sum()),
+            "shared_differ_diverged": int(both["diverged"][~identical].sum()),
             "shared_runs_max_ratio_max_abs_diff": float(np.max(np.abs(both["max_ratio"] - both["max_ratio_u"])))
             if len(both) else float("nan"), "wall_s": made, "differ": differ}
 
@@ -546,8 +552,12 @@ def write_refine_comparison(refined: str = "results/initial_conditions_refined",
         "",
         "Runs per level: " + ", ".join(f"level {k}: {v}" for k, v in c["runs_per_level"].items()) + ".",
         "",
-        f"The {c['shared_runs']} points both sweeps ran agree in class at {c['shared_runs_same_class']} (same "
-        f"simulation; their peak ratios differ by at most {c['shared_runs_max_ratio_max_abs_diff']:.3g}).",
+        f"The {c['shared_runs']} points both sweeps ran agree in class at {c['shared_runs_same_class']}. They are "
+        "the same simulation in chunks of other sizes (all that differs between the two specs at these points): "
+        f"{c['shared_runs_identical']} give the same peak ratio and divergence time to the bit; the other "
+        f"{c['shared_runs'] - c['shared_runs_identical']} differ in peak ratio by at most "
+        f"{c['shared_runs_max_ratio_max_abs_diff']:.3g} ({c['shared_differ_left']} of them leave the funnel, "
+        f"{c['shared_differ_diverged']} diverge).",
         "",
     ]
     if c["differ"]:
