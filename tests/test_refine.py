@@ -388,3 +388,26 @@ def test_the_ray_executor_gives_the_local_refined_dataset(refined, tmp_path):
     summary = json.loads(r.stdout)
     assert summary["complete"] and summary["n_runs"] == len(load_dataset(out))
     pd.testing.assert_frame_equal(load_dataset(tmp_path / "ray"), load_dataset(out))
+
+
+def test_the_comparison_counts_the_finest_grid_points_in_the_uniform_class(refined, tmp_path):
+    from funnel_jax.analysis.maps import write_refine_comparison
+    from funnel_jax.sweep.classes import CLASSES, classify
+
+    out, _ = refined
+    uniform = SMALL.replace("[refine]\nlevels = 2\naxes = [\"x0\", \"y0\"]\n", "").replace(
+        "linspace = [-40.0, 40.0, 3]", "linspace = [-40.0, 40.0, 9]")
+    run_sweep(parse_spec(uniform), tmp_path / "uniform")
+    md, js = write_refine_comparison(str(out), str(tmp_path / "uniform"), str(tmp_path / "cmp"))
+    c = json.loads(open(js).read())
+    u, r = load_dataset(tmp_path / "uniform"), load_dataset(out)
+    assert c["points"] == len(u) == 2 * 9 * 9 and c["runs_refined"] == len(r) and c["runs_uniform"] == len(u)
+    # independently: a uniform run's class against the refined dataset's run there, or the corners of its cell
+    lattices = fine_classes(r, geometry(parse_spec(SMALL)), ["psi0"])
+    ux = ((u.x0 + 40.0) / 10.0).round().astype(int)
+    uy = ((u.y0 + 40.0) / 10.0).round().astype(int)
+    got = np.array([lattices[(p,)][i, j] for p, i, j in zip(u.psi0, ux, uy)])
+    same = got == classify(u).cat.codes.to_numpy()
+    assert c["agree"] == int(same.sum()) and len(c["differ"]) == int((~same).sum())
+    assert c["shared_runs"] == len(r) and c["shared_runs_same_class"] == len(r)
+    assert {d["uniform"] for d in c["differ"]} <= set(CLASSES) and "Agreement" in open(md).read()
