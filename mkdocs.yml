@@ -67,6 +67,8 @@ nav:
       - A first map: guide/first-map.md
       - Sweeps: guide/sweeps.md
       - Verification: guide/verification.md
+      - The escalating check: guide/verification-ladder.md
+      - Grids that refine at the boundary: guide/refinement.md
       - Tuning gains: guide/tuning.md
       - The real boat: guide/real-boat.md
       - Extending: guide/extending.md
