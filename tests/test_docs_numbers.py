@@ -274,7 +274,7 @@ MAPS = "docs/results/maps.md"
 
 def test_the_table_of_every_checked_dataset_is_the_data():
     rows = table_rows(MAPS, "| dataset | runs | verified (every check)")
-    assert len(rows) == 16
+    assert len(rows) == 20
     fractions = []
     for r in rows:
         df = ds(r[0].split("`")[1])
@@ -283,9 +283,9 @@ def test_the_table_of_every_checked_dataset_is_the_data():
         fractions.append(v / n)
         assert int(r[1]) == n, r[0]
         assert r[2] == f"{v} ({100 * v / n:.1f}%)", r[0]
-        assert [int(x) for x in r[3:6]] == [st.get("verdict changed", 0), st.get("chaotic", 0),
-                                            st.get("time not converged", 0)], r[0]
-        assert r[6] == f"{100 * (safe(df) == safe(df, 'fine_')).mean():.1f}%", r[0]
+        assert [int(x) for x in r[3:7]] == [st.get("verdict changed", 0), st.get("chaotic", 0),
+                                            st.get("time not converged", 0), st.get("time not settled", 0)], r[0]
+        assert r[7] == f"{100 * (safe(df) == safe(df, 'fine_')).mean():.1f}%", r[0]
     says(MAPS, "A run that passes every check is *verified*; per dataset that is", rf"{NUM}{DASH}{NUM} % of the runs",
          min(fractions), max(fractions), scale=100)
 
