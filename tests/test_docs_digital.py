@@ -64,3 +64,89 @@ def test_the_guides_and_readmes_ranges_are_the_datasets(table):
     m = re.search(r"at (\d+)–(\d+) s with\s+T_c = 10 ms", readme)
     assert m and (int(m[1]), int(m[2])) == (round(min(ten)), round(max(ten))), readme
     assert f"({min(twenty):.2f}–{max(twenty):.2f} s, the fourth or fifth sample)" in readme
+
+
+# ---- the paper-law datasets on the digital law ---------------------------------------------------------------
+
+
+def _ds(name):
+    return load_dataset(ROOT / "results" / name)
+
+
+def _safe(df, level=""):
+    return ~df[level + "violated"].astype(bool) & ~df[level + "diverged"].astype(bool)
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return _ds("paper_gains_digital")
+
+
+def test_every_digital_gain_pair_diverges_at_every_rung(gains):
+    assert len(gains) == 256
+    assert gains.diverged.all() and gains.fine_diverged.all() and gains.finest_diverged.all()
+
+
+def test_the_readmes_digital_gain_map_is_the_data(gains):
+    text = re.sub(r"\s+", " ", README.read_text(encoding="utf-8"))
+    t, rel = gains.divergence_time, (gains.divergence_time - gains.finest_divergence_time).abs() / \
+        gains.finest_divergence_time
+    assert f"at {t.min():.0f}–{t.max():.0f} s (median {t.median():.0f} s), {int(gains.violated.sum())} of them" in text
+    n_ok = int(gains.verified.sum())
+    assert f"within {100 * rel.max():.1f} % (median {100 * rel.median():.2f} %), and {n_ok} of" in text
+
+
+def test_the_guides_digital_table_is_the_data(gains):
+    sec = _section(GUIDE, "### The paper's law on the digital law, mapped", 4000)
+    for name in ("paper_gains_digital", "comparison_digital/paper", "comparison_digital/no-funnel",
+                 "realistic_gains_paper_digital"):
+        df = _ds(name)
+        st = df.verify_status.value_counts()
+        row = re.search(rf"\| `{re.escape(name)}` \([^|]*\) \| (\d+) \| (\d+) \| (\d+) \|", sec)
+        assert row, name
+        assert [int(x) for x in row.groups()] == [len(df), int(df.verified.sum()), int(st.get("time not settled", 0))]
+    t = gains.divergence_time
+    assert f"at {t.min():.0f}–{t.max():.0f} s (median {t.median():.0f} s); {int(gains.violated.sum())} leave" in sec
+    rel = (t - gains.finest_divergence_time).abs() / gains.finest_divergence_time
+    shift = gains.chaos_divergence_time_shift / t
+    assert f"within {100 * rel.max():.1f} % for every gain pair (median {100 * rel.median():.2f} %)" in sec
+    assert f"by a median {100 * shift.median():.3f} %" in sec
+    cp, cc = _ds("comparison_digital/paper"), _ds("comparison/paper")
+    m = cp.merge(cc, on=["x0", "y0"], suffixes=("", "_c"))
+    same = int((_safe(m) == (~m.violated_c.astype(bool) & ~m.diverged_c.astype(bool))).sum())
+    assert f"continuous loop for {same} of 49 starts" in sec
+    early = cp.divergence_time[cp.divergence_time < 1]
+    span = f"{early.min():.2f}–{early.max():.2f} s"
+    assert f"{int(_safe(cp).sum())} safe; the three farthest starts blow up at {span}" in sec
+    readme = re.sub(r"\s+", " ", README.read_text(encoding="utf-8"))
+    assert f"verdict for {same}, but blows up at {span} from the three farthest" in readme
+    assert int((cp.divergence_time < 1).sum()) == 3 and not (cc.divergence_time < 1).any()
+    nf = _ds("comparison_digital/no-funnel")
+    late = nf.divergence_time[nf.divergence_time > 1]
+    assert nf.diverged.all()
+    fast = nf.divergence_time[nf.divergence_time < 1]
+    assert len(fast) == 2
+    assert f"{len(late)} at {late.min():.0f}–{late.max():.0f} s, the two farthest at " \
+           f"{fast.min():.2f}–{fast.max():.2f} s" in sec
+    rg = _ds("realistic_gains_paper_digital")
+    assert not rg.violated.any() and not rg.diverged.any() and f"keeps all {len(rg)} gain pairs" in sec
+    assert _ds("realistic_gains_paper").violated.all()
+
+
+def test_the_guides_digital_precision_is_the_studys():
+    import json
+
+    doc = json.loads((ROOT / "results" / "verified_precision.json").read_text(encoding="utf-8"))["datasets"]
+    sec = _section(GUIDE, "**Precision** (`funnel-jax study precision`, 12 sampled", 2200)
+    got = {n: (doc[n]["right"], doc[n]["sampled"]) for n in ("realistic_gains_paper_digital",
+                                                           "comparison_digital/no-funnel", "comparison_digital/paper",
+                                                           "paper_gains_digital")}
+    assert list(got.values()) == [(12, 12), (12, 12), (11, 12), (11, 12)]
+    assert f"{sum(r for r, _ in got.values())} of {sum(n for _, n in got.values())} in all" in sec
+    wrong = {n: [r for r in doc[n]["per_row"] if not r["right"]] for n in got}
+    (w47,), (w173,) = wrong["comparison_digital/paper"], wrong["paper_gains_digital"]
+    assert w47["run_id"] == 47 and "at 0.05 ms" in sec and f"at {w47['truth']['divergence_time']:.3f} s" in sec
+    assert f"blows up at {w47['committed']['divergence_time']:.4f} s" in sec
+    assert w173["run_id"] == 173 and w173["wrong"] == ["violated"] and not w173["truth"]["violated"]
+    row = _ds("paper_gains_digital").set_index("_run_id").loc[173]
+    assert f"peak ratio of {row.max_ratio:.3f} and {row.fine_max_ratio:.3f}" in sec
