@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from tqdm import tqdm
 
 from funnel_jax.config import RunConfig, specialise
@@ -26,8 +27,8 @@ from funnel_jax.sim.devices import (
     param_specs,
     split_batch,
 )
-from funnel_jax.sim.loop import Carry, RolloutResult, SimState, in_blocks
-from funnel_jax.sim.rollout import advance, finish, init_carry
+from funnel_jax.sim.loop import Carry, RolloutResult, SimState, advance_live, in_blocks
+from funnel_jax.sim.rollout import advance, finish, init_carry, stage_of
 
 
 def _axes(params: Params, batched: bool):
@@ -63,6 +64,25 @@ def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batche
     if batched:  # large batches in blocks of loop.BLOCK runs (loop.in_blocks)
         return _spmd(lambda c, p: in_blocks(lambda q, d: local(d, q), p, c), m, carry, params)
     return _spmd(local, m, carry, params)
+
+
+@functools.partial(jit, static_argnums=(2, 3, 4, 5))
+def _advance_live(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, block: int, m):
+    """_advance of a batch, stepping only its runs not yet diverged (loop.advance_live)."""
+    params = as_dtype(params, jnp.dtype(cfg.dtype))
+    comps = components(cfg)
+
+    def local(c, p):
+        c, rows = advance_live(c, p, cfg, comps, stage_of(cfg), n_blocks, block)
+        return c, jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
+
+    return _spmd(local, m, carry, params)
+
+
+# Runs per block of a batch that leaves its diverged runs behind (driver.run(compact=True)): the work of a
+# segment is that of the blocks holding a live run, so smaller blocks leave less behind; below about 32 runs
+# the trailing layout's step costs more per run.
+COMPACT_BLOCK = 32
 
 
 @functools.partial(jit, static_argnums=(2, 3, 4))
@@ -111,6 +131,8 @@ def run(
     on_segment: Callable[[float], None] | None = None,
     stop_when_all_diverged: bool = False,
     kick: tuple[float, Callable[[SimState], SimState]] | None = None,
+    compact: bool = False,
+    block: int | None = None,
 ) -> RolloutResult:
     """Simulate one run or a batch (any leaf with a leading batch axis), in segments.
 
@@ -128,9 +150,17 @@ def run(
         < tf) is replaced by ``fn(state)`` before the run goes on (the mid-run chaos probe of
         funnel_jax.sim.verify). Up to that time the numbers are the unkicked run's, bit for bit;
         the metrics are not touched by the kick itself. Fixed-step runs only.
+      compact: a fixed-step batch leaves its diverged runs behind: each segment steps its runs not yet
+        diverged, gathered into the first blocks of ``block`` runs, and logs the others from their frozen
+        state (funnel_jax.sim.loop.advance_live). Every number is the same as without, bit for bit; the
+        steps of the diverged runs after their divergence are saved. No effect on one run or on
+        error-controlled steps (whose loop lets a decided run go by itself).
+      block: runs per block with ``compact`` (≥ 1; default :data:`COMPACT_BLOCK`).
     Returns:
       RolloutResult (leading batch axis on every leaf for a batch).
     """
+    if block is not None and (isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1):
+        raise ValueError(f"block={block!r} must be an integer ≥ 1 (runs per block of a compacted batch)")
     batched = batch_size(params) is not None
     cfg = specialise(cfg, params)
     k_kick = _kick_index(kick, cfg)
@@ -158,7 +188,10 @@ def run(
                 n_seg = k_kick - done
             if k_kick is not None and done == k_kick:
                 carry = _kicked(carry, kick[1])
-            carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
+            if compact and batched:
+                carry, rows = _advance_live(carry, params, cfg, n_seg, int(block or COMPACT_BLOCK), m)
+            else:
+                carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
             jax.block_until_ready(carry)
             pieces.append(rows)
             done += n_seg
