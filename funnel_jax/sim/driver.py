@@ -14,20 +14,23 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 from tqdm import tqdm
 
 from funnel_jax.config import RunConfig, specialise
 from funnel_jax.params import Params, as_dtype, batch_axes, batch_size
 from funnel_jax.sim.components import components
 from funnel_jax.sim.devices import (
+    AXIS,
     gather,
     jit,
     leading_specs,
     on_each_device,
     param_specs,
+    shard_batch,
     split_batch,
 )
-from funnel_jax.sim.loop import Carry, RolloutResult, SimState, advance_live, in_blocks
+from funnel_jax.sim.loop import Carry, RolloutResult, SimState, frozen_rows, in_blocks
 from funnel_jax.sim.rollout import advance, finish, init_carry, stage_of
 
 
@@ -66,23 +69,133 @@ def _advance(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, batche
     return _spmd(local, m, carry, params)
 
 
-@functools.partial(jit, static_argnums=(2, 3, 4, 5))
-def _advance_live(carry: Carry, params: Params, cfg: RunConfig, n_blocks: int, block: int, m):
-    """_advance of a batch, stepping only its runs not yet diverged (loop.advance_live)."""
+@functools.partial(jit, static_argnums=(2, 3))
+def _frozen_rows(carry: Carry, params: Params, cfg: RunConfig, m, frozen):
     params = as_dtype(params, jnp.dtype(cfg.dtype))
     comps = components(cfg)
-
-    def local(c, p):
-        c, rows = advance_live(c, p, cfg, comps, stage_of(cfg), n_blocks, block)
-        return c, jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), rows)
-
-    return _spmd(local, m, carry, params)
+    return _spmd(lambda c, p, f: frozen_rows(c, p, cfg, comps, stage_of(cfg), batch_axes(p), f), m, carry, params,
+                 frozen)
 
 
-# Runs per block of a batch that leaves its diverged runs behind (driver.run(compact=True)): the work of a
-# segment is that of the blocks holding a live run, so smaller blocks leave less behind; below about 32 runs
-# the trailing layout's step costs more per run.
-COMPACT_BLOCK = 32
+# How far a compacted batch shrinks (driver.run(compact=True)): its live runs go to a batch of half the size,
+# at most this many times, so that at most this many more programs are compiled. A step of the trailing layout
+# has a cost per step besides its cost per run, so a batch of an eighth saves little over a quarter.
+COMPACT_HALVINGS = 2
+
+
+def compact_sizes(n_local: int) -> list[int]:
+    """The runs per device a compacted batch of ``n_local`` per device steps: n_local, then halved (≥ 2 each)."""
+    sizes = [n_local]
+    for _ in range(COMPACT_HALVINGS):
+        half = -(-sizes[-1] // 2)
+        if half < 2 or half == sizes[-1]:
+            break
+        sizes.append(half)
+    return sizes
+
+
+def _place(c: Carry, m) -> Carry:
+    """A host carry on the mesh ``m`` as _advance's outputs lie: runs split over the devices, the clock on each."""
+    if m is None:
+        return jax.tree_util.tree_map(jnp.asarray, c)
+    split, shared = NamedSharding(m, PartitionSpec(AXIS)), NamedSharding(m, PartitionSpec())
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, split if np.ndim(a) else shared), c)
+
+
+def _runs(params: Params, idx: np.ndarray) -> Params:
+    """The runs ``idx`` of a host batch: batched leaves taken, shared leaves as they are."""
+    return jax.tree_util.tree_map(lambda a, ax: np.asarray(a)[idx] if ax == 0 else a, params, batch_axes(params))
+
+
+def _write(store: Carry, idx: np.ndarray, c: Carry, sel: np.ndarray) -> Carry:
+    """The host carry ``store`` with its runs ``idx`` set to the runs ``sel`` of ``c`` (the clock c's)."""
+    def put(b, v):
+        b = np.array(b)
+        b[idx] = np.asarray(v)[sel]
+        return b
+
+    return Carry(np.asarray(c.k), *jax.tree_util.tree_map(put, tuple(store)[1:], tuple(c)[1:]))
+
+
+def _run_compacted(params: Params, cfg: RunConfig, seg: int, bar, on_segment,
+                   stop_when_all_diverged: bool) -> RolloutResult:
+    """:func:`run` of a batch whose diverged runs leave it (``compact=True``); the same numbers.
+
+    The batch steps in lock-step as :func:`run`'s. After a segment whose live runs fit the next smaller
+    size of :func:`compact_sizes`, they go on as a batch of that size (padded with copies of one of them)
+    and the others leave with their frozen carry; with no live run left nothing more is stepped. A
+    lock-step batch's numbers for a run do not depend on its other runs, so each run's carry is that of
+    the whole batch; the rows a run that left would have logged are those of its frozen state
+    (loop.frozen_rows).
+    """
+    params, m, n_real = split_batch(params, components(cfg).integrator.splittable)
+    host = jax.device_get(params)
+    d = 1 if m is None else m.devices.size
+    n, n_logs = batch_size(params), cfg.n_logs
+    sizes = compact_sizes(n // d)
+    carry, sub = _init(params, cfg, True, m), params
+    active, real = np.arange(n), np.ones(n, bool)  # the batch's runs stepped, and which of them are not padding
+    store = jax.device_get(carry)  # every run's carry where it was last stepped
+    left = np.full(n, n_logs)  # the log index from which a run's rows are its frozen state's
+    pieces, done = [], 0
+    while carry is not None and done < n_logs:
+        n_seg = min(seg, n_logs - done)
+        carry, rows = _advance(carry, sub, cfg, n_seg, True, m)
+        pieces.append((active[real], real, rows, done))
+        done += n_seg
+        bar.update(n_seg * cfg.log_interval)
+        if on_segment is not None:
+            on_segment(done / n_logs)
+        live = real & ~np.asarray(carry.acc.diverged)
+        n_live = int(live.sum())
+        if done == n_logs:
+            break
+        if n_live == 0 and stop_when_all_diverged:
+            bar.update((n_logs - done) * cfg.log_interval)
+            if on_segment is not None:
+                on_segment(1.0)
+            break
+        size = next((s for s in reversed(sizes) if s * d >= n_live), sizes[0])
+        if n_live and size * d >= len(active):
+            continue
+        c = jax.device_get(carry)  # the runs that leave: their carry kept, their later rows their frozen state's
+        store = _write(store, active[real], c, real)
+        left[active[real & ~live]] = done
+        if n_live == 0:  # nothing left to step: every later row is a frozen state's, the end is at tf
+            store = store._replace(k=np.asarray(n_logs * cfg.steps_per_log, np.int32))
+            carry, done = None, n_logs
+            break
+        keep = np.flatnonzero(live)
+        pos = np.concatenate([keep, np.repeat(keep[:1], size * d - len(keep))])
+        active, real = active[pos], np.arange(size * d) < len(keep)
+        carry = _place(jax.tree_util.tree_map(lambda a: a[pos] if np.ndim(a) else a, c), m)
+        sub = _runs(host, active) if m is None else shard_batch(_runs(host, active), m)
+    if carry is not None:
+        store = _write(store, active[real], jax.device_get(carry), real)
+    store = _place(store, m)
+    last, metrics, final = _finish(store, params, cfg, True, m)
+    log = _assemble(pieces, left, done, store, params, cfg, m, last)
+    res = RolloutResult(log, metrics, final)
+    return res if m is None else gather(res, n_real)
+
+
+def _assemble(pieces, left: np.ndarray, done: int, store: Carry, params: Params, cfg: RunConfig, m, last):
+    """The log of a compacted batch: each piece's rows at its runs, a run that left from its frozen state on."""
+    n = len(left)
+    log = None
+    for runs, real, rows, j0 in pieces:
+        r = jax.device_get(rows)
+        if log is None:
+            log = jax.tree_util.tree_map(lambda a: np.zeros((n, done) + a.shape[2:], a.dtype), r)
+        for b, v in zip(jax.tree_util.tree_leaves(log), jax.tree_util.tree_leaves(r)):
+            b[runs, j0:j0 + v.shape[1]] = v[real]
+    gone = np.flatnonzero(left < done)
+    if gone.size:
+        fz = jax.device_get(_frozen_rows(store, params, cfg, m, left < done))
+        for b, v in zip(jax.tree_util.tree_leaves(log), jax.tree_util.tree_leaves(fz)):
+            for r in gone:
+                b[r, left[r]:done] = v[r, left[r]:done]
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a), jnp.expand_dims(b, 1)], 1), log, last)
 
 
 @functools.partial(jit, static_argnums=(2, 3, 4))
@@ -132,7 +245,6 @@ def run(
     stop_when_all_diverged: bool = False,
     kick: tuple[float, Callable[[SimState], SimState]] | None = None,
     compact: bool = False,
-    block: int | None = None,
 ) -> RolloutResult:
     """Simulate one run or a batch (any leaf with a leading batch axis), in segments.
 
@@ -150,17 +262,14 @@ def run(
         < tf) is replaced by ``fn(state)`` before the run goes on (the mid-run chaos probe of
         funnel_jax.sim.verify). Up to that time the numbers are the unkicked run's, bit for bit;
         the metrics are not touched by the kick itself. Fixed-step runs only.
-      compact: a fixed-step batch leaves its diverged runs behind: each segment steps its runs not yet
-        diverged, gathered into the first blocks of ``block`` runs, and logs the others from their frozen
-        state (funnel_jax.sim.loop.advance_live). Every number is the same as without, bit for bit; the
-        steps of the diverged runs after their divergence are saved. No effect on one run or on
-        error-controlled steps (whose loop lets a decided run go by itself).
-      block: runs per block with ``compact`` (≥ 1; default :data:`COMPACT_BLOCK`).
+      compact: a fixed-step batch's diverged runs leave it: once its live runs fit a batch of half the
+        size (at most :data:`COMPACT_HALVINGS` times), they go on as one, and once none is left nothing
+        more is stepped. Every number is the same as without (the rows of a run that left are those of
+        its frozen state), bit for bit; the steps saved are those of the runs that left. No effect on one
+        run, on error-controlled steps (whose loop lets a decided run go by itself) or with a kick.
     Returns:
       RolloutResult (leading batch axis on every leaf for a batch).
     """
-    if block is not None and (isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1):
-        raise ValueError(f"block={block!r} must be an integer ≥ 1 (runs per block of a compacted batch)")
     batched = batch_size(params) is not None
     cfg = specialise(cfg, params)
     k_kick = _kick_index(kick, cfg)
@@ -173,10 +282,13 @@ def run(
         if on_segment is not None:
             on_segment(1.0)
         return res
-    # over the devices (funnel_jax.sim.devices), unless the scheme must stay on one (Solver.splittable)
-    params, m, n_real = split_batch(params, components(cfg).integrator.splittable)
     n = cfg.n_logs
     seg = max(1, -(-n // max(1, segments)))
+    if compact and batched and kick is None:
+        with tqdm(total=cfg.tf, unit="sim-s", desc=desc, disable=not progress, leave=False) as bar:
+            return _run_compacted(params, cfg, seg, bar, on_segment, stop_when_all_diverged)
+    # over the devices (funnel_jax.sim.devices), unless the scheme must stay on one (Solver.splittable)
+    params, m, n_real = split_batch(params, components(cfg).integrator.splittable)
     carry = _init(params, cfg, batched, m)
     pieces = []
     axis = 1 if batched else 0
@@ -188,10 +300,7 @@ def run(
                 n_seg = k_kick - done
             if k_kick is not None and done == k_kick:
                 carry = _kicked(carry, kick[1])
-            if compact and batched:
-                carry, rows = _advance_live(carry, params, cfg, n_seg, int(block or COMPACT_BLOCK), m)
-            else:
-                carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
+            carry, rows = _advance(carry, params, cfg, n_seg, batched, m)
             jax.block_until_ready(carry)
             pieces.append(rows)
             done += n_seg

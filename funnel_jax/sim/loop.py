@@ -32,7 +32,7 @@ from funnel_jax.model.controllers.base import ControlOutput, Measurement, Refere
 from funnel_jax.model.fastmath import heading_trig, libm_sincos
 from funnel_jax.model.layout import trailing_params
 from funnel_jax.model.plants.base import PlantState
-from funnel_jax.params import Params, batch_axes, batch_size, funnel_width, leaf_axes
+from funnel_jax.params import Params, batch_size, funnel_width, leaf_axes
 from funnel_jax.sim.components import Components
 from funnel_jax.sim.metrics import MetricsAcc, finalize, init_metrics, mark_divergence, update_metrics
 
@@ -376,63 +376,32 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, sta
     return _move_batch(carry, -1, 0), rows
 
 
-def _rows_only(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage, n_blocks: int,
-               axes) -> tuple[Carry, LogRecord]:
-    """:func:`advance` of a batch whose runs have all diverged: the rows of their frozen state, no steps.
+def frozen_rows(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage, axes,
+                frozen: Array) -> LogRecord:
+    """The rows at every log time of the runs ``frozen`` of a batch (leading layout), from their carry as it is.
 
-    A diverged run's state, accumulators and stage state never change again (:func:`fold_step`), so its
-    rows are those at its frozen carry and the later times; only the clock moves on.
+    A diverged run's state and stage state never change again (:func:`fold_step`), so these are the rows
+    the fixed-step loop logs for it at each log time after its divergence: (n, n_logs, ...). The other
+    runs' rows are not meaningful; their state is replaced by a frozen run's before any batch-wide
+    branch (heading_trig) can see it.
     """
-    hot = trailing_params(params)
-    row_at, _ = _interval(hot, params, cfg, comps, stage, axes)
+    dtype = jnp.dtype(cfg.dtype)
+    dt = jnp.asarray(cfg.dt, dtype)
+    first = jnp.argmax(frozen)
 
-    def block(c: Carry, _):
-        return c._replace(k=c.k + cfg.steps_per_log), row_at(c)
+    def held(a):
+        mask = frozen.reshape(frozen.shape + (1,) * (a.ndim - 1))
+        return jnp.where(mask, a, a[first])
 
-    carry, rows = jax.lax.scan(block, _move_batch(carry, 0, -1), None, length=n_blocks)
-    return _move_batch(carry, -1, 0), rows
+    x, aux = jax.tree_util.tree_map(held, (carry.x, carry.aux))
+    row_of = per_run(lambda t, k, x, aux, trig, p: stage.row(t, k, x, aux, p, cfg, comps, trig), axes, 2, 3)
+    trig = heading_trig(x.plant.psi)
 
+    def at(j):
+        k = (j * cfg.steps_per_log).astype(jnp.int32)
+        return row_of(k.astype(dtype) * dt, k, x, aux, trig, params)
 
-def advance_live(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage, n_blocks: int,
-                 block: int) -> tuple[Carry, LogRecord]:
-    """:func:`advance` of a batch (leading layout) that steps only the runs not yet diverged, the same numbers.
-
-    The runs go through in blocks of ``block`` (``lax.map``), the runs still live first (in batch order),
-    then the diverged ones; a block of diverged runs only is not stepped, its rows are logged from the
-    frozen state (:func:`_rows_only`). Every block is a lock-step batch on the shared clock, whose numbers
-    for a run do not depend on the other runs of its batch, nor on their number; so a run's rows and
-    carry are those of :func:`advance` of the whole batch, bit for bit. The work is that of
-    ⌈live / block⌉ blocks. Returns the carry in batch order, rows (n_blocks, n, ...) as :func:`advance`'s.
-    """
-    n = batch_size(params)
-    block = max(1, min(block, n))
-    nb = -(-n // block)
-    live = ~carry.acc.diverged
-    order = jnp.argsort(~live, stable=True).astype(jnp.int32)  # the live runs first, each group in batch order
-    src = jnp.concatenate([order, jnp.full((nb * block - n,), order[-1], jnp.int32)])  # padded with a copy
-    back = jnp.argsort(order).astype(jnp.int32)  # where each run of the batch is in ``src``
-    go = jnp.arange(nb) * block < jnp.sum(live)  # the blocks with a live run
-    cut = lambda a: jnp.take(a, src, axis=0).reshape((nb, block) + a.shape[1:])  # noqa: E731
-    p_leaves, p_def = jax.tree_util.tree_flatten(params)
-    batched = [ax == 0 for ax in leaf_axes(params)]
-    per_run_state = jax.tree_util.tree_map(cut, (carry.x, carry.acc, carry.x_prev, carry.tau_bad, carry.aux))
-    p_cut = [cut(a) for a, b in zip(p_leaves, batched) if b]
-
-    def one(xs):
-        state, pb, g = xs
-        it = iter(pb)
-        p = jax.tree_util.tree_unflatten(p_def, [next(it) if b else a for a, b in zip(p_leaves, batched)])
-        c = Carry(carry.k, *state)
-        axes = batch_axes(p)
-        return jax.lax.cond(g, lambda c: advance(c, p, cfg, comps, stage, n_blocks, axes),
-                            lambda c: _rows_only(c, p, cfg, comps, stage, n_blocks, axes), c)
-
-    out, rows = jax.lax.map(one, (per_run_state, p_cut, go))
-    join = lambda a: jnp.take(a.reshape((nb * block,) + a.shape[2:]), back, axis=0)  # noqa: E731
-    state = jax.tree_util.tree_map(join, (out.x, out.acc, out.x_prev, out.tau_bad, out.aux))
-    rows = jax.tree_util.tree_map(
-        lambda a: jnp.take(jnp.moveaxis(a, 0, 1).reshape((n_blocks, nb * block) + a.shape[3:]), back, axis=1), rows)
-    return Carry(out.k[0], *state), rows
+    return jax.vmap(at, out_axes=1)(jnp.arange(cfg.n_logs, dtype=jnp.int32))
 
 
 def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage,
