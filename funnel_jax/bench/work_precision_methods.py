@@ -219,8 +219,7 @@ def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_
     else:
         _, post = _pi(cfg)
         args = (params,)
-        adaptive_jit = adaptive._run_jit if m is None else adaptive._sharded_jit  # what adaptive.run calls
-        lowered = lambda: adaptive_jit.lower(params, cfg)  # noqa: E731
+        lowered = lambda: adaptive.lowered(params, cfg, split=m is not None)  # noqa: E731  (what adaptive.run calls)
     t0 = time.perf_counter()
     compiled = lowered().compile()
     compile_s = time.perf_counter() - t0

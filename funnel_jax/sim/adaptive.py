@@ -476,6 +476,16 @@ def run(params: Params, cfg: RunConfig) -> RolloutResult:
     return _on_devices(params, specialise(cfg, params))
 
 
+def lowered(params: Params, cfg: RunConfig, split: bool):
+    """The jitted program of :func:`run` lowered for ``params`` and ``cfg`` as given: to compile and time it apart.
+
+    split: the program over every local device, for params padded and placed by devices.split_batch (what
+    :func:`run` takes for a concrete batch on several devices); else the one-device program. The
+    work-precision bench (funnel_jax.bench.work_precision_methods) times its compile and its runs apart.
+    """
+    return (_sharded_jit if split else _run_jit).lower(params, cfg)
+
+
 def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     """:func:`run` as a traceable function, with no jit of its own: for inside a jit, vmap or jvp (one device).
 
