@@ -155,6 +155,8 @@ def _run_compacted(params: Params, cfg: RunConfig, seg: int, bar, on_segment,
             if on_segment is not None:
                 on_segment(1.0)
             break
+        if sizes[0] < 2:  # one run per device: a lock-step batch of one has numbers of its own, leave it whole
+            continue
         size = next((s for s in reversed(sizes) if s * d >= n_live), sizes[0])
         if n_live and size * d >= len(active):
             continue
