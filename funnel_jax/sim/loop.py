@@ -297,24 +297,15 @@ def final_metrics(acc: MetricsAcc, t, k, last: LogRecord, x: SimState, mp, cfg: 
     return finalize(acc, t, cfg.norm_times)
 
 
-def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage, n_blocks: int,
-            axes=None) -> tuple[Carry, LogRecord]:
-    """Run ``n_blocks`` log intervals of ``stage``; return the new carry and one row per interval start.
+def _interval(hot: Params, params: Params, cfg: RunConfig, comps: Components, stage: Stage, axes):
+    """(row, inner): the logged row at a settled carry's time, and the ``cfg.steps_per_log`` steps after it.
 
-    The inner scan takes ``cfg.steps_per_log`` integration steps; metrics are
-    folded in at every step from the controller output at the step's start.
-
-    Args:
-      axes: None for one run; ``batch_axes(params)`` for a batch (state and
-        accumulators then carry a leading batch axis, the clock is shared; rows
-        have time first, then the batch axis).
+    hot: ``params`` in the layout of the scan (the trailing layout for a batch); axes as in :func:`advance`.
+    ``row`` returns the batch axis first.
     """
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     norms = jnp.asarray(norm_steps(cfg))
-    # Inside the scan a batch runs in the trailing layout (funnel_jax.model.layout): every
-    # per-run quantity is a contiguous row of B values, with no vmap, so no transposes.
-    hot = params if axes is None else trailing_params(params)
     row_of = per_run(lambda t, k, x, aux, trig, p: stage.row(t, k, x, aux, p, cfg, comps, trig), axes, 2, 3, -1)
 
     def step(c: Carry, _):
@@ -337,11 +328,35 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, sta
     if cfg.checkpoint:  # backward pass recomputes each block from its starting carry
         inner = jax.checkpoint(inner)
 
+    def row(c: Carry) -> LogRecord:
+        r = row_of(c.k.astype(dtype) * dt, c.k, c.x, c.aux, heading_trig(c.x.plant.psi), params)
+        if axes is not None:  # rows are returned with the batch axis first
+            r = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), r)
+        return r
+
+    return row, inner
+
+
+def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage, n_blocks: int,
+            axes=None) -> tuple[Carry, LogRecord]:
+    """Run ``n_blocks`` log intervals of ``stage``; return the new carry and one row per interval start.
+
+    The inner scan takes ``cfg.steps_per_log`` integration steps; metrics are
+    folded in at every step from the controller output at the step's start.
+
+    Args:
+      axes: None for one run; ``batch_axes(params)`` for a batch (state and
+        accumulators then carry a leading batch axis, the clock is shared; rows
+        have time first, then the batch axis).
+    """
+    # Inside the scan a batch runs in the trailing layout (funnel_jax.model.layout): every
+    # per-run quantity is a contiguous row of B values, with no vmap, so no transposes.
+    hot = params if axes is None else trailing_params(params)
+    row_at, inner = _interval(hot, params, cfg, comps, stage, axes)
+
     def block(c: Carry, _):
         c = settle(c, hot, cfg)
-        row = row_of(c.k.astype(dtype) * dt, c.k, c.x, c.aux, heading_trig(c.x.plant.psi), params)
-        if axes is not None:  # rows are returned with the batch axis first
-            row = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), row)
+        row = row_at(c)
         if cfg.truncate_blocks:  # truncated backpropagation through time
             cut = (c.k // cfg.steps_per_log) % cfg.truncate_blocks == 0
 
@@ -359,6 +374,34 @@ def advance(carry: Carry, params: Params, cfg: RunConfig, comps: Components, sta
         return jax.lax.scan(block, carry, None, length=n_blocks)
     carry, rows = jax.lax.scan(block, _move_batch(carry, 0, -1), None, length=n_blocks)
     return _move_batch(carry, -1, 0), rows
+
+
+def frozen_rows(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage, axes,
+                frozen: Array) -> LogRecord:
+    """The rows at every log time of the runs ``frozen`` of a batch (leading layout), from their carry as it is.
+
+    A diverged run's state and stage state never change again (:func:`fold_step`), so these are the rows
+    the fixed-step loop logs for it at each log time after its divergence: (n, n_logs, ...). The other
+    runs' rows are not meaningful; their state is replaced by a frozen run's before any batch-wide
+    branch (heading_trig) can see it.
+    """
+    dtype = jnp.dtype(cfg.dtype)
+    dt = jnp.asarray(cfg.dt, dtype)
+    first = jnp.argmax(frozen)
+
+    def held(a):
+        mask = frozen.reshape(frozen.shape + (1,) * (a.ndim - 1))
+        return jnp.where(mask, a, a[first])
+
+    x, aux = jax.tree_util.tree_map(held, (carry.x, carry.aux))
+    row_of = per_run(lambda t, k, x, aux, trig, p: stage.row(t, k, x, aux, p, cfg, comps, trig), axes, 2, 3)
+    trig = heading_trig(x.plant.psi)
+
+    def at(j):
+        k = (j * cfg.steps_per_log).astype(jnp.int32)
+        return row_of(k.astype(dtype) * dt, k, x, aux, trig, params)
+
+    return jax.vmap(at, out_axes=1)(jnp.arange(cfg.n_logs, dtype=jnp.int32))
 
 
 def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stage: Stage,
@@ -387,3 +430,4 @@ def finish(carry: Carry, params: Params, cfg: RunConfig, comps: Components, stag
 # faster (results/bench/NOTES.md).
 UNROLL = 2
 GRAD_UNROLL = 1  # the same inside a checkpointed (gradient) program, see advance
+
