@@ -216,3 +216,15 @@ def test_dry_run_step_cost_comes_from_the_measured_verification_bench(tmp_path):
     path.write_text(json.dumps({"cases": cases}))
     assert _step_cost("rk4", "continuous", path) == 8.0 and _step_cost("euler", "sampled", path) == 2.0
     assert _step_cost("heun", "continuous", path) is None and _step_cost("rk4", "continuous", tmp_path / "none") is None
+
+
+def test_every_row_names_its_controller_period():
+    """control_period: NaN for the continuous loop, T_c for the sampled one (0 → every plant step, dt)."""
+    from funnel_jax.sweep.chunk import control_period
+
+    cfg = fj.RunConfig(dt=0.002)
+    assert np.isnan(control_period(fj.Params(), cfg, 3)).all()
+    sampled = fj.RunConfig(dt=0.002, control="sampled")
+    np.testing.assert_array_equal(control_period(fj.Params(), sampled, 2), [0.002, 0.002])
+    p = fj.Params(sensor=fj.Params().sensor._replace(control_period=np.array([0.0, 0.01, 0.02])))
+    np.testing.assert_array_equal(control_period(p, sampled, 3), [0.002, 0.01, 0.02])

@@ -82,4 +82,14 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
 
         res, checks = run_verified(params, cfg, spec.verify, run=run_rollout, **kw)
         metrics = {**res.metrics, **checks}
+    metrics["control_period"] = control_period(params, cfg, len(padded))
     return pd.DataFrame({name: np.asarray(v)[:n_real] for name, v in metrics.items()})
+
+
+def control_period(params, cfg, n: int) -> np.ndarray:
+    """T_c of each of ``n`` runs, s: the sampled loop's controller period (0 means every plant step: dt); NaN
+    for continuous control, which has none. A dataset's rows thus name the controller rate they were made at."""
+    if cfg.control != "sampled":
+        return np.full(n, np.nan)
+    tc = np.broadcast_to(np.asarray(params.sensor.control_period, np.float64), (n,))
+    return np.where(tc > 0, tc, cfg.dt)
