@@ -142,6 +142,9 @@ def test_rung_lanes_are_powers_of_two_of_at_least_two():
     ({"ladder": True, "integrator": "rk4"}, "leave verify.integrator out"),
     ({"ladder": True, "chaos": 0.0}, "noise_floor='probe' .*chaos = 0 runs no probe"),
     ({"ladder": True, "rung": 3}, "unknown key 'rung'"),
+    ({"ladder": True, "blowup_rungs": 1}, r"verify.blowup_rungs=1 must be an integer in \[2, 8\]"),
+    ({"ladder": True, "ratio_margin": "yes"}, "verify.ratio_margin='yes' must be true or false"),
+    ({"blowup_rungs": 2}, "set the ladder: add ladder = true"),
 ])
 def test_bad_ladder_input_is_a_named_error_before_any_compute(table, msg):
     with pytest.raises(ValueError, match=msg):
@@ -200,3 +203,38 @@ def test_only_unsettled_runs_climb_and_a_rung_has_the_bits_of_the_run_at_that_st
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert seen == sorted(seen) and seen[-1] == 1.0
     assert set(cols["verify_status"]) <= set(STATUSES)
+
+
+def test_a_peak_ratio_that_moves_past_its_margin_to_one_is_not_settled():
+    """Both rungs leave the funnel (ratios 1.063, 1.010): the change 0.053 exceeds the margin 0.010, so the
+    violated verdict is not decided and the run climbs; a change within the margin settles."""
+    v = Verification(ladder=True, chaos=0.0, noise_floor="none")
+    fv = [[500.0, 500.0], [500.4, 500.4]]
+    ratio = [[1.063, 1.30], [1.010, 1.28]]  # run 0: |Δ| 0.053 ≥ |1.010 − 1|; run 1: |Δ| 0.02 < 0.28
+    rungs = [_metrics(violated=np.array([True, True]), first_violation_time=np.array(fv[k]),
+                      max_ratio=np.array(ratio[k])) for k in range(2)]
+    c = compare_ladder(rungs, np.array([2, 2]), None, CFG, v)
+    assert list(c["time_settled"]) == [False, True]
+    assert list(c["verify_status"]) == ["time not settled", "verified"]
+    off = compare_ladder(rungs, np.array([2, 2]), None, CFG, Verification(ladder=True, chaos=0.0,
+                                                                         noise_floor="none", ratio_margin=False))
+    assert list(off["time_settled"]) == [True, True]
+
+
+def test_a_diverged_run_needs_blowup_rungs_before_its_time_settles():
+    """Blow-ups at 0.2035 and 0.1958 s agree within 5 %, yet with two rungs a diverged run is not settled;
+    with a third rung in its tolerance it is, and blowup_rungs = 2 trusts the two."""
+    v = Verification(ladder=True, chaos=0.0, noise_floor="none")
+    d = [[0.2035, 50.0], [0.19575, 50.0], [0.1958, 50.0]]
+    rungs = [_metrics(diverged=np.array([True, False]), divergence_time=np.array(
+        [d[k][0], np.nan])) for k in range(3)]
+    c = compare_ladder(rungs[:2], np.array([2, 2]), None, CFG, v)
+    assert list(c["time_settled"]) == [False, True]
+    c = compare_ladder(rungs, np.array([3, 2]), None, CFG, v)
+    assert c["time_settled"][0]
+    two = compare_ladder(rungs[:2], np.array([2, 2]), None, CFG, Verification(ladder=True, chaos=0.0,
+                                                                              noise_floor="none", blowup_rungs=2))
+    assert two["time_settled"][0]
+    capped = compare_ladder(rungs[:2], np.array([2, 2]), None, CFG, Verification(ladder=True, chaos=0.0, rungs=2,
+                                                                                 noise_floor="none"))
+    assert capped["time_settled"][0]  # blowup_rungs is capped at rungs: two rungs are all there are

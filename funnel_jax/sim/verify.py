@@ -27,8 +27,9 @@ of each primary event time's error, and a status:
   verdict changed     a verdict (violated, diverged, converged) differs at the finer integration;
   chaotic             the probe changes a verdict or moves an event time beyond the tolerance:
                       the answer is not reproducible at all, only a statistical statement is;
-  time not settled    (the ladder only) verdicts agree at every rung tried, and an event time is
-                      still unsettled at the last rung: the ladder ran out of rungs (its verdict is kept);
+  time not settled    (the ladder only) verdicts agree at every rung tried, and an event time (or the
+                      peak ratio's side of 1, or a blow-up short of its rungs) is still unsettled at the
+                      last rung: the ladder ran out of rungs (its verdict is kept);
   time not converged  verdicts agree, an event time's estimated error exceeds the tolerance (the
                       class of a time that no step tried settles; its verdict is kept);
   verified            none of these.
@@ -77,7 +78,10 @@ the loop's sensitivity measured for that run; with "none" it is not floored by t
 band = max(GCI, floor, time_atol_steps · h_k): an event is detected at step times. A time whose band
 is within the tolerance is settled, whatever p_obs. The primary's error is max(|T_primary − T_finest|
 + GCI, the probe floor), and the primary's time passes within max(time_rtol |T_finest|,
-time_atol_steps · dt). Statuses: "verdict changed" where a verdict differs at any rung tried;
+time_atol_steps · dt). Two more reasons to climb: the peak ratio max |ξ|/ν moved between the last two
+rungs by at least its distance to 1 (``ratio_margin``: the violated verdict is not decided, though both
+rungs agree), and a diverged run with fewer than ``blowup_rungs`` rungs (near a blow-up the order does
+not hold, and two rungs can agree by chance). Statuses: "verdict changed" where a verdict differs at any rung tried;
 "chaotic"; "time not settled" where the last rung leaves a time unsettled; "time not converged"
 where every time is settled but the primary's is off by more than its tolerance (the finest rung's
 columns then hold the settled time) or ill-conditioned (below); else "verified".
@@ -111,7 +115,8 @@ NEAR_TIMES = {"first_violation_time": "near_violation_time", "conv_time": "near_
 FAR_TIMES = {"first_violation_time": "far_violation_time", "conv_time": "far_conv_time"}  # metrics.finalize
 STATUSES = ("verified", "time not converged", "time not settled", "chaotic", "verdict changed")
 KEYS = {"refine", "integrator", "actuator_output", "current_switch", "time_rtol", "time_atol_steps", "chaos",
-        "chaos_times", "chaos_size", "levels", "order_tol", "settle_rtol", "ladder", "rungs", "noise_floor"}
+        "chaos_times", "chaos_size", "levels", "order_tol", "settle_rtol", "ladder", "rungs", "noise_floor",
+        "ratio_margin", "blowup_rungs"}
 CHAOS_SIZES = ("fixed", "error")
 NOISE_FLOORS = ("probe", "none")  # the ladder's floor of a time's band (module doc, "The ladder")
 RUNGS_MAX = 8  # the ladder's most rungs: dt / refine^7 at most
@@ -157,6 +162,12 @@ class Verification:
         default 4 (down to dt / 8 at refine = 2). Only with ``ladder``.
       noise_floor: the floor of a ladder time's error band: "probe" (the chaos probe's shift of the
         time, which needs chaos > 0) or "none" (the resolution alone); default "probe". Only with ``ladder``.
+      ratio_margin: a ladder run whose peak ratio max |ξ|/ν moved between its last two rungs by at least its
+        distance to 1 is not settled (its violated verdict is not decided, though the two rungs agree on
+        it); default True. Only with ``ladder``.
+      blowup_rungs: the rungs a diverged run needs before its time may settle (integer 2 … rungs; capped at
+        ``rungs``): near a blow-up the scheme's order does not hold, and two rungs can agree by chance;
+        default 3. Only with ``ladder``.
     """
 
     refine: int = 2
@@ -174,6 +185,8 @@ class Verification:
     ladder: bool = False
     rungs: int = 4
     noise_floor: str = "probe"
+    ratio_margin: bool = True
+    blowup_rungs: int = 3
 
     def __post_init__(self):
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 2 <= self.refine <= 64:
@@ -220,10 +233,16 @@ class Verification:
                              "at least one finer rung)")
         if self.noise_floor not in NOISE_FLOORS:
             raise ValueError(f"verify.noise_floor={self.noise_floor!r} is not one of {', '.join(NOISE_FLOORS)}")
+        if not isinstance(self.ratio_margin, bool):
+            raise ValueError(f"verify.ratio_margin={self.ratio_margin!r} must be true or false")
+        if (isinstance(self.blowup_rungs, bool) or not isinstance(self.blowup_rungs, int)
+                or not 2 <= self.blowup_rungs <= RUNGS_MAX):
+            raise ValueError(f"verify.blowup_rungs={self.blowup_rungs!r} must be an integer in [2, {RUNGS_MAX}] (the "
+                             "rungs a diverged run needs; capped at verify.rungs)")
         if not self.ladder:
-            if (self.rungs, self.noise_floor) != (4, "probe"):
-                raise ValueError("verify.rungs and verify.noise_floor set the ladder: add ladder = true or leave them "
-                                 "out")
+            if (self.rungs, self.noise_floor, self.ratio_margin, self.blowup_rungs) != (4, "probe", True, 3):
+                raise ValueError("verify.rungs, verify.noise_floor, verify.ratio_margin and verify.blowup_rungs set "
+                                 "the ladder: add ladder = true or leave them out")
             return
         if self.levels != 2:
             raise ValueError(f"verify.levels={self.levels} and verify.ladder: the ladder chooses its own levels "
@@ -682,7 +701,9 @@ def _ladder_times(rungs: list[dict], used: np.ndarray, shifts: dict, cfg: RunCon
     finest rung (``used`` rungs per run); ``settled``: every time settled and the last two rungs' verdicts equal.
 
     A time is settled where neither of the last two rungs has it, or both have it, they are within the
-    tolerance max(time_rtol |T|, time_atol_steps · dt) of each other and the band is within it too.
+    tolerance max(time_rtol |T|, time_atol_steps · dt) of each other and the band is within it too. A run
+    is settled where its verdicts and every time are, and (``ratio_margin``) its peak ratio did not move by
+    its distance to 1, and (``blowup_rungs``) a diverged run took at least that many rungs.
     """
     order = components(cfg).integrator.order
     last = used - 1
@@ -699,6 +720,12 @@ def _ladder_times(rungs: list[dict], used: np.ndarray, shifts: dict, cfg: RunCon
         ok = np.isnan(band) | ((band <= tol) & (np.abs(c - b) <= tol))
         out[name] = {"finest": c, "coarser": b, "band": band, "gci": gci, "order": p_obs, "settled": ok}
         settled &= ok
+    if v.ratio_margin and "max_ratio" in rungs[0]:  # the peak ratio moved past its margin to 1: not decided
+        rk, rj = _pick(rungs, "max_ratio", last), _pick(rungs, "max_ratio", last - 1)
+        with np.errstate(invalid="ignore"):
+            settled &= ~(np.abs(rk - rj) >= np.abs(rk - 1.0))
+    diverged = _pick(rungs, "diverged", last).astype(bool)
+    settled &= ~diverged | (used >= min(v.blowup_rungs, v.rungs))  # a blow-up's time needs an observed order
     out["settled"] = settled
     return out
 
