@@ -18,8 +18,9 @@ INTEGRATORS = ("euler", "rk4")
 DTYPES = ("float64", "float32")
 CURRENT_LAYOUTS = ("sectors", "uniform", "none")
 CONTROLS = ("continuous", "sampled")
-STEPSIZES = ("constant", "pi")
-# The error-controlled mode's settings (RunConfig fields; spec keys of [base]).
+STEPSIZES = ("constant", "pi")  # the spec key / option ``stepsize``: RunConfig.step_control None or a PIController
+# The error-controlled mode's flat settings (spec keys of [base], command-line options): ``stepsize`` and the
+# fields of PIController, of the same names. funnel_jax.sim.inputs.build_run assembles them into step_control.
 STEP_SETTINGS = ("stepsize", "rtol", "atol", "dtmin", "dtmax", "max_steps", "safety", "factor_min", "factor_max",
                  "pi_beta1", "pi_beta2")
 # Their domains (funnel_jax.domains): the tolerances, the shortest step and the PI controller's factors and gains.
@@ -30,6 +31,72 @@ STEP_DOMAINS = {
 }
 ACTUATOR_OUTPUTS = ("held", "stagewise")
 CURRENT_SWITCHES = ("stage", "located")
+
+
+@dataclasses.dataclass(frozen=True)
+class PIController:
+    """Error-controlled steps chosen by Gustafsson's PI step-size controller: the value of ``RunConfig.step_control``.
+
+    Each run of a batch gets its own step size (funnel_jax.sim.adaptive; the rule itself is
+    funnel_jax.sim.solvers.stepsize): a step is accepted when its scaled error ε ≤ 1, and the next step is
+    h · safety · ε^(-β1/k) · ε_prev^(β2/k), clipped to [factor_min, factor_max] (Hairer & Wanner, Solving
+    ODEs II, §IV.2, "PI step size control"). Spec keys and command-line options stay flat (``stepsize = "pi"``,
+    ``rtol = 1e-6``, …; funnel_jax.sim.inputs.build_run). Hashable: a RunConfig holding it stays a static
+    argument.
+
+    Attributes:
+      rtol, atol: relative and absolute tolerance of the scaled step error.
+      dtmin: a run whose step would have to shrink below this stops with solver_status 1, s.
+      dtmax: longest step, s (inf: no bound; steps also end on the log, norm and switch times).
+      max_steps: a run that has made this many steps (accepted + rejected) stops with solver_status 2.
+      safety, factor_min, factor_max: safety factor and bounds of the step-size ratio h_new / h.
+      pi_beta1, pi_beta2: the PI controller's gains β1, β2 (Hairer & Wanner II §IV.2: 0.7, 0.4).
+    """
+
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    dtmin: float = 1e-9
+    dtmax: float = math.inf
+    max_steps: int = 10_000_000
+    safety: float = 0.9
+    factor_min: float = 0.2
+    factor_max: float = 10.0
+    pi_beta1: float = 0.7
+    pi_beta2: float = 0.4
+
+    def __post_init__(self):
+        for name, dom in STEP_DOMAINS.items():
+            domains.check(getattr(self, name), name, dom)
+        if self.rtol == 0 and self.atol == 0:
+            raise ValueError("rtol and atol are both 0: at least one tolerance must be > 0")
+        if not domains.is_number(self.dtmax) or not self.dtmax > self.dtmin:
+            raise ValueError(f"dtmax={self.dtmax!r} must be a number > dtmin={self.dtmin!r} (inf: no bound), s")
+        domains.check(self.max_steps, "max_steps", (1, None, True, False), integer=True)
+
+    def replace(self, **changes) -> "PIController":
+        """A copy with ``changes`` applied (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+def step_settings(step_control: PIController | None) -> dict:
+    """The flat settings (:data:`STEP_SETTINGS`) of a step control: ``stepsize`` and the controller's fields.
+
+    None (the constant step) gives "constant" and PIController's defaults: the names and values a RunConfig
+    carried before the settings became one value, which the run hashes (funnel_jax.sweep.plan) and the
+    written run_config keep.
+    """
+    ctl = PIController() if step_control is None else step_control
+    return {"stepsize": "constant" if step_control is None else "pi",
+            **{f.name: getattr(ctl, f.name) for f in dataclasses.fields(ctl)}}
+
+
+def flat_settings(cfg: "RunConfig") -> dict:
+    """``dataclasses.asdict(cfg)`` with ``step_control`` written as its flat settings (:func:`step_settings`)."""
+    d = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        d.update(step_settings(value) if f.name == "step_control" else {f.name: value})
+    return d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,16 +149,11 @@ class RunConfig:
         x^(2l-1) = x and (2l-1)|x|^(2l-2) = 1 are used without pow calls (the same numbers,
         faster). :func:`specialise` sets it when the parameter values show l = 1; you
         need not set it yourself.
-      stepsize: "constant" (the fixed-step rollout at ``dt``, the default) or "pi" (error-controlled
-        steps, funnel_jax.sim.adaptive: each run its own step size, chosen by a PI controller,
-        funnel_jax.sim.solvers.stepsize; ``dt`` is then the first trial step). "pi" needs an integrator with
-        an error estimate (``bosh3``, ``tsit5``, ``ros23``: funnel_jax.sim.solvers) and control = "continuous".
-      rtol, atol: relative and absolute tolerance of the scaled step error (stepsize = "pi").
-      dtmin: a run whose step would have to shrink below this stops with solver_status 1, s.
-      dtmax: longest step, s (steps also end on the log, norm and switch times).
-      max_steps: a run that has made this many steps (accepted + rejected) stops with solver_status 2.
-      safety, factor_min, factor_max: safety factor and bounds of the step-size ratio h_new / h.
-      pi_beta1, pi_beta2: the PI controller's gains β1, β2 (Hairer & Wanner II §IV.2: 0.7, 0.4).
+      step_control: None (the default: the fixed-step rollout at ``dt``) or a :class:`PIController`
+        (error-controlled steps, funnel_jax.sim.adaptive: each run its own step size, chosen by a PI
+        controller; ``dt`` is then the first trial step). A PIController needs an integrator with an error
+        estimate (``bosh3``, ``tsit5``, ``ros23``: funnel_jax.sim.solvers) and control = "continuous".
+        Spec keys and options stay flat: ``stepsize = "pi"`` with ``rtol``, ``atol``, … (STEP_SETTINGS).
     """
 
     plant: str = "vessel"
@@ -112,17 +174,7 @@ class RunConfig:
     actuator: str = "ideal"
     actuator_output: str = "held"
     current_switch: str = "stage"
-    stepsize: str = "constant"
-    rtol: float = 1e-6
-    atol: float = 1e-8
-    dtmin: float = 1e-9
-    dtmax: float = math.inf
-    max_steps: int = 10_000_000
-    safety: float = 0.9
-    factor_min: float = 0.2
-    factor_max: float = 10.0
-    pi_beta1: float = 0.7
-    pi_beta2: float = 0.4
+    step_control: PIController | None = None
 
     def __post_init__(self):
         for name, reg in (("plant", registry.plants), ("controller", registry.controllers),
@@ -136,7 +188,6 @@ class RunConfig:
             ("dtype", DTYPES),
             ("current_layout", CURRENT_LAYOUTS),
             ("control", CONTROLS),
-            ("stepsize", STEPSIZES),
             ("actuator_output", ACTUATOR_OUTPUTS),
             ("current_switch", CURRENT_SWITCHES),
         ):
@@ -154,7 +205,7 @@ class RunConfig:
         if self.control == "continuous" and (self.sensor != "exact" or self.actuator != "ideal"):
             raise ValueError(f"sensor={self.sensor!r} / actuator={self.actuator!r} need control='sampled' "
                              "(the continuous path has exact sensors and ideal actuators)")
-        if self.stepsize != "constant" and self.current_switch != "stage":
+        if self.step_control is not None and self.current_switch != "stage":
             raise ValueError(f"current_switch={self.current_switch!r} needs fixed steps (stepsize='constant'): the "
                              "error-controlled loop lets its controller shrink the step across a zone boundary")
         if self.control == "continuous" and self.actuator_output != "held":
@@ -167,25 +218,26 @@ class RunConfig:
         self._check_step_control()
 
     def _check_step_control(self) -> None:
-        """The error-controlled mode's fields (checked in either mode, so a typo shows at once)."""
-        for name, dom in STEP_DOMAINS.items():
-            domains.check(getattr(self, name), name, dom)
-        if self.rtol == 0 and self.atol == 0:
-            raise ValueError("rtol and atol are both 0: at least one tolerance must be > 0")
-        if not domains.is_number(self.dtmax) or not self.dtmax > self.dtmin:
-            raise ValueError(f"dtmax={self.dtmax!r} must be a number > dtmin={self.dtmin!r} (inf: no bound), s")
-        domains.check(self.max_steps, "max_steps", (1, None, True, False), integer=True)
-        if self.stepsize == "constant":
+        """The error-controlled mode's needs (the controller's own settings are checked by PIController)."""
+        if self.step_control is None:
             return
+        if not isinstance(self.step_control, PIController):
+            raise ValueError(f"step_control={self.step_control!r} must be None (the constant step at dt) or a "
+                             "PIController")
         if self.control != "continuous":
-            raise ValueError(f"stepsize={self.stepsize!r} needs control='continuous' (the sampled loop's held "
+            raise ValueError(f"stepsize='pi' needs control='continuous' (the sampled loop's held "
                              f"command is not supported with error-controlled steps yet), not {self.control!r}")
         if integrator_of(self.integrator).error_order is None:
-            raise ValueError(f"stepsize={self.stepsize!r} needs an integrator with an error estimate "
+            raise ValueError(f"stepsize='pi' needs an integrator with an error estimate "
                              f"(bosh3, tsit5, ros23), not integrator={self.integrator!r}")
         if self.checkpoint or self.truncate_blocks:
-            raise ValueError(f"stepsize={self.stepsize!r} runs forward only (a while loop has no reverse-mode "
+            raise ValueError("stepsize='pi' runs forward only (a while loop has no reverse-mode "
                              "derivative): checkpoint and truncate_blocks must be off")
+
+    @property
+    def stepsize(self) -> str:
+        """The spec key that selects step_control: "constant" (None) or "pi" (a PIController)."""
+        return "constant" if self.step_control is None else "pi"
 
     @property
     def steps_per_log(self) -> int:

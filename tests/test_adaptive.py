@@ -1,4 +1,4 @@
-"""The error-controlled rollout (funnel_jax/sim/adaptive.py, RunConfig(stepsize="pi")).
+"""The error-controlled rollout (funnel_jax/sim/adaptive.py, RunConfig(step_control=PIController(...))).
 
 Most checks use a plug-in controller whose ξ is a known function of time (a clock: ξ_1 = A sin ωt,
 ξ_2 = B e^{-λt}, τ = 0), so event times have closed forms and compiles are quick; the lock-step
@@ -14,6 +14,7 @@ from scipy.optimize import brentq
 
 import funnel_jax as fj
 from funnel_jax import registry
+from funnel_jax.config import PIController
 from funnel_jax.domains import ANY, NONNEG, POS
 from funnel_jax.model.controllers.base import Controller, ControlOutput, vessel_position
 from funnel_jax.model.layout import stack
@@ -50,9 +51,10 @@ def clock() -> Controller:
 
 registry.controllers.register("test-clock", clock)
 
-CLOCK = fj.RunConfig(controller="test-clock", integrator="tsit5", stepsize="pi", rtol=1e-8, atol=1e-10, tf=4.0,
-                     log_interval=0.5, current_layout="none", norm_times=(1.3, 2.0))
+CLOCK = fj.RunConfig(controller="test-clock", integrator="tsit5", step_control=PIController(rtol=1e-8, atol=1e-10),
+                     tf=4.0, log_interval=0.5, current_layout="none", norm_times=(1.3, 2.0))
 CLOCK_PARAMS = fj.Params(controller=ClockParams())
+TOL = CLOCK.step_control.rtol
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +76,7 @@ def test_events_are_located_inside_the_step_to_rtol_level(clock_run):
     # The steps are long: a time on the accepted grid would be off by far more.
     assert int(m["n_accepted"]) < 200
     # The fixed-step rollout quantises the same times to its grid (dt = 1 ms).
-    fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4")).metrics
+    fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(step_control=None, integrator="rk4")).metrics
     assert 1e-6 < abs(float(fixed["first_violation_time_1"]) - exact_violation) < 1e-3
 
 
@@ -92,7 +94,7 @@ def test_near_event_times_are_where_xi_comes_within_delta_of_the_funnel_and_the_
     if mode == "adaptive":  # located inside the step, as the events are
         m, tol = clock_run.metrics, 1e-7
     else:  # on the 1 ms grid: the step time at or after the crossing (violation), at or before it (band)
-        m, tol = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4")).metrics, 1e-3
+        m, tol = fj.simulate(CLOCK_PARAMS, CLOCK.replace(step_control=None, integrator="rk4")).metrics, 1e-3
     tv, tc = float(m["near_violation_time_1"]), float(m["near_conv_time_2"])
     assert (0 <= tv - near_violation < tol) if mode == "fixed" else abs(tv - near_violation) < tol, (tv, near_violation)
     assert abs(tc - near_conv) < tol, (tc, near_conv)
@@ -115,7 +117,7 @@ def test_far_event_times_are_where_xi_gets_delta_past_the_funnel_and_the_band(cl
     if mode == "adaptive":
         m, tol = clock_run.metrics, 1e-7
     else:
-        m, tol = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4")).metrics, 1e-3
+        m, tol = fj.simulate(CLOCK_PARAMS, CLOCK.replace(step_control=None, integrator="rk4")).metrics, 1e-3
     tv, tc = float(m["far_violation_time_1"]), float(m["far_conv_time_2"])
     assert (0 <= tv - far_violation < tol) if mode == "fixed" else abs(tv - far_violation) < tol, (tv, far_violation)
     assert abs(tc - far_conv) < tol, (tc, far_conv)
@@ -126,7 +128,7 @@ def test_far_event_times_are_where_xi_gets_delta_past_the_funnel_and_the_band(cl
 
 def test_rows_and_norms_land_exactly_on_their_times_and_the_names_match_the_fixed_rollout(clock_run):
     log_t = np.asarray(clock_run.log.t)
-    fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant", integrator="rk4"))
+    fixed = fj.simulate(CLOCK_PARAMS, CLOCK.replace(step_control=None, integrator="rk4"))
     np.testing.assert_array_equal(log_t, np.asarray(fixed.log.t))
     assert set(fixed.metrics) | {"solver_status", "n_accepted", "n_rejected"} == set(clock_run.metrics)
     p = ClockParams()
@@ -144,12 +146,13 @@ def test_steps_end_exactly_on_log_norm_and_switch_times():
     ends = ends[~np.isnan(ends)]
     assert ends[-1] == CLOCK.tf and np.all(np.diff(ends) > 0)
     for t in (0.37, 2.71, *CLOCK.norm_times, *np.asarray(fj.simulate(CLOCK_PARAMS, CLOCK.replace(
-            stepsize="constant", integrator="rk4")).log.t)[1:]):
+            step_control=None, integrator="rk4")).log.t)[1:]):
         assert np.any(ends == t), t
 
 
 def test_a_rejected_step_leaves_the_metrics_untouched():
-    cfg = CLOCK.replace(dt=0.5, rtol=1e-12, atol=1e-14)  # the first trial step is far too long
+    # the first trial step is far too long
+    cfg = CLOCK.replace(dt=0.5, step_control=PIController(rtol=1e-12, atol=1e-14))
     params = as_dtype(CLOCK_PARAMS, jnp.float64)
     c0, cx, _, _ = adaptive._setup(params, cfg, None)
     c1 = adaptive._attempt(c0, jnp.asarray(0.5), cx)
@@ -165,13 +168,14 @@ def test_a_rejected_step_leaves_the_metrics_untouched():
 
 
 def test_dtmin_and_max_steps_stop_a_run_with_its_status_not_an_error():
-    res = adaptive.run(CLOCK_PARAMS, CLOCK.replace(max_steps=7))
+    res = adaptive.run(CLOCK_PARAMS, CLOCK.replace(step_control=CLOCK.step_control.replace(max_steps=7)))
     m = res.metrics
     assert int(m["solver_status"]) == M.STATUS_MAX_STEPS and int(m["n_accepted"]) + int(m["n_rejected"]) == 7
     assert np.asarray(res.log.t).shape == (9,) and np.all(np.isfinite(np.asarray(res.log.plant.x)))
     # Its later rows hold the state it stopped at.
     np.testing.assert_array_equal(np.asarray(res.log.plant.x)[-1], np.asarray(res.log.plant.x)[-2])
-    res = adaptive.run(CLOCK_PARAMS, CLOCK.replace(dt=0.5, dtmin=0.25, rtol=1e-12, atol=1e-14))
+    stop = PIController(dtmin=0.25, rtol=1e-12, atol=1e-14)
+    res = adaptive.run(CLOCK_PARAMS, CLOCK.replace(dt=0.5, step_control=stop))
     m = res.metrics
     assert int(m["solver_status"]) == M.STATUS_DTMIN and int(m["n_accepted"]) == 0 and not bool(m["diverged"])
     # Its metrics are those of the one sample it has, at t = 0 (ξ = (0, b), ν(0) = ϱ0).
@@ -190,8 +194,9 @@ def test_divergence_freezes_the_run_and_is_located_inside_the_step():
     assert np.isfinite(q) and q < blowup and np.isnan(float(m["conv_time"]))
 
 
-LOOK = fj.RunConfig(controller="lookahead", integrator="bosh3", stepsize="pi", rtol=1e-5, tf=0.3, log_interval=0.1,
-                    norm_times=(0.2,))
+LOOK = fj.RunConfig(controller="lookahead", integrator="bosh3", step_control=PIController(rtol=1e-5), tf=0.3,
+                    log_interval=0.1, norm_times=(0.2,))
+LOOK_TOL = LOOK.step_control.rtol
 
 
 def _one(batch, i):
@@ -211,7 +216,7 @@ def test_the_batch_equals_the_runs_one_by_one():
     for i in range(3):
         solo = adaptive.run(_one(batch, i), CLOCK)
         for a, b in zip(jax.tree_util.tree_leaves(rb), jax.tree_util.tree_leaves(solo)):
-            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * TOL, atol=100 * TOL)
 
 
 def test_a_batch_larger_than_a_block_is_cut_into_padded_blocks_with_the_same_runs():
@@ -228,7 +233,7 @@ def test_a_batch_larger_than_a_block_is_cut_into_padded_blocks_with_the_same_run
     for i in (0, adaptive.BLOCK - 1, adaptive.BLOCK, n - 1):  # both ends of both blocks
         solo = adaptive.run(_one(batch, i), CLOCK)
         for a, b in zip(jax.tree_util.tree_leaves(rb.metrics), jax.tree_util.tree_leaves(solo.metrics)):
-            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=100 * TOL, atol=100 * TOL)
 
 
 def test_a_queue_of_runs_gives_every_run_what_its_block_gives(monkeypatch):
@@ -261,7 +266,7 @@ def test_a_queue_of_runs_gives_every_run_what_its_block_gives(monkeypatch):
         assert same, jax.tree_util.keystr(path)
     solo = adaptive.run(_one(batch, 9), cfg)  # and a run of the queue is that run
     for a, b in zip(jax.tree_util.tree_leaves(queue.metrics), jax.tree_util.tree_leaves(solo.metrics)):
-        np.testing.assert_allclose(np.asarray(a)[9], np.asarray(b), rtol=100 * CLOCK.rtol, atol=100 * CLOCK.rtol)
+        np.testing.assert_allclose(np.asarray(a)[9], np.asarray(b), rtol=100 * TOL, atol=100 * TOL)
 
 
 @pytest.mark.slow  # the same property as the test above, on the look-ahead law (four compiles)
@@ -281,7 +286,7 @@ def test_the_batch_of_the_look_ahead_law_equals_its_runs_to_the_tolerance():
         n_solo = int(solo.metrics["n_accepted"])
         assert abs(int(rb.metrics["n_accepted"][i]) - n_solo) <= max(3, 0.01 * n_solo)
         for a, b in zip(rb.final.plant, solo.final.plant):
-            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK.rtol, atol=20 * LOOK.rtol)
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=20 * LOOK_TOL, atol=20 * LOOK_TOL)
 
 
 def _assert_same_run(got, want, exact=True):
@@ -301,7 +306,7 @@ def test_every_public_entry_point_runs_the_error_controlled_mode():
     one = run(CLOCK_PARAMS, CLOCK)
     assert int(one.metrics["n_accepted"]) > 0 and int(one.metrics["solver_status"]) == M.STATUS_OK
     # the fixed-step program at dt has no step counts: these are the error-controlled loop's
-    assert "n_accepted" not in fj.simulate(CLOCK_PARAMS, CLOCK.replace(stepsize="constant")).metrics
+    assert "n_accepted" not in fj.simulate(CLOCK_PARAMS, CLOCK.replace(step_control=None)).metrics
     _assert_same_run(fj.simulate(CLOCK_PARAMS, CLOCK), one)
     _assert_same_run(fj.rollout(CLOCK_PARAMS, CLOCK), one)
     _assert_same_run(jax.jit(fj.rollout, static_argnums=1)(CLOCK_PARAMS, CLOCK), one, exact=False)
@@ -313,7 +318,7 @@ def test_every_public_entry_point_runs_the_error_controlled_mode():
 
 
 def test_reverse_mode_through_the_error_controlled_mode_is_refused_by_name():
-    """grad of a loss on fj.rollout(stepsize="pi") is a ValueError before any compute (the while loop has no
+    """grad of a loss on fj.rollout with a step_control is a ValueError before any compute (the while loop has no
     reverse-mode derivative); the fixed-step rollout of the same loss differentiates."""
     def loss(b, cfg):
         return fj.rollout(CLOCK_PARAMS._replace(controller=CLOCK_PARAMS.controller._replace(b=b)), cfg).metrics["iae_2"]
@@ -321,20 +326,21 @@ def test_reverse_mode_through_the_error_controlled_mode_is_refused_by_name():
     for grad in (jax.grad(loss, argnums=0), jax.jit(jax.grad(loss, argnums=0), static_argnums=1)):
         with pytest.raises(ValueError, match="stepsize='pi' .* no reverse-mode derivative"):
             grad(2.0, CLOCK)
-    fixed = CLOCK.replace(stepsize="constant", tf=0.5)
+    fixed = CLOCK.replace(step_control=None, tf=0.5)
     assert np.isfinite(float(jax.grad(loss)(2.0, fixed)))
 
 
 @pytest.mark.slow  # a whole sweep in the error-controlled mode; the batch tests above stay quick
 def test_the_sweep_path_runs_the_error_controlled_mode_by_name():
-    """driver.run (the sweep's path) dispatches stepsize="pi"; the pairs resolve by name in a fresh registry lookup."""
+    """driver.run (the sweep's path) dispatches a step_control; the pairs resolve by name in a fresh registry lookup."""
     import subprocess
     import sys
 
     code = ("import funnel_jax as fj, numpy as np\n"
+            "from funnel_jax.config import PIController\n"
             "from funnel_jax.sim.driver import run\n"
-            "cfg = fj.RunConfig(controller='lookahead', integrator='tsit5', stepsize='pi', rtol=1e-5, atol=1e-7, "
-            "tf=2.0, log_interval=1.0)\n"
+            "cfg = fj.RunConfig(controller='lookahead', integrator='tsit5', tf=2.0, log_interval=1.0, "
+            "step_control=PIController(rtol=1e-5, atol=1e-7))\n"
             "p = fj.Params(controller=fj.ControllerParams(k1=np.array([[6.0, 6.0], [9.0, 9.0]])))\n"
             "m = run(p, cfg).metrics\n"
             "assert np.all(np.asarray(m['solver_status']) == 0) and np.all(np.asarray(m['n_accepted']) > 0), m\n"

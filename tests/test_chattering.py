@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import funnel_jax as fj
+from funnel_jax.config import PIController
 from funnel_jax.model.controllers.base import ControlOutput
 from funnel_jax.model.plants.base import PlantState
 from funnel_jax.sim import driver
@@ -106,7 +107,7 @@ def test_error_controlled_loop_agrees_with_a_fine_fixed_step():
     cfg = fj.RunConfig(controller="pid", integrator="rk4", tf=4.0, log_interval=4.0, dt=1e-3)
     p = fj.default_params(cfg)
     fixed = fj.simulate(p, cfg).metrics
-    pi = driver.run(p, cfg.replace(integrator="tsit5", stepsize="pi", rtol=1e-8, atol=1e-10)).metrics
+    pi = driver.run(p, cfg.replace(integrator="tsit5", step_control=PIController(rtol=1e-8, atol=1e-10))).metrics
     assert np.all(_rates(fixed) > 1.0) and int(pi["n_accepted"]) < 1000  # a coarser, uneven grid
     np.testing.assert_allclose(_rates(pi), _rates(fixed), rtol=1e-3)
 

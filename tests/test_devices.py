@@ -41,8 +41,10 @@ ADAPTIVE = textwrap.dedent("""
     n = use_cpu_devices(int(sys.argv[1]))
     import jax, funnel_jax as fj
     from funnel_jax.sim.driver import run
+    from funnel_jax.config import PIController
     k1 = np.stack([np.linspace(5, 11, 5)] * 2, -1)   # 5 runs: padded to a multiple of the devices
-    cfg = fj.RunConfig(tf=0.3, log_interval=0.1, integrator="bosh3", stepsize="pi", rtol=1e-4, atol=1e-6)
+    cfg = fj.RunConfig(tf=0.3, log_interval=0.1, integrator="bosh3",
+                       step_control=PIController(rtol=1e-4, atol=1e-6))
     res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), cfg)
     assert res.metrics["iae_1"].shape == (5,) and res.log.plant.x.shape == (5, 4)
     from funnel_jax.sim import adaptive
@@ -77,11 +79,13 @@ QUEUE = textwrap.dedent("""
     import jax, funnel_jax as fj
     from funnel_jax.sim import adaptive
     from funnel_jax.sim.driver import run
+    from funnel_jax.config import PIController
     adaptive.QUEUE_LANES = 4   # 17 runs: 9 per device on two (padded), all 17 on one; a queue of 4 lanes either way
     lanes, queued = [], adaptive._run_queued
     adaptive._run_queued = lambda p, cfg, k: lanes.append(k) or queued(p, cfg, k)
     k1 = np.stack([np.linspace(5, 11, 17)] * 2, -1)
-    cfg = fj.RunConfig(tf=0.3, log_interval=0.3, integrator="bosh3", stepsize="pi", rtol=1e-4, atol=1e-6)
+    cfg = fj.RunConfig(tf=0.3, log_interval=0.3, integrator="bosh3",
+                       step_control=PIController(rtol=1e-4, atol=1e-6))
     res = run(fj.Params(controller=fj.ControllerParams(k1=k1)), cfg)
     assert res.metrics["iae_1"].shape == (17,) and set(lanes) == {4}  # traced once, or twice under shard_map
     assert adaptive._sharded_jit._cache_size() == (n > 1)

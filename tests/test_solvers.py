@@ -11,6 +11,7 @@ import pytest
 
 import funnel_jax as fj
 from funnel_jax import registry
+from funnel_jax.config import PIController
 from funnel_jax.sim.solvers import erk, hermite, stepsize
 
 W = np.array([[0.0, 1.0], [-1.0, 0.0]])
@@ -122,7 +123,7 @@ def test_hermite_is_exact_for_cubics():
 
 
 def test_pi_factors_shrink_on_rejection_and_never_grow_right_after_one():
-    ctl = stepsize.pi_controller(fj.RunConfig(integrator="tsit5", stepsize="pi"), 5)
+    ctl = stepsize.pi_controller(PIController(), 5)
     acc, rej = stepsize.factors(ctl, jnp.array([0.01, 4.0, jnp.nan]), jnp.ones(3), jnp.array([False, False, False]))
     assert 1.0 < float(acc[0]) <= ctl.factor_max and float(rej[1]) < 1.0 and float(rej[2]) == ctl.factor_min
     acc, _ = stepsize.factors(ctl, jnp.array(0.01), jnp.array(1.0), jnp.array(True))
@@ -131,16 +132,18 @@ def test_pi_factors_shrink_on_rejection_and_never_grow_right_after_one():
 
 def test_the_pairs_are_selectable_by_name_and_the_mode_is_validated():
     for name in erk.PAIRS:
-        assert fj.RunConfig(integrator=name, stepsize="pi").integrator == name
-    hash(fj.RunConfig(integrator="tsit5", stepsize="pi", rtol=1e-8))
-    for bad, field in ((dict(stepsize="pi", integrator="rk4"), "stepsize"), (dict(stepsize="adaptive"), "stepsize"),
-                       (dict(rtol=1.5), "rtol"), (dict(atol=-1.0), "atol"), (dict(dtmin=0.0), "dtmin"),
-                       (dict(dtmax=1e-12), "dtmax"), (dict(max_steps=0), "max_steps"), (dict(safety=1.2), "safety"),
-                       (dict(factor_min=1.0), "factor_min"), (dict(factor_max=0.5), "factor_max"),
-                       (dict(stepsize="pi", integrator="tsit5", control="sampled"), "control='continuous'"),
-                       (dict(stepsize="pi", integrator="tsit5", checkpoint=True), "checkpoint")):
+        assert fj.RunConfig(integrator=name, step_control=PIController()).integrator == name
+    hash(fj.RunConfig(integrator="tsit5", step_control=PIController(rtol=1e-8)))
+    for bad, field in ((dict(integrator="rk4"), "error estimate"), (dict(integrator="tsit5", control="sampled"),
+                                                                     "control='continuous'"),
+                       (dict(integrator="tsit5", checkpoint=True), "checkpoint")):
         with pytest.raises(ValueError, match=field):
-            fj.RunConfig(**bad)
+            fj.RunConfig(step_control=PIController(), **bad)
+    for bad, field in ((dict(rtol=1.5), "rtol"), (dict(atol=-1.0), "atol"), (dict(dtmin=0.0), "dtmin"),
+                       (dict(dtmax=1e-12), "dtmax"), (dict(max_steps=0), "max_steps"), (dict(safety=1.2), "safety"),
+                       (dict(factor_min=1.0), "factor_min"), (dict(factor_max=0.5), "factor_max")):
+        with pytest.raises(ValueError, match=field):
+            PIController(**bad)
 
 
 # ---- ros23: the linearly implicit Rosenbrock 2(3) (funnel_jax/sim/solvers/rosenbrock.py) ----
@@ -227,8 +230,9 @@ def test_ros23_is_l_stable_where_an_explicit_step_explodes():
 @pytest.mark.slow
 def test_ros23_runs_the_error_controlled_closed_loop_batched_as_one_by_one():
     """The paper law at k1 = 64, k2 = 400 (the stiffest corner) and Table 2's: batch against each run alone."""
-    cfg = fj.RunConfig(controller="paper", integrator="ros23", stepsize="pi", rtol=1e-3, atol=1e-5, tf=0.2,
-                       log_interval=0.1, norm_times=(0.1,))
+    cfg = fj.RunConfig(controller="paper", integrator="ros23", step_control=PIController(rtol=1e-3, atol=1e-5),
+                       tf=0.2, log_interval=0.1, norm_times=(0.1,))
+    tol = cfg.step_control.rtol
     k = np.array([[64.0, 64.0], [8.0, 8.0]]), np.array([[400.0, 400.0], [39.5, 39.5]])
     batch = fj.Params(controller=fj.ControllerParams(k1=k[0], k2=k[1]))
     from funnel_jax.sim import adaptive
@@ -240,10 +244,10 @@ def test_ros23_runs_the_error_controlled_closed_loop_batched_as_one_by_one():
         assert abs(int(rb.metrics["n_accepted"][i]) - int(solo.metrics["n_accepted"])) <= 3
         for a, b in zip(rb.final.plant, solo.final.plant):
             # to the tolerance, as the pairs (test_adaptive: last bits of the layout move accept/reject decisions)
-            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=cfg.rtol, atol=cfg.rtol)
+            np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=tol, atol=tol)
     # and it converges to the trajectory tsit5 gives at a tight tolerance (a second opinion from an explicit pair)
-    ref = adaptive.run(batch, cfg.replace(integrator="tsit5", rtol=1e-8, atol=1e-10))
-    tight = adaptive.run(batch, cfg.replace(rtol=1e-6, atol=1e-8))
+    ref = adaptive.run(batch, cfg.replace(integrator="tsit5", step_control=PIController(rtol=1e-8, atol=1e-10)))
+    tight = adaptive.run(batch, cfg.replace(step_control=PIController(rtol=1e-6, atol=1e-8)))
 
     def gap(r):
         return max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(r.final.plant, ref.final.plant))

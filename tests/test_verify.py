@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from funnel_jax.analysis import fig_gain_maps, safe_fraction, verified_fraction
-from funnel_jax.config import RunConfig
+from funnel_jax.config import PIController, RunConfig
 from funnel_jax.sim.components import default_params
 from funnel_jax.sim.driver import run
 from funnel_jax.sim.validate import apply_overrides
@@ -154,7 +154,7 @@ def test_a_kick_moves_the_state_at_its_log_time_and_nothing_before():
     with pytest.raises(ValueError, match=r"kick time 1.95 s: the run logs every 0.1 s, so its first log time .* tf"):
         run(p, cfg, kick=(1.95, lambda x: x))
     with pytest.raises(ValueError, match="needs fixed steps"):  # refused, not ignored, by the error-controlled mode
-        run(p, cfg.replace(integrator="tsit5", stepsize="pi"), kick=(1.0, lambda x: x))
+        run(p, cfg.replace(integrator="tsit5", step_control=PIController()), kick=(1.0, lambda x: x))
 
 
 @pytest.mark.slow
@@ -336,9 +336,11 @@ def test_three_levels_on_a_smooth_run_give_the_finest_columns():
 
 
 def test_an_error_controlled_primary_is_checked_at_a_tenth_of_its_tolerance():
-    cfg = RunConfig(integrator="tsit5", stepsize="pi", rtol=1e-6, atol=1e-8, dt=1e-3, tf=10.0, log_interval=10.0)
+    cfg = RunConfig(integrator="tsit5", step_control=PIController(rtol=1e-6, atol=1e-8, max_steps=5000), dt=1e-3,
+                    tf=10.0, log_interval=10.0)
     fine = Verification().fine_config(cfg)
-    assert (fine.rtol, fine.atol, fine.stepsize) == (pytest.approx(1e-7), pytest.approx(1e-9), "pi")
+    assert (fine.step_control.rtol, fine.step_control.atol) == (pytest.approx(1e-7), pytest.approx(1e-9))
+    assert fine.step_control.replace(rtol=1e-6, atol=1e-8) == cfg.step_control  # every other setting kept
     assert Verification().error_factor(cfg) == 1.0
     assert Verification(chaos=0.0).cost(RunConfig(integrator="tsit5")) == pytest.approx(1 + 2)  # tsit5: 6 stages / 6
     prim = _metrics(violated=[False])

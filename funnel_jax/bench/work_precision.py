@@ -32,6 +32,7 @@ import numpy as np
 
 from funnel_jax.bench.timing import machine
 from funnel_jax.bench.work_precision_methods import GRID_DT, program
+from funnel_jax.config import PIController
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 T_FLOOR = 0.2  # s: event times are compared relative to max(|T_ref|, T_FLOOR) (1 % of it = 2 ms)
@@ -171,11 +172,12 @@ def estimated_s(points: list[dict], family: str, kind: str, name: str, repeats: 
 
 
 def _config(base, tf: float, kind: str, name: str, setting):
-    cfg = base.replace(tf=tf, log_interval=tf, norm_times=(), dt=1e-3, integrator="euler", stepsize="constant")
+    cfg = base.replace(tf=tf, log_interval=tf, norm_times=(), dt=1e-3, integrator="euler", step_control=None)
     if kind == "fixed":
         return cfg.replace(integrator=name, dt=setting)
     if kind == "pi":
-        return cfg.replace(integrator=name, stepsize="pi", rtol=setting, atol=setting * 1e-2, max_steps=MAX_STEPS)
+        ctl = (base.step_control or PIController()).replace(rtol=setting, atol=setting * 1e-2, max_steps=MAX_STEPS)
+        return cfg.replace(integrator=name, step_control=ctl)
     return cfg.replace(integrator="rk4")  # diffrax: only the field's settings and the first trial step cfg.dt matter
 
 

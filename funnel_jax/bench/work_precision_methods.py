@@ -170,7 +170,7 @@ SINGLE_DEVICE_DIFFRAX = frozenset({"Kvaerno5"})  # implicit: LU inside the loop,
 def program(kind: str, cfg: RunConfig, params: Params, setting: Any = None, max_steps: int = 100_000):
     """(run, compile_s) for one method: ``run()`` executes the compiled program and returns the summary.
 
-    kind: "fixed" (cfg.integrator at cfg.dt), "pi" (cfg carries stepsize="pi", rtol, atol) or
+    kind: "fixed" (cfg.integrator at cfg.dt), "pi" (cfg carries a step_control: rtol, atol) or
     "diffrax" (setting = (solver name, rtol, atol)), at most max_steps steps per run (then
     diffrax's status max_steps_reached and the rest of the run counts as diverged). A diffrax
     program is compiled once per solver and batch (compile_s repeats that one compile).

@@ -14,14 +14,23 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from funnel_jax import registry
-from funnel_jax.config import ACTUATOR_OUTPUTS, CONTROLS, CURRENT_LAYOUTS, CURRENT_SWITCHES, DTYPES, RunConfig
+from funnel_jax.config import (
+    ACTUATOR_OUTPUTS,
+    CONTROLS,
+    CURRENT_LAYOUTS,
+    CURRENT_SWITCHES,
+    DTYPES,
+    STEP_SETTINGS,
+    STEPSIZES,
+    RunConfig,
+)
 from funnel_jax.model.profiles import PROFILES
 
 if TYPE_CHECKING:
     from funnel_jax.params import Params
 
 RUN_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "log_interval", "current_layout",
-            "norm_times", "control", "sensor", "actuator", "actuator_output", "current_switch"}
+            "norm_times", "control", "sensor", "actuator", "actuator_output", "current_switch", *STEP_SETTINGS}
 
 # The built-in component names, for --help without importing the components (which import JAX);
 # tests/test_cli_study.py checks them against the registries. Plug-ins show up through their entry points.
@@ -85,6 +94,22 @@ def add_run_options(p: argparse.ArgumentParser, tf: float | None = None) -> None
                         "zone, the default) or located (the crossing located and the step redone in two parts)")
     g.add_argument("--profile", metavar="NAME", help="vehicle profile (run settings and parameters; yours override "
                                                      "it): " + ", ".join(sorted(PROFILES)))
+    g = p.add_argument_group("error-controlled steps (RunConfig.step_control; the keys of a spec's [base])")
+    g.add_argument("--stepsize", choices=STEPSIZES,
+                   help="constant (the fixed step --dt, the default) or pi (each run its own step, chosen by a PI "
+                        "controller; --dt is the first trial step; needs an integrator with an error estimate: "
+                        "bosh3, tsit5, ros23)")
+    g.add_argument("--rtol", type=float, help="relative tolerance of the scaled step error (default 1e-6)")
+    g.add_argument("--atol", type=float, help="absolute tolerance of the scaled step error (default 1e-8)")
+    g.add_argument("--dtmin", type=float, help="a run whose step would shrink below this stops (status 1), s "
+                                               "(default 1e-9)")
+    g.add_argument("--dtmax", type=float, help="longest step, s (default inf: no bound)")
+    g.add_argument("--max-steps", type=int, help="a run that has made this many steps stops (status 2; default 1e7)")
+    g.add_argument("--safety", type=float, help="safety factor of the step-size ratio (default 0.9)")
+    g.add_argument("--factor-min", type=float, help="least step-size ratio h_new / h (default 0.2)")
+    g.add_argument("--factor-max", type=float, help="largest step-size ratio h_new / h (default 10)")
+    g.add_argument("--pi-beta1", type=float, help="the PI controller's gain β1 (default 0.7)")
+    g.add_argument("--pi-beta2", type=float, help="the PI controller's gain β2 (default 0.4)")
     g = p.add_argument_group("parameters")
     g.add_argument("--params", metavar="FILE.toml", action="append", default=[],
                    help="TOML fragment with [vessel], [controller], [scenario], [metrics] (and [run]) tables; "

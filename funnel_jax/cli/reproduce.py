@@ -18,7 +18,6 @@ example:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import platform
@@ -28,7 +27,7 @@ import time
 
 from funnel_jax import registry
 from funnel_jax.cli.common import known_names
-from funnel_jax.config import CONTROLLERS, PLANTS, RunConfig
+from funnel_jax.config import CONTROLLERS, PLANTS, RunConfig, flat_settings
 
 # The converged answer reported beside the paper's Euler 1 ms: RK4 at 0.25 ms (results/convergence).
 VERIFY_INTEGRATOR, VERIFY_REFINE = "rk4", 4
@@ -206,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
             frames[name] = df
             if not args.no_trajectories:
                 write_parquet_atomic(df, out / "trajectories" / f"{name}.parquet",
-                                     metadata={"run_config": dataclasses.asdict(cfg)})
+                                     metadata={"run_config": flat_settings(cfg)})
             paper_figures(df, out / name, title=f"Simulation A — plant {plant}, controller {ctrl}")
             if not args.no_verify:
                 checked.append({"plant": plant, "controller": ctrl, **_verified(res.metrics, cfg, args)})

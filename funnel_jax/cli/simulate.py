@@ -14,7 +14,6 @@ that contradicts it is refused. Progress: a bar on a terminal, plain lines every
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import pathlib
@@ -80,7 +79,9 @@ def run(args: argparse.Namespace) -> int:
 
         res, checks = run_verified(params, cfg, check, **kw)
     df = trajectory_frame(res.log)
-    meta = {"funnel_jax_version": __version__, "run_config": dataclasses.asdict(cfg),
+    from funnel_jax.config import flat_settings
+
+    meta = {"funnel_jax_version": __version__, "run_config": flat_settings(cfg),
             "metrics": metrics_json(res.metrics)}
     write_parquet_atomic(df, args.out, metadata=meta)
     print(f"funnel-jax: wrote {args.out} ({len(df)} rows)", file=sys.stderr)

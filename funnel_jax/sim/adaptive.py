@@ -1,10 +1,10 @@
-"""Error-controlled rollout (``RunConfig(stepsize="pi")``): every run of a batch its own step size.
+"""Error-controlled rollout (``RunConfig(step_control=PIController(...))``): every run of a batch its own step size.
 
 The same closed loop as funnel_jax.sim.rollout (:func:`~funnel_jax.sim.loop.closed_loop`), the
 same :class:`~funnel_jax.sim.loop.LogRecord` rows at t = 0, Δ, …, tf and the same metric
 names, plus ``solver_status`` (metrics.STATUS_*), ``n_accepted`` and ``n_rejected``. The scheme is an
 embedded pair (funnel_jax.sim.solvers: bosh3, tsit5, ros23); its error estimate drives the PI
-controller of funnel_jax.sim.solvers.stepsize.
+controller of funnel_jax.sim.solvers.stepsize, set by ``cfg.step_control`` (funnel_jax.config.PIController).
 
 Structure: an outer scan over the log intervals emits one row per interval start; inside it a
 while loop makes *attempts* until every run has reached the interval's end. A batch runs in
@@ -36,12 +36,12 @@ Divergence, as in the fixed-step loop: a step whose start has a non-finite τ, o
 result is non-finite or beyond ``MetricParams.blowup``, or which would have to shrink below dtmin
 with such a result, freezes its run at the last good state; the time is where the Hermite
 interpolant of the state crosses blowup (the step's end when the result is not finite).
-A run whose step would have to shrink below ``cfg.dtmin`` (a healthy but inaccurate step) or that
-has made ``cfg.max_steps`` attempts stops there: its row carries solver_status 1 or 2, its metrics
+A run whose step would have to shrink below ``step_control.dtmin`` (a healthy but inaccurate step) or that
+has made ``step_control.max_steps`` attempts stops there: its row carries solver_status 1 or 2, its metrics
 cover [0, t_stop] and its later log rows hold the state it stopped at.
 
 Forward mode only: JAX has no reverse-mode derivative of a while loop (jvp works). Every public entry
-point runs ``stepsize="pi"`` here (funnel_jax.sim.rollout's rollout, rollout_batch, simulate,
+point runs a config with a step_control here (funnel_jax.sim.rollout's rollout, rollout_batch, simulate,
 simulate_batch, and funnel_jax.sim.driver.run), and the rollout refuses reverse mode by name.
 """
 from __future__ import annotations
@@ -71,7 +71,7 @@ from funnel_jax.sim.loop import (
     log_row,
 )
 from funnel_jax.sim.solvers.base import Solver, hermite
-from funnel_jax.sim.solvers.stepsize import PIController, error_norm, factors, pi_controller
+from funnel_jax.sim.solvers.stepsize import PIRule, error_norm, factors, pi_controller
 
 Array = jax.Array
 tree_map = jax.tree_util.tree_map
@@ -99,7 +99,7 @@ class _Ctx(NamedTuple):
 
     f: Any
     solver: Solver
-    ctl: PIController
+    ctl: PIRule
     mp: Any  # MetricParams (trailing layout)
     bnd: int  # batch ndim: 0 (one run) or 1
     norm_times: Array  # (n_times, 1…) s
@@ -237,7 +237,8 @@ def _ctx(hot: Params, cfg: RunConfig, comps: Components, sv: Solver, bshape: tup
     switch = (jnp.zeros((0,) + bshape, dtype) if sc.switch_times is None
               else sc.switch_times(hot.scenario) + jnp.zeros(bshape, dtype))
     norm_times = jnp.asarray(cfg.norm_times, dtype).reshape((-1,) + (1,) * len(bshape))
-    return _Ctx(f, sv, pi_controller(cfg, sv.error_order), hot.metrics, len(bshape), norm_times, switch, cfg.max_steps)
+    return _Ctx(f, sv, pi_controller(cfg.step_control, sv.error_order), hot.metrics, len(bshape), norm_times, switch,
+                cfg.step_control.max_steps)
 
 
 def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carry, _Ctx, Params, Components]:
@@ -245,8 +246,9 @@ def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carr
 
     Returns (carry, ctx, params in the trailing layout, components).
     """
-    if cfg.stepsize != "pi":
-        raise ValueError(f"funnel_jax.sim.adaptive runs stepsize='pi', not stepsize={cfg.stepsize!r}")
+    if cfg.step_control is None:
+        raise ValueError("funnel_jax.sim.adaptive runs error-controlled steps (step_control a PIController), "
+                         "not the constant step (step_control=None)")
     dtype = jnp.dtype(cfg.dtype)
     comps = components(cfg)
     sv = comps.integrator
@@ -265,7 +267,7 @@ def _setup(params: Params, cfg: RunConfig, axes, n_trace: int = 0) -> tuple[Carr
                     M.init_metrics(dtype, len(cfg.norm_times)))
     izero = jnp.zeros(bshape, jnp.int32)
     trace = jnp.full((n_trace,) + bshape, jnp.nan, dtype) if n_trace else None
-    carry = Carry(zeros, x0, sv.init(f, zeros, x0), zeros + min(cfg.dt, cfg.dtmax), zeros + 1.0,
+    carry = Carry(zeros, x0, sv.init(f, zeros, x0), zeros + min(cfg.dt, cfg.step_control.dtmax), zeros + 1.0,
                   jnp.zeros(bshape, bool), jnp.zeros(bshape, bool), acc0, izero, izero, izero, trace)
     return carry, cx, hot, comps
 
@@ -468,7 +470,7 @@ def run(params: Params, cfg: RunConfig) -> RolloutResult:
 
     Args:
       params: parameters; batched leaves make a batch run (every result leaf then has a leading batch axis).
-      cfg: static settings with ``stepsize="pi"`` and an embedded pair as ``integrator``.
+      cfg: static settings with a ``step_control`` (PIController) and an embedded pair as ``integrator``.
     Returns:
       RolloutResult: log rows at t = 0, Δ, …, tf, the fixed-step rollout's metrics plus
       ``solver_status``, ``n_accepted``, ``n_rejected``, the final state.

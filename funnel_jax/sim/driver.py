@@ -211,7 +211,7 @@ def _kick_index(kick, cfg: RunConfig) -> int | None:
     """The log index at which ``kick`` applies (checked before any compute)."""
     if kick is None:
         return None
-    if cfg.stepsize != "constant":
+    if cfg.step_control is not None:
         raise ValueError("kick: a mid-run perturbation needs fixed steps (stepsize = 'constant')")
     t_kick = kick[0]
     if isinstance(t_kick, bool) or not isinstance(t_kick, (int, float)) or not 0.0 <= t_kick < cfg.tf:
@@ -275,7 +275,7 @@ def run(
     batched = batch_size(params) is not None
     cfg = specialise(cfg, params)
     k_kick = _kick_index(kick, cfg)
-    if cfg.stepsize != "constant":  # error-controlled steps (funnel_jax.sim.adaptive): one jitted call
+    if cfg.step_control is not None:  # error-controlled steps (funnel_jax.sim.adaptive): one jitted call
         from funnel_jax.sim import adaptive
 
         if on_segment is not None:

@@ -21,11 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from funnel_jax.config import STEP_SETTINGS, RunConfig
+from funnel_jax.config import STEP_SETTINGS, STEPSIZES, PIController, RunConfig
 from funnel_jax.params import Params
 
 OWNED_BY_FILE = ("plant", "controller")  # a parameter file's parameters belong to its plant and controller
-RUN_FIELDS = frozenset(RunConfig.__dataclass_fields__) - {"l_is_one"}  # l_is_one: set by config.specialise
+# The run settings a caller writes: RunConfig's fields, the step control flat (config.STEP_SETTINGS: stepsize and
+# the PIController's fields, assembled by build_run) and l_is_one left out (set by config.specialise).
+RUN_FIELDS = (frozenset(RunConfig.__dataclass_fields__) - {"l_is_one", "step_control"}) | frozenset(STEP_SETTINGS)
 
 
 class InputError(ValueError):
@@ -88,6 +90,25 @@ def _profile_value(prof, name: str, value: Any) -> bool:
         return False
 
 
+def _step_control(flat: dict[str, Any], base: PIController | None) -> PIController | None:
+    """RunConfig.step_control from the flat step settings (config.STEP_SETTINGS) over ``base``'s.
+
+    ``stepsize`` "pi" gives a PIController of the given fields (the others ``base``'s, else the defaults),
+    "constant" None; without ``stepsize``, ``base``'s mode. A controller's field given with the constant step
+    is refused: a tolerance that changes nothing would still change the run's hash.
+    """
+    stepsize = flat.pop("stepsize", "constant" if base is None else "pi")
+    if stepsize not in STEPSIZES:
+        raise ValueError(f"stepsize={stepsize!r} is not one of {', '.join(STEPSIZES)}")
+    ctl = (base or PIController()).replace(**flat)  # validated in either mode, so a typo shows at once
+    if stepsize == "pi":
+        return ctl
+    if flat:
+        name = next(k for k in STEP_SETTINGS if k in flat)
+        raise InputError(f"{name} is read only by the error-controlled mode: set stepsize = \"pi\" or remove {name}")
+    return None
+
+
 def build_run(
     run: Mapping[str, Any] | None = None,
     overrides: Mapping[str, Any] | None = None,
@@ -144,14 +165,12 @@ def build_run(
     unknown = sorted(set(settings) - RUN_FIELDS)
     if unknown:
         raise InputError(f"unknown keys {unknown} among the run settings; allowed: {sorted(RUN_FIELDS)}")
+    base = base or RunConfig()
     try:
-        cfg = (base or RunConfig()).replace(**settings)
+        step_control = _step_control({k: settings.pop(k) for k in STEP_SETTINGS if k in settings}, base.step_control)
+        cfg = base.replace(**settings, step_control=step_control)
     except (ValueError, TypeError) as e:
         raise InputError(str(e)) from None
-    idle = [k for k in STEP_SETTINGS if k != "stepsize" and k in settings] if cfg.stepsize == "constant" else []
-    if idle:  # a tolerance that changes nothing would still change the run's hash
-        raise InputError(f"{idle[0]} is read only by the error-controlled mode: set stepsize = \"pi\" or remove "
-                         f"{idle[0]}")
     if "norm_times" in settings:  # given: must lie in the horizon (the defaults beyond it read NaN)
         try:
             check_norm_times(settings["norm_times"], cfg.tf, "norm_times")

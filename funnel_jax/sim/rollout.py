@@ -11,8 +11,8 @@ integrated with the plant's), and :func:`stage_of` chooses that or the sampled l
 runs in lock-step on one clock (funnel_jax.sim.loop.Carry).
 
 Every entry point here (:func:`rollout`, :func:`rollout_batch`, :func:`simulate`,
-:func:`simulate_batch`) runs ``stepsize="pi"`` through the error-controlled loop
-(funnel_jax.sim.adaptive), as funnel_jax.sim.driver.run does.
+:func:`simulate_batch`) runs a ``step_control`` (``stepsize="pi"``) through the error-controlled
+loop (funnel_jax.sim.adaptive), as funnel_jax.sim.driver.run does.
 """
 from __future__ import annotations
 
@@ -155,7 +155,7 @@ def _rollout(params: Params, cfg: RunConfig, axes) -> RolloutResult:
 
 
 def _error_controlled(params: Params, cfg: RunConfig) -> RolloutResult:
-    """The run of ``stepsize != "constant"``: funnel_jax.sim.adaptive's, the same program as driver.run's.
+    """The run of a ``step_control``: funnel_jax.sim.adaptive's, the same program as driver.run's.
 
     Concrete values run adaptive.run (jitted, over the devices); traced ones (inside a user's jit, vmap or
     jvp) adaptive.rollout, its traceable form. Forward mode only (a while loop): reverse mode is refused
@@ -165,7 +165,7 @@ def _error_controlled(params: Params, cfg: RunConfig) -> RolloutResult:
     """
     leaves = jax.tree_util.tree_leaves(params)
     if any(type(a).__name__ == "LinearizeTracer" for a in leaves):
-        raise ValueError(f"stepsize={cfg.stepsize!r} runs the error-controlled loop (funnel_jax.sim.adaptive), a "
+        raise ValueError("stepsize='pi' runs the error-controlled loop (funnel_jax.sim.adaptive), a "
                          "while loop, which has no reverse-mode derivative (grad, vjp): differentiate with "
                          "stepsize='constant', or in forward mode (jax.jvp, jax.jacfwd)")
     if any(isinstance(a, jax.core.Tracer) for a in leaves):
@@ -176,7 +176,7 @@ def _error_controlled(params: Params, cfg: RunConfig) -> RolloutResult:
 def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     """Simulate one closed-loop run from t = 0 to cfg.tf (pure; jit/vmap/grad it).
 
-    ``stepsize="pi"`` runs the error-controlled loop (funnel_jax.sim.adaptive.run, as driver.run):
+    A ``step_control`` (``stepsize="pi"``) runs the error-controlled loop (funnel_jax.sim.adaptive.run, as driver.run):
     jit, vmap and forward-mode derivatives work, reverse mode is refused (ValueError).
 
     Args:
@@ -185,7 +185,7 @@ def rollout(params: Params, cfg: RunConfig) -> RolloutResult:
     Returns:
       RolloutResult whose log leaves have leading length cfg.n_logs + 1.
     """
-    if cfg.stepsize != "constant":
+    if cfg.step_control is not None:
         return _error_controlled(params, cfg)
     return _rollout(params, cfg, None)
 
@@ -197,9 +197,9 @@ def rollout_batch(params: Params, cfg: RunConfig) -> RolloutResult:
     that depends only on time and shared parameters is computed once per step.
     Leaves without a batch axis are shared by all members; every result leaf gets
     a leading batch axis. Batches of several ``loop.BLOCK`` runs go through in blocks.
-    ``stepsize="pi"`` runs the error-controlled loop, as :func:`rollout`.
+    A ``step_control`` (``stepsize="pi"``) runs the error-controlled loop, as :func:`rollout`.
     """
-    if cfg.stepsize != "constant":
+    if cfg.step_control is not None:
         return _error_controlled(params, cfg)
     return in_blocks(lambda p: _rollout(p, cfg, batch_axes(p)), params)
 
@@ -211,9 +211,9 @@ _rollout_batch_jit = jit(rollout_batch, static_argnums=1)
 def simulate(params: Params, cfg: RunConfig) -> RolloutResult:
     """Jitted :func:`rollout` of one run (cfg specialised to the values, see config.specialise).
 
-    ``stepsize="pi"``: the error-controlled run (funnel_jax.sim.adaptive.run, as driver.run).
+    A ``step_control`` (``stepsize="pi"``): the error-controlled run (funnel_jax.sim.adaptive.run, as driver.run).
     """
-    if cfg.stepsize != "constant":
+    if cfg.step_control is not None:
         return _error_controlled(params, cfg)
     return _rollout_jit(params, specialise(cfg, params))
 
@@ -223,8 +223,8 @@ def simulate_batch(params: Params, cfg: RunConfig) -> RolloutResult:
 
     Leaves without a batch axis are shared by all members. Every result leaf gets
     a leading batch axis. Sharded inputs (funnel_jax.sim.devices.shard_batch) run sharded.
-    ``stepsize="pi"``: the error-controlled run (funnel_jax.sim.adaptive.run, as driver.run).
+    A ``step_control`` (``stepsize="pi"``): the error-controlled run (funnel_jax.sim.adaptive.run, as driver.run).
     """
-    if cfg.stepsize != "constant":
+    if cfg.step_control is not None:
         return _error_controlled(params, cfg)
     return _rollout_batch_jit(params, specialise(cfg, params))

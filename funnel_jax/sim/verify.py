@@ -241,10 +241,10 @@ class Verification:
         from funnel_jax.sim.driver import kick_log_index
 
         self.fine_config(cfg)
-        if self.ladder and cfg.stepsize != "constant":
+        if self.ladder and cfg.step_control is not None:
             raise ValueError("verify.ladder needs a fixed step (stepsize 'constant'): an error-controlled run has no "
                              "order to observe")
-        if self.levels == 3 and cfg.stepsize != "constant":
+        if self.levels == 3 and cfg.step_control is not None:
             raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no "
                              "order to observe")
         if self.chaos == 0:
@@ -259,7 +259,7 @@ class Verification:
         if late:
             raise ValueError(f"verify.chaos_times: {late[0]:g} s is not inside the run: each time must be in [0, tf) = "
                              f"[0, {cfg.tf:g}) s")
-        if cfg.stepsize != "constant" and any(t > 0 for t in self.chaos_times):
+        if cfg.step_control is not None and any(t > 0 for t in self.chaos_times):
             raise ValueError("verify.chaos_times: a probe after t = 0 needs fixed steps (stepsize = 'constant'); "
                              "an error-controlled run takes chaos_times = [0]")
         # A probe after t = 0 applies at the first log time at or after its time: each needs one of its own before tf.
@@ -282,9 +282,10 @@ class Verification:
         (its first trial step dt / refine); its error is then |T − T_fine| (no order to trust).
         """
         out = {k: getattr(self, k) for k in ("actuator_output", "current_switch") if getattr(self, k) is not None}
-        if cfg.stepsize != "constant":
-            return cfg.replace(dt=cfg.dt / self.refine, rtol=cfg.rtol / 10, atol=cfg.atol / 10,
-                               integrator=self.integrator or cfg.integrator, **out)
+        if cfg.step_control is not None:
+            ctl = cfg.step_control.replace(rtol=cfg.step_control.rtol / 10, atol=cfg.step_control.atol / 10)
+            return cfg.replace(dt=cfg.dt / self.refine, step_control=ctl, integrator=self.integrator or cfg.integrator,
+                               **out)
         try:
             return cfg.replace(dt=cfg.dt / self.refine, integrator=self.integrator or cfg.integrator, **out)
         except ValueError as e:
@@ -317,7 +318,7 @@ class Verification:
 
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
-        if cfg.stepsize != "constant" or not self.same_scheme(cfg):
+        if cfg.step_control is not None or not self.same_scheme(cfg):
             return 1.0
         p = components(cfg).integrator.order
         return self.refine**p / (self.refine**p - 1.0)

@@ -1,14 +1,13 @@
 """The plan of a sweep: one row per run, and the batched Params of any slice of it."""
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 
 import numpy as np
 import pandas as pd
 
-from funnel_jax.config import STEP_SETTINGS
+from funnel_jax.config import STEP_SETTINGS, flat_settings, step_settings
 from funnel_jax.params import Params, canonical_ndim
 from funnel_jax.sim.validate import ParamError, initially_inside, set_param, validate_params
 from funnel_jax.sweep.spec import SpecError, SweepSpec, at_later_default, target
@@ -84,13 +83,14 @@ def check_plan(spec: SweepSpec, plan: pd.DataFrame) -> np.ndarray:
 SAMPLED_SETTINGS = {"control": "continuous", "sensor": "exact", "actuator": "ideal", "actuator_output": "held",
                     "current_switch": "stage"}
 SAMPLED_GROUPS = ("sensor", "actuator")
-# The error-controlled mode's settings (config.STEP_SETTINGS) are likewise left out while at their defaults.
+# The error-controlled mode's settings are hashed flat, under their spec keys (config.STEP_SETTINGS: stepsize and
+# the PIController's fields), and likewise left out while at their defaults (all of them for the constant step).
+STEP_DEFAULTS = step_settings(None)
 
 
 def _hashed_settings(cfg) -> dict:
-    d = dataclasses.asdict(cfg)
-    defaults = {f.name: f.default for f in dataclasses.fields(cfg)}
-    for k, default in {**SAMPLED_SETTINGS, **{k: defaults[k] for k in STEP_SETTINGS}}.items():
+    d = flat_settings(cfg)
+    for k, default in {**SAMPLED_SETTINGS, **{k: STEP_DEFAULTS[k] for k in STEP_SETTINGS}}.items():
         if k in d and d[k] == default:
             del d[k]
     return d

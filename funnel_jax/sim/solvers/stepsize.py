@@ -1,4 +1,7 @@
-"""The step-size controller of the error-controlled rollout (funnel_jax.sim.adaptive): a PI controller as a value.
+"""The step-size rule of the error-controlled rollout (funnel_jax.sim.adaptive): Gustafsson's PI controller.
+
+Its settings are the value ``RunConfig.step_control`` (funnel_jax.config.PIController); :func:`pi_controller`
+adds the error order of the pair and gives the rule the loop reads.
 
 With the scaled error of a step (Hairer, Nørsett & Wanner, Solving ODEs I, §II.4, eqs (4.10)-(4.11))
 
@@ -26,8 +29,8 @@ import numpy as np
 Array = jax.Array
 
 
-class PIController(NamedTuple):
-    """Gustafsson's PI step-size controller (the fields are RunConfig's of the same names)."""
+class PIRule(NamedTuple):
+    """Gustafsson's PI step-size controller for one pair (the fields are config.PIController's; β: its pi_beta)."""
 
     rtol: float
     atol: float
@@ -41,10 +44,11 @@ class PIController(NamedTuple):
     error_order: int  # k
 
 
-def pi_controller(cfg, error_order: int) -> PIController:
-    """The controller that ``cfg`` (a RunConfig with stepsize="pi") sets, for a pair of error order k."""
-    return PIController(cfg.rtol, cfg.atol, cfg.dtmin, cfg.dtmax, cfg.safety, cfg.factor_min, cfg.factor_max,
-                        cfg.pi_beta1, cfg.pi_beta2, error_order)
+def pi_controller(ctl, error_order: int) -> PIRule:
+    """The rule that ``ctl`` (a funnel_jax.config.PIController: RunConfig.step_control) sets, for a pair of error
+    order k."""
+    return PIRule(ctl.rtol, ctl.atol, ctl.dtmin, ctl.dtmax, ctl.safety, ctl.factor_min, ctl.factor_max,
+                  ctl.pi_beta1, ctl.pi_beta2, error_order)
 
 
 def error_norm(err, x0, x1, rtol: float, atol: float, batch_ndim: int = 0) -> Array:
@@ -62,7 +66,7 @@ def error_norm(err, x0, x1, rtol: float, atol: float, batch_ndim: int = 0) -> Ar
     return jnp.sqrt(total / count)
 
 
-def factors(c: PIController, eps: Array, eps_prev: Array, rejected_last: Array) -> tuple[Array, Array]:
+def factors(c: PIRule, eps: Array, eps_prev: Array, rejected_last: Array) -> tuple[Array, Array]:
     """(factor if accepted, factor if rejected) for scaled errors ε (ε_prev of the last accepted step)."""
     k = float(c.error_order)
     finite = jnp.isfinite(eps)

@@ -39,8 +39,8 @@ def truth_config(cfg, refine: int, output: str = "held", switch: str = "stage"):
     Raises:
       ValueError: the settings do not allow it (an error-controlled primary, a step off a grid).
     """
-    if cfg.stepsize != "constant":
-        raise ValueError(f"an error-controlled primary (stepsize {cfg.stepsize!r}) has no fixed step to refine")
+    if cfg.step_control is not None:
+        raise ValueError("an error-controlled primary (stepsize 'pi') has no fixed step to refine")
     if output not in ACTUATOR_OUTPUTS:
         raise ValueError(f"truth actuator_output {output!r} is not one of {', '.join(ACTUATOR_OUTPUTS)}")
     if switch not in CURRENT_SWITCHES:
