@@ -81,9 +81,8 @@ class PIController:
 def step_settings(step_control: PIController | None) -> dict:
     """The flat settings (:data:`STEP_SETTINGS`) of a step control: ``stepsize`` and the controller's fields.
 
-    None (the constant step) gives "constant" and PIController's defaults: the names and values a RunConfig
-    carried before the settings became one value, which the run hashes (funnel_jax.sweep.plan) and the
-    written run_config keep.
+    None (the constant step) gives "constant" and PIController's defaults. The run hash (funnel_jax.sweep.plan,
+    which leaves out the settings at their defaults) and the run_config written with a result read these.
     """
     ctl = PIController() if step_control is None else step_control
     return {"stepsize": "constant" if step_control is None else "pi",
