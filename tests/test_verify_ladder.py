@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import funnel_jax as fj
-from funnel_jax.config import RunConfig
+from funnel_jax.config import PIController, RunConfig
 from funnel_jax.sim.driver import run
 from funnel_jax.sim.verify import (
     STATUSES,
@@ -169,7 +169,7 @@ def test_a_spec_takes_a_ladder_and_refuses_one_without_fixed_steps():
     with pytest.raises(SpecError, match="verify.rungs=0"):
         parse_spec(SPEC + "[verify]\nladder = true\nrungs = 0\n")
     with pytest.raises(ValueError, match="verify.ladder needs a fixed step"):
-        Verification(ladder=True).check(RunConfig(integrator="tsit5", stepsize="pi"))
+        Verification(ladder=True).check(RunConfig(integrator="tsit5", step_control=PIController()))
 
 
 def test_only_unsettled_runs_climb_and_a_rung_has_the_bits_of_the_run_at_that_step():

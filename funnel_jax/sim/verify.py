@@ -570,7 +570,7 @@ def compare(primary: dict, fine: dict, probe: dict | list[dict] | None, cfg: Run
     ``finer_<verdict>``, ``finer_<time>`` and, when the finer run is the primary's scheme,
     ``<time>_order`` (the observed order, NaN where it is not defined).
     """
-    if v.levels == 3 and cfg.stepsize != "constant":
+    if v.levels == 3 and cfg.step_control is not None:
         raise ValueError("verify.levels=3 needs a fixed step (stepsize 'constant'): an error-controlled run has no "
                          "order to observe")
     if (finer is None) != (v.levels == 2):
