@@ -137,16 +137,32 @@ def test_the_guides_digital_precision_is_the_studys():
     import json
 
     doc = json.loads((ROOT / "results" / "verified_precision.json").read_text(encoding="utf-8"))["datasets"]
-    sec = _section(GUIDE, "**Precision** (`funnel-jax study precision`, 12 sampled", 2200)
-    got = {n: (doc[n]["right"], doc[n]["sampled"]) for n in ("realistic_gains_paper_digital",
-                                                           "comparison_digital/no-funnel", "comparison_digital/paper",
-                                                           "paper_gains_digital")}
-    assert list(got.values()) == [(12, 12), (12, 12), (11, 12), (11, 12)]
-    assert f"{sum(r for r, _ in got.values())} of {sum(n for _, n in got.values())} in all" in sec
-    wrong = {n: [r for r in doc[n]["per_row"] if not r["right"]] for n in got}
-    (w47,), (w173,) = wrong["comparison_digital/paper"], wrong["paper_gains_digital"]
-    assert w47["run_id"] == 47 and "at 0.05 ms" in sec and f"at {w47['truth']['divergence_time']:.3f} s" in sec
-    assert f"blows up at {w47['committed']['divergence_time']:.4f} s" in sec
-    assert w173["run_id"] == 173 and w173["wrong"] == ["violated"] and not w173["truth"]["violated"]
+    sec = _section(GUIDE, "**Precision** (`funnel-jax study precision`, 12 sampled", 2600)
+    names = ("realistic_gains_paper_digital", "comparison_digital/no-funnel", "comparison_digital/paper",
+             "paper_gains_digital")
+    got = [(doc[n]["right"], doc[n]["sampled"]) for n in names]
+    assert got == [(12, 12)] * 4 and "12 of 12 right for each of the four, 48 of 48 in all" in sec
+    worst = max(doc[n]["worst_rel_time_err"] for n in names)
+    assert f"the worst time within {100 * worst:.1f} % of the truth's" in sec
+    cp = _ds("comparison_digital/paper").set_index("_run_id").loc[47]
+    assert cp.verify_status == "time not settled" and "Run 47 is now *time not settled*" in sec
     row = _ds("paper_gains_digital").set_index("_run_id").loc[173]
-    assert f"peak ratio of {row.max_ratio:.3f} and {row.fine_max_ratio:.3f}" in sec
+    assert f"peak ratios of {row.max_ratio:.3f} and {row.fine_max_ratio:.3f}" in sec
+    assert row.verify_status == "verified" and row.rungs == 3 and bool(row.finest_violated)
+    assert f"(at {row.finest_first_violation_time:.2f} s)" in sec and 173 not in doc["paper_gains_digital"][
+        "sample_run_ids"]
+
+
+def test_the_guides_digital_cost_is_the_manifests():
+    import json
+
+    sec = _section(GUIDE, "**Cost.** In work a ladder pays", 1400)
+    names = ("comparison_digital/paper", "comparison_digital/no-funnel", "realistic_gains_paper_digital",
+             "paper_gains_digital")
+    walls = [json.loads((ROOT / "results" / n / "_manifest.json").read_text(encoding="utf-8"))["made"]["wall_s"]
+             for n in names]
+    assert "the committed datasets (with both, made beside the whole test suite) " + ", ".join(
+        f"{w / 60:.1f}" for w in walls[:3]) + f" and {walls[3] / 60:.1f} min" in sec
+    climbed = [int((_ds(n).rungs == 3).sum()) for n in names]
+    assert f"here {climbed[3]} of 256 in `paper_gains_digital`" in sec
+    assert f"{climbed[0]} of 49, {climbed[1]} of 49 and {climbed[2]} of 36 in the others" in sec
