@@ -56,7 +56,7 @@ def _sizes_stepped(monkeypatch):
     return seen
 
 
-@pytest.mark.parametrize("control", ["continuous", "sampled"])
+@pytest.mark.parametrize("control", ["continuous", pytest.param("sampled", marks=pytest.mark.slow)])  # one quick
 def test_compacted_batch_is_the_lock_step_batch_bit_for_bit(control, monkeypatch):
     cfg = _cfg(control)
     params = _params(cfg, GAINS)
