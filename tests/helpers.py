@@ -1,6 +1,10 @@
 """Conversions between funnel_jax pytrees and the NumPy oracle's dicts."""
 from __future__ import annotations
 
+import functools
+import pathlib
+import re
+
 import numpy as np
 
 import funnel_jax as fj
@@ -95,3 +99,43 @@ def central_difference(loss, u, name, i, h=1e-5):
         return float(loss(v)[0])
 
     return (at(h) - at(-h)) / (2 * h)
+
+
+# ---- verification columns by hand --------------------------------------------------------------------------
+
+
+def verify_metrics(**cols):
+    """Metrics of n runs for verify.compare / compare_ladder: verdicts False and times NaN unless given."""
+    n = len(next(iter(cols.values())))
+    m = {v: np.zeros(n, bool) for v in ("violated", "diverged", "converged")}
+    m.update({t: np.full(n, np.nan) for t in ("first_violation_time", "divergence_time", "conv_time")})
+    m.update({k: np.asarray(v) for k, v in cols.items()})
+    return m
+
+
+# ---- reading the docs (tests/test_docs_*.py) ---------------------------------------------------------------
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+@functools.cache
+def text(name: str) -> str:
+    """The file's text with every run of white space (line breaks, indents) as one space."""
+    return re.sub(r"\s+", " ", (ROOT / name).read_text(encoding="utf-8"))
+
+
+def passage(name: str, anchor: str, length: int = 400) -> str:
+    """``anchor`` and the ``length`` characters after it; the anchor must occur exactly once in the file."""
+    t = text(name)
+    i = t.find(anchor)
+    assert i >= 0, f"{name}: the anchor {anchor!r} is not there (the sentence was rewritten: restate this test)"
+    assert t.find(anchor, i + 1) < 0, f"{name}: the anchor {anchor!r} is not unique"
+    return t[i:i + len(anchor) + length]
+
+
+def written(name: str, anchor: str, pattern: str, length: int = 400) -> tuple[str, ...]:
+    """The groups of ``pattern``'s first match in the passage after ``anchor``."""
+    p = passage(name, anchor, length)
+    m = re.search(pattern, p)
+    assert m, f"{name}: after {anchor!r} no match of {pattern!r} in {p!r}"
+    return m.groups()

@@ -16,6 +16,7 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import passage, written
 
 from funnel_jax.sweep import load_dataset
 
@@ -29,27 +30,6 @@ VER = "docs/guide/verification.md"
 # ---- reading the docs -------------------------------------------------------------------------------------
 
 
-@functools.cache
-def text(name: str) -> str:
-    """The file's text with every run of white space (line breaks, indents) as one space."""
-    return re.sub(r"\s+", " ", (ROOT / name).read_text(encoding="utf-8"))
-
-
-def passage(name: str, anchor: str, length: int = 400) -> str:
-    """``anchor`` and the ``length`` characters after it; the anchor must occur exactly once in the file."""
-    t = text(name)
-    i = t.find(anchor)
-    assert i >= 0, f"{name}: the anchor {anchor!r} is not there (the sentence was rewritten: restate this test)"
-    assert t.find(anchor, i + 1) < 0, f"{name}: the anchor {anchor!r} is not unique"
-    return t[i:i + len(anchor) + length]
-
-
-def written(name: str, anchor: str, pattern: str, length: int = 400) -> tuple[str, ...]:
-    """The groups of ``pattern``'s first match in the passage after ``anchor``."""
-    p = passage(name, anchor, length)
-    m = re.search(pattern, p)
-    assert m, f"{name}: after {anchor!r} no match of {pattern!r} in {p!r}"
-    return m.groups()
 
 
 def same(what: str, value: float, scale: float = 1.0) -> None:

@@ -5,6 +5,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import verify_metrics
 
 from funnel_jax.analysis import fig_gain_maps, safe_fraction, verified_fraction
 from funnel_jax.config import PIController, RunConfig
@@ -17,21 +18,12 @@ from funnel_jax.sweep.execute import load_dataset
 from funnel_jax.sweep.spec import SpecError
 
 
-def _metrics(**cols):
-    """Metrics of n runs for compare(): verdicts False and times NaN unless given."""
-    n = len(next(iter(cols.values())))
-    m = {v: np.zeros(n, bool) for v in ("violated", "diverged", "converged")}
-    m.update({t: np.full(n, np.nan) for t in ("first_violation_time", "divergence_time", "conv_time")})
-    m.update({k: np.asarray(v) for k, v in cols.items()})
-    return m
-
-
 def test_richardson_error_and_status_by_hand():
     cfg = RunConfig(dt=1e-3, tf=10.0, log_interval=10.0)  # euler: order 1, refine 2 → factor 2
     v = Verification(chaos=0.0)
-    prim = _metrics(diverged=[True, True, True, False], divergence_time=[10.0, 10.0, 4.0, np.nan],
+    prim = verify_metrics(diverged=[True, True, True, False], divergence_time=[10.0, 10.0, 4.0, np.nan],
                     converged=[False, False, False, True], conv_time=[np.nan, np.nan, np.nan, 3.0])
-    fine = _metrics(diverged=[True, True, False, False], divergence_time=[10.1, 9.0, np.nan, np.nan],
+    fine = verify_metrics(diverged=[True, True, False, False], divergence_time=[10.1, 9.0, np.nan, np.nan],
                     converged=[False, False, True, True], conv_time=[np.nan, np.nan, 2.0, 3.0015])
     c = compare(prim, fine, None, cfg, v)
     # |10 - 10.1| * 2 = 0.2 ≤ 5 % of 10.1; |10 - 9| * 2 = 2 > 0.45; one NaN → inf; 0.003 ≤ 2 steps
@@ -50,9 +42,9 @@ def test_a_time_whose_near_event_lies_beyond_its_tolerance_is_not_verified():
     cfg = RunConfig(dt=1e-3, tf=300.0, log_interval=300.0)
     v = Verification(chaos=0.0)
     # converged at 13.3 s; run 1 comes back to within δ of ε at 201 s, run 0 leaves the band for good at 13.5 s
-    prim = _metrics(converged=[True, True, True], conv_time=[13.3, 13.3, 13.3], near_conv_time=[13.5, 201.0, np.nan],
-                    violated=[True, True, False], first_violation_time=[120.0, 120.0, np.nan],
-                    near_violation_time=[119.0, 90.0, 40.0])
+    prim = verify_metrics(converged=[True, True, True], conv_time=[13.3, 13.3, 13.3],
+                          near_conv_time=[13.5, 201.0, np.nan], violated=[True, True, False],
+                          first_violation_time=[120.0, 120.0, np.nan], near_violation_time=[119.0, 90.0, 40.0])
     c = compare(prim, prim, None, cfg, v)  # the finer level agrees exactly
     np.testing.assert_allclose(c["conv_time_near_gap"][:2], [0.2, 187.7])
     np.testing.assert_allclose(c["first_violation_time_near_gap"][:2], [1.0, 30.0])
@@ -75,7 +67,7 @@ def test_a_time_decided_by_an_excursion_only_just_past_its_threshold_is_not_veri
     # run 0: left the band for good at 13.3 s and was δ past ε until 13.2 s; run 1: a graze just past ε at 205.5 s,
     # δ past it last at 58 s; run 2: left the funnel by less than δ ν (no far time) and never diverged;
     # run 3: δ past ν 0.5 s after the violation
-    prim = _metrics(converged=[True, True, False, False], conv_time=[13.3, 205.5, np.nan, np.nan],
+    prim = verify_metrics(converged=[True, True, False, False], conv_time=[13.3, 205.5, np.nan, np.nan],
                     far_conv_time=[13.2, 58.0, np.nan, np.nan],
                     violated=[False, False, True, True], first_violation_time=[np.nan, np.nan, 120.0, 120.0],
                     far_violation_time=[np.nan, np.nan, np.nan, 120.5])
@@ -89,8 +81,8 @@ def test_a_time_decided_by_an_excursion_only_just_past_its_threshold_is_not_veri
 
 def test_probe_that_moves_a_time_or_a_verdict_is_chaotic():
     cfg = RunConfig(dt=1e-3, tf=10.0, log_interval=10.0)
-    prim = _metrics(violated=[True, True, True], first_violation_time=[5.0, 5.0, 5.0])
-    probe = _metrics(violated=[True, True, False], first_violation_time=[5.001, 7.0, np.nan])
+    prim = verify_metrics(violated=[True, True, True], first_violation_time=[5.0, 5.0, 5.0])
+    probe = verify_metrics(violated=[True, True, False], first_violation_time=[5.001, 7.0, np.nan])
     c = compare(prim, prim, probe, cfg, Verification())
     assert list(c["chaotic"]) == [False, True, True]
     assert list(c["verify_status"]) == ["verified", "chaotic", "chaotic"]
@@ -266,11 +258,11 @@ def test_three_levels_trust_a_time_only_in_the_asymptotic_regime():
     v = Verification(chaos=0.0, levels=3)
     # run 0: differences shrink 16× per halving (p_obs = 4); run 1: 560 → 575 → 584 (p_obs ≈ 0.74), whose two-level
     # estimate 15 · 16/15 = 16 s passes 5 % of 575 s; run 2: all three within 2 steps; run 3: a violation only at h/4.
-    prim = _metrics(diverged=[True, True, True, False], divergence_time=[10.16, 560.0, 50.0, np.nan],
+    prim = verify_metrics(diverged=[True, True, True, False], divergence_time=[10.16, 560.0, 50.0, np.nan],
                     violated=[False, False, False, False])
-    fine = _metrics(diverged=[True, True, True, False], divergence_time=[10.01, 575.0, 50.001, np.nan],
+    fine = verify_metrics(diverged=[True, True, True, False], divergence_time=[10.01, 575.0, 50.001, np.nan],
                     violated=[False, False, False, False])
-    finer = _metrics(diverged=[True, True, True, False], divergence_time=[10.000625, 584.0, 50.0015, np.nan],
+    finer = verify_metrics(diverged=[True, True, True, False], divergence_time=[10.000625, 584.0, 50.0015, np.nan],
                      violated=[False, False, False, True], first_violation_time=[np.nan, np.nan, np.nan, 7.0])
     two = compare(prim, fine, None, cfg, Verification(chaos=0.0))
     assert two["verified"][1]  # two levels believe it
@@ -308,9 +300,9 @@ def test_a_check_by_another_scheme_passes_a_time_only_where_the_check_is_settled
     v = Verification(chaos=0.0, levels=3, integrator="rk4")
     # run 0: settled (0.1 % apart), primary 2 % off → verified; run 1: the check moves 20 s (not settled) although
     # the primary equals the fine run; run 2: settled, primary 8 % off the finer → not converged; run 3: nothing happens
-    prim = _metrics(violated=[True, True, True, False], first_violation_time=[100.0, 120.0, 108.0, np.nan])
-    fine = _metrics(violated=[True, True, True, False], first_violation_time=[102.1, 120.0, 100.05, np.nan])
-    finer = _metrics(violated=[True, True, True, False], first_violation_time=[102.0, 140.0, 100.0, np.nan])
+    prim = verify_metrics(violated=[True, True, True, False], first_violation_time=[100.0, 120.0, 108.0, np.nan])
+    fine = verify_metrics(violated=[True, True, True, False], first_violation_time=[102.1, 120.0, 100.05, np.nan])
+    finer = verify_metrics(violated=[True, True, True, False], first_violation_time=[102.0, 140.0, 100.0, np.nan])
     c = compare(prim, fine, None, cfg, v, finer=finer)
     assert list(c["verify_status"]) == ["verified", "time not converged", "time not converged", "verified"]
     np.testing.assert_allclose(c["first_violation_time_err"][:3], [2.0, 20.0, 8.0])
@@ -322,7 +314,7 @@ def test_a_check_by_another_scheme_passes_a_time_only_where_the_check_is_settled
                     finer=finer)
     assert list(loose["verify_status"])[:2] == ["verified", "time not converged"]
     # a verdict only the finer check sees
-    finer2 = _metrics(violated=[True, True, True, True], first_violation_time=[102.0, 140.0, 100.0, 50.0])
+    finer2 = verify_metrics(violated=[True, True, True, True], first_violation_time=[102.0, 140.0, 100.0, 50.0])
     assert compare(prim, fine, None, cfg, v, finer=finer2)["verify_status"][3] == "verdict changed"
 
 
@@ -343,7 +335,7 @@ def test_an_error_controlled_primary_is_checked_at_a_tenth_of_its_tolerance():
     assert fine.step_control.replace(rtol=1e-6, atol=1e-8) == cfg.step_control  # every other setting kept
     assert Verification().error_factor(cfg) == 1.0
     assert Verification(chaos=0.0).cost(RunConfig(integrator="tsit5")) == pytest.approx(1 + 2)  # tsit5: 6 stages / 6
-    prim = _metrics(violated=[False])
+    prim = verify_metrics(violated=[False])
     with pytest.raises(ValueError, match="fixed step"):
         compare(prim, prim, None, cfg, Verification(levels=3), finer=prim)
 

@@ -4,6 +4,7 @@ import math
 import jax
 import numpy as np
 import pytest
+from helpers import verify_metrics
 
 import funnel_jax as fj
 from funnel_jax.config import PIController, RunConfig
@@ -22,16 +23,6 @@ from funnel_jax.sim.verify import (
 from funnel_jax.sweep import parse_spec
 from funnel_jax.sweep.spec import SpecError
 
-
-def _metrics(**cols):
-    """Metrics of n runs: verdicts False and times NaN unless given."""
-    n = len(next(iter(cols.values())))
-    m = {v: np.zeros(n, bool) for v in ("violated", "diverged", "converged")}
-    m.update({t: np.full(n, np.nan) for t in ("first_violation_time", "divergence_time", "conv_time")})
-    m.update({k: np.asarray(v) for k, v in cols.items()})
-    return m
-
-
 # RK4 (formal order 4), r = 2, dt = 1 ms: tolerance max(5 % |T|, 2 ms); the resolution at rung k is 2 dt / 2^k.
 CFG = RunConfig(integrator="rk4", dt=1e-3, tf=100.0, log_interval=100.0)
 
@@ -39,7 +30,7 @@ CFG = RunConfig(integrator="rk4", dt=1e-3, tf=100.0, log_interval=100.0)
 def _rungs(times, converged=None):
     """Rungs 0, 1, 2 of six runs with the given conv_time per rung (and converged verdicts where given)."""
     conv = converged or [[True] * 6] * 3
-    return [_metrics(converged=np.array(conv[k]), conv_time=np.array(times[k], float)) for k in range(3)]
+    return [verify_metrics(converged=np.array(conv[k]), conv_time=np.array(times[k], float)) for k in range(3)]
 
 
 def test_the_band_is_roaches_gci_computed_by_hand():
@@ -54,7 +45,7 @@ def test_the_band_is_roaches_gci_computed_by_hand():
     used = np.array([3, 3, 2, 2, 3, 2])
     shift = np.array([0.001, 0.0, 0.0, 0.5, 0.0, nan])
     rungs = _rungs([t0, t1, t2])
-    probe = _metrics(converged=np.ones(6, bool), conv_time=np.array(t0) + shift)
+    probe = verify_metrics(converged=np.ones(6, bool), conv_time=np.array(t0) + shift)
     c = compare_ladder(rungs, used, probe, CFG, v)
     want_gci = [1.25 * 0.04 / (2**2 - 1), 3 * 0.099 / 15, 3 * 0.3 / 15, 3 * 0.0001 / 15, 3 * 0.005 / 15]
     # floors: the resolution 2 steps of the finest rung (0.5 ms at rung 2, 1 ms at rung 1), the probe's 0.5 s
@@ -108,9 +99,9 @@ def test_verdicts_held_at_every_rung_or_changed():
 
 def test_the_new_status_is_listed_and_the_old_modes_never_give_it():
     assert "time not settled" in STATUSES and len(set(STATUSES)) == len(STATUSES) == 5
-    prim = _metrics(converged=[True, True], conv_time=[10.0, 10.0])
-    fine = _metrics(converged=[True, True], conv_time=[10.0, 13.0])
-    finer = _metrics(converged=[True, True], conv_time=[10.0, 16.0])
+    prim = verify_metrics(converged=[True, True], conv_time=[10.0, 10.0])
+    fine = verify_metrics(converged=[True, True], conv_time=[10.0, 13.0])
+    finer = verify_metrics(converged=[True, True], conv_time=[10.0, 16.0])
     two = compare(prim, fine, None, CFG, Verification(chaos=0.0))
     three = compare(prim, fine, None, CFG, Verification(chaos=0.0, levels=3), finer=finer)
     for c in (two, three):
@@ -211,7 +202,7 @@ def test_a_peak_ratio_that_moves_past_its_margin_to_one_is_not_settled():
     v = Verification(ladder=True, chaos=0.0, noise_floor="none")
     fv = [[500.0, 500.0], [500.4, 500.4]]
     ratio = [[1.063, 1.30], [1.010, 1.28]]  # run 0: |Δ| 0.053 ≥ |1.010 − 1|; run 1: |Δ| 0.02 < 0.28
-    rungs = [_metrics(violated=np.array([True, True]), first_violation_time=np.array(fv[k]),
+    rungs = [verify_metrics(violated=np.array([True, True]), first_violation_time=np.array(fv[k]),
                       max_ratio=np.array(ratio[k])) for k in range(2)]
     c = compare_ladder(rungs, np.array([2, 2]), None, CFG, v)
     assert list(c["time_settled"]) == [False, True]
@@ -226,7 +217,7 @@ def test_a_diverged_run_needs_blowup_rungs_before_its_time_settles():
     with a third rung in its tolerance it is, and blowup_rungs = 2 trusts the two."""
     v = Verification(ladder=True, chaos=0.0, noise_floor="none")
     d = [[0.2035, 50.0], [0.19575, 50.0], [0.1958, 50.0]]
-    rungs = [_metrics(diverged=np.array([True, False]), divergence_time=np.array(
+    rungs = [verify_metrics(diverged=np.array([True, False]), divergence_time=np.array(
         [d[k][0], np.nan])) for k in range(3)]
     c = compare_ladder(rungs[:2], np.array([2, 2]), None, CFG, v)
     assert list(c["time_settled"]) == [False, True]

@@ -359,7 +359,7 @@ def _prepare_plan(spec: SweepSpec, plan: pd.DataFrame, inside: np.ndarray, log, 
 
 class _Call:
     """One ``run_sweep`` call: computes chunks (:meth:`compute`, once or once per refinement level) and records
-    the session that wrote them in the manifest when it ends (:meth:`record`)."""
+    itself, the call that wrote them, in the manifest's ``made`` record when it ends (:meth:`record`)."""
 
     def __init__(self, spec: SweepSpec, out: pathlib.Path, runner, started: str, clock: float):
         self.spec, self.out, self.runner, self.started, self.clock = spec, out, runner, started, clock
@@ -368,7 +368,7 @@ class _Call:
         self.compiled = False
         self.meta = _metadata(spec)
 
-    def record(self) -> None:  # a session that wrote chunks is recorded however it ends; a resume adds its own
+    def record(self) -> None:  # a call that wrote chunks is recorded however it ends; a resume adds its own
         if self.done:
             kind = "local" if isinstance(self.runner, LocalExecutor) else type(self.runner).__name__
             _record_session(self.out, _session(self.spec, self.started, time.perf_counter() - self.clock, self.done,
@@ -469,7 +469,7 @@ def _refined_manifest(spec: SweepSpec, levels: list[dict], complete: bool, old: 
 
 
 def _same(a: dict | None, b: dict) -> bool:
-    """Whether two manifests say the same, their chunk records and sessions aside."""
+    """Whether two manifests say the same, their chunk records and ``made`` records aside."""
     def strip(d):
         return {k: v for k, v in (d or {}).items() if k not in ("chunks", "made")}
     return strip(a) == strip(b)
