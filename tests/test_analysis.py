@@ -89,3 +89,35 @@ def test_a_map_of_a_checked_dataset_keeps_every_class_and_its_verified_share():
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert "unverified (1)" in labels and "undecidable (0)" in labels and not [t for t in labels if "not checked" in t]
     assert "verified 66.7 % of runs" in fig._suptitle.get_text()
+
+
+def test_a_chattering_column_adds_a_log_scaled_panel_over_the_runs_values():
+    df = _df().assign(tau_u_tv_rate=lambda d: 10.0 ** np.arange(len(d), dtype=float))
+    fig = fig_gain_maps(df, "k1", "k2")
+    maps = [ax for ax in fig.axes if ax.get_xlabel() == "k1"]
+    assert len(maps) == 4 and "chattering" in fig.axes[-1].get_ylabel()
+    mesh = maps[3].collections[0]
+    from matplotlib.colors import LogNorm
+
+    assert isinstance(mesh.norm, LogNorm)
+    g = grid(df, "k1", "k2", "tau_u_tv_rate")  # the mean of each cell's runs, as drawn
+    assert mesh.norm.vmin == np.nanmin(g.to_numpy()) and mesh.norm.vmax == np.nanmax(g.to_numpy())
+
+
+def test_cells_whose_runs_are_time_not_settled_are_crossed_apart_from_the_unverified_ones():
+    from funnel_jax.analysis import hatch_unverified
+    from funnel_jax.analysis.plots import plt
+
+    df = _df().assign(verify_status="verified")
+    # _df has two runs per (k1, k2) cell: one run of the first cell is not settled, one of the last changed verdict
+    df.loc[0, "verify_status"] = "time not settled"
+    df.loc[len(df) - 1, "verify_status"] = "verdict changed"
+    df["verified"] = df["verify_status"] == "verified"
+    fig, ax = plt.subplots()
+    grey = hatch_unverified(ax, df, "k1", "k2")
+    crossed = [c for c in ax.collections if c.get_label() == "time not settled"]
+    cell = lambda i: (df.k1[i], df.k2[i])  # noqa: E731
+    assert len(grey.get_paths()) == 1 and len(crossed) == 1 and len(crossed[0].get_paths()) == 1
+    assert cell(0) != cell(len(df) - 1)
+    fig = fig_gain_maps(df, "k1", "k2")
+    assert "crossed: time not settled, 1 runs" in fig._suptitle.get_text()

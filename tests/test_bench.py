@@ -162,3 +162,72 @@ def test_verification_bench_runs_end_to_end_on_a_tiny_case(tmp_path, monkeypatch
     c = json.loads((tmp_path / "verification.json").read_text())["cases"]["lookahead, euler 1 ms"]
     assert (c["n_steps"] == 10 and c["batch"] == 2 and c["verified_s"] > 0
             and "| lookahead, euler 1 ms | 10 |" in md.read_text())
+
+
+def test_sweep_path_marginal_rate_and_fixed_cost_recover_a_known_line():
+    from funnel_jax.bench.sweep_path import marginal
+
+    runs, rate, fixed = 256, 3.0e6, 11.0
+    steps = (10_000, 40_000)
+    walls = tuple(fixed + runs * n / rate for n in steps)
+    got_rate, got_fixed = marginal(runs, steps, walls)
+    np.testing.assert_allclose([got_rate, got_fixed], [rate, fixed], rtol=1e-12)
+    with pytest.raises(ValueError, match="longer horizon must take longer"):
+        marginal(runs, steps, (walls[1], walls[0]))
+
+
+def test_sweep_path_spec_is_paper_gains_without_its_check_at_the_bench_horizon():
+    from funnel_jax.bench.sweep_path import SPEC, plain_spec
+    from funnel_jax.sweep.spec import parse_spec
+
+    full = parse_spec(SPEC.read_text())
+    short = parse_spec(plain_spec(SPEC.read_text(), 10.0))
+    assert full.verify is not None and short.verify is None
+    assert short.cfg.tf == 10.0 and short.n_runs == full.n_runs == 256 and short.chunk_size == 256
+    assert (short.cfg.integrator, short.cfg.dt, short.cfg.dtype, short.cfg.controller) == ("rk4", 1e-3, "float64",
+                                                                                          "paper")
+    for a, b in zip(short.axes, full.axes):
+        assert a.names == b.names and np.array_equal(a.values, b.values)
+
+
+def test_sweep_path_table_states_the_ratio_the_fixed_cost_and_the_cache():
+    from funnel_jax.bench.sweep_path import table
+
+    def case(tf, n, kernel, command):
+        return {"tf_s": tf, "runs": 256, "n_steps": n, "kernel_s": kernel, "chunk_s": kernel * 1.05,
+                "command_s": command, "kernel_run_steps_per_s": 256 * n / kernel,
+                "chunk_run_steps_per_s": 256 * n / kernel / 1.05}
+
+    result = {"machine": {"cpu": "test cpu", "cores": 2, "jax": "0"}, "spec": "paper_gains.toml",
+              "horizons_s": [10.0, 40.0], "cases": {"10": case(10.0, 10_000, 0.8, 12.0), "40": case(40.0, 40_000, 3.2,
+                                                                                                 15.0)},
+              "command": {"marginal_run_steps_per_s": 2.56e6, "fixed_s": 11.0, "kernel_over_marginal": 1.25,
+                          "short_cache_filling_s": 12.5, "short_cache_warm_s": 4.0, "fixed_cache_warm_s": 3.0}}
+    text = table(result)
+    assert "| 40 s | 40000 | 3.20 | 3.2e+06 | 3.36 |" in text and "test cpu, 2 cores" in text
+    assert "**2.56e+06 run-steps/s**, 1.25× slower than the kernel at 40 s" in text
+    assert "fixed cost (start-up, parsing, compiling, writing) 11.0 s" in text and "a fixed cost of 3.0 s" in text
+
+
+def test_sweep_path_bench_runs_on_its_own(tmp_path, capsys):
+    assert main(["bench", "--sweep-path", str(tmp_path), "--quick"]) == 2
+    assert "--sweep-path runs on its own; drop --quick" in capsys.readouterr().err
+    assert main(["bench", "--sweep-path", str(tmp_path), "--ablation"]) == 2
+    assert "give one bench at a time" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow  # five processes and six programs to compile
+def test_sweep_path_bench_runs_end_to_end_on_a_tiny_spec(tmp_path):
+    from funnel_jax.bench import sweep_path as sp
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text('name = "tiny"\nchunk_size = 2\n[base]\nintegrator = "rk4"\ndt = 0.001\ntf = 1.0\n'
+                    '[[axis]]\nname = "k1"\nvalues = [6.0, 8.0]\n[verify]\nrefine = 2\n')
+    result = sp.measure(lambda s: None, spec_file=spec, horizons=(0.05, 0.2), repeats=1)
+    short, long_ = result["cases"]["0.05"], result["cases"]["0.2"]
+    assert (short["n_steps"], long_["n_steps"], long_["runs"]) == (50, 200, 2)
+    assert long_["command_s"] > long_["kernel_s"] > 0
+    rate = result["command"]["marginal_run_steps_per_s"]  # a tiny horizon's walls are mostly noise: NaN is allowed
+    assert rate > 0 or (np.isnan(rate) and "not measurable" in sp.table(result))
+    assert "The command's marginal rate" in sp.table(result)

@@ -74,9 +74,14 @@ def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool | tuple[boo
                      check: str = "verified"):
     """Hatch the cells of a map over (x, y) that hold a run whose verification did not pass.
 
-    log: logarithmic cell edges, for both axes or (x, y). check: "verified" (every check of
-    funnel_jax.sim.verify) or "verdicts" (:func:`verdicts_verified` only). Returns the
-    PatchCollection (None when the dataset has no verification columns).
+    A cell whose failing runs are all *time not settled* (the escalating check: the verdicts held at
+    every rung tried, an event time moved with the step to the last; funnel_jax.sim.verify) is
+    cross-hatched, so the map shows that class apart: its colour (the verdict) holds, its time does
+    not. Every other failing cell is hatched grey. log: logarithmic cell edges, for both axes or
+    (x, y). check: "verified" (every check of funnel_jax.sim.verify) or "verdicts"
+    (:func:`verdicts_verified` only). Returns the PatchCollection of the grey cells (None when the
+    dataset has no verification columns); the cross-hatched ones are a second collection of ``ax``
+    labelled "time not settled".
     """
     if "verified" not in df:
         return None
@@ -88,12 +93,26 @@ def hatch_unverified(ax, df: pd.DataFrame, x: str, y: str, log: bool | tuple[boo
     logx, logy = (log, log) if isinstance(log, bool) else log
     if check == "verdicts":
         df = df.assign(verified=verdicts_verified(df))
-    g = grid(df, x, y, "verified", agg="min")
-    xe, ye = _edges(g.columns.to_numpy(float), logx), _edges(g.index.to_numpy(float), logy)
-    bad = np.argwhere(g.to_numpy(float) < 1.0)
-    rects = [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i]) for i, j in bad]
-    coll = PatchCollection(rects, facecolor=(0.5, 0.5, 0.5, 0.35), edgecolor="0.2", hatch="///", linewidth=0.0)
+        unsettled = pd.Series(False, index=df.index)
+    else:
+        unsettled = (df["verify_status"] == "time not settled") if "verify_status" in df \
+            else pd.Series(False, index=df.index)
+    other = ~df["verified"].astype(bool) & ~unsettled
+    d = df.assign(_other=other.astype(float), _unsettled=unsettled.astype(float))
+    g_other, g_unsettled = grid(d, x, y, "_other", agg="max"), grid(d, x, y, "_unsettled", agg="max")
+    xe, ye = _edges(g_other.columns.to_numpy(float), logx), _edges(g_other.index.to_numpy(float), logy)
+
+    def cells(mask):
+        return [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i]) for i, j in np.argwhere(mask)]
+
+    bad = g_other.to_numpy(float) > 0
+    coll = PatchCollection(cells(bad), facecolor=(0.5, 0.5, 0.5, 0.35), edgecolor="0.2", hatch="///", linewidth=0.0)
     ax.add_collection(coll)
+    only_unsettled = (g_unsettled.to_numpy(float) > 0) & ~bad
+    if only_unsettled.any():
+        cross = PatchCollection(cells(only_unsettled), facecolor="none", edgecolor="0.1", hatch="xx", linewidth=0.0,
+                                label="time not settled")
+        ax.add_collection(cross)
     return coll
 
 
@@ -106,12 +125,16 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "", mark: tuple | None = None,
                   log: bool = True):
-    """Three maps over (x, y): the outcome of each cell, first violation time, divergence time.
+    """Maps over (x, y): the outcome of each cell, first violation time, divergence time, and chattering.
 
     The first panel is the categorical outcome map of :mod:`funnel_jax.analysis.outcomes` (safe,
     left the funnel, diverged, undecidable, unverified): one panel says whether a cell is safe, so
     a run that diverges without leaving the funnel is never painted safe. The time maps stand
-    beside it. Cells holding a run whose verification did not pass are hatched on every panel.
+    beside it, and, where the dataset has the column (``tau_u_tv_rate``, funnel_jax.sim.metrics), a
+    fourth panel of τ_u's total variation per second, on a log scale: how hard the law chatters (the
+    paper's robust term ρ̂ sign(z), eq 19, switches τ at the step's rate). Cells holding a run whose
+    verification did not pass are hatched on every panel; cells whose runs are *time not settled* are
+    cross-hatched (:func:`hatch_unverified`).
     A dataset without verification columns (no ``[verify]`` table) is labelled *not checked*, in
     the legend and the title, instead of showing zero undecidable and unverified runs.
 
@@ -130,7 +153,10 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
          "no run violated the funnel"),
         ("divergence_time", "divergence time [s]\n(white: never)", "magma", None, "no run diverged"),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)
+    if "tau_u_tv_rate" in df:
+        panels.append(("tau_u_tv_rate", "chattering: total variation of τ_u\nper second [N/s] (log)", "cividis",
+                       "log", None))
+    fig, axes = plt.subplots(1, 1 + len(panels), figsize=(5.7 * (1 + len(panels)), 4.8), constrained_layout=True)
     verified = "verified" in df
     fig_outcome_map(df, x, y, title="outcome (worst run of each cell)", log=log, ax=axes[0])
     for ax, (col, label, cmap, lim, never) in zip(axes[1:], panels):
@@ -144,7 +170,13 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
                     bbox={"facecolor": "white", "edgecolor": "0.6"})
             ax.set_title(label.split("\n")[0], fontsize=10)
         else:
-            kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
+            if lim == "log":
+                from matplotlib.colors import LogNorm
+
+                pos = data[data > 0]
+                kw = {"norm": LogNorm(vmin=float(pos.min()), vmax=float(pos.max()))} if pos.size else {}
+            else:
+                kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
             mesh = ax.pcolormesh(_edges(xs, log), _edges(ys, log), data, cmap=cmap, shading="flat", **kw)
             fig.colorbar(mesh, ax=ax, label=label)
         if mark is not None:
@@ -166,8 +198,10 @@ def fig_gain_maps(df: pd.DataFrame, x: str = "k1", y: str = "k2", title: str = "
         ax.set_xlabel(x)
         ax.set_ylabel(y)
     if verified:
+        n_unsettled = int((df["verify_status"] == "time not settled").sum()) if "verify_status" in df else 0
+        crossed = f"; crossed: time not settled, {n_unsettled} runs" if n_unsettled else ""
         title = (title + "; " if title else "") + (f"verified {100 * verified_fraction(df):.1f} % of runs "
-                                                   "(hatched: a cell with a run not verified)")
+                                                   f"(hatched: a cell with a run not verified{crossed})")
     else:
         _say_not_checked(axes[0], len(df))
         title = (title + "; " if title else "") + "not checked (no [verify] table: one integration, no finer one)"

@@ -44,6 +44,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the cost of verified runs against plain ones, RK4 against Euler per step "
                         "(funnel_jax.bench.verification) → OUT/verification.{md,json} (default OUT results/bench; "
                         "`sweep --dry-run` reads its step costs and compile times)")
+    g.add_argument("--sweep-path", nargs="?", const="results/bench", metavar="OUT",
+                   help="`funnel-jax sweep`'s marginal run-steps/s and fixed cost beside driver.run on the 256 "
+                        "paper_gains pairs at RK4 1 ms (funnel_jax.bench.sweep_path) → OUT/sweep_path.{md,json} "
+                        "(default OUT results/bench; a few minutes)")
     g.add_argument("--ablation", action="store_true",
                    help="what each change to the batched rollout bought (funnel_jax.bench.ablation): a table on stdout")
     g.add_argument("--batch", type=int, default=1024, metavar="B", help="--ablation: runs per batch (default 1024)")
@@ -68,10 +72,11 @@ def _budget(value: float | None, default: float) -> float:
 
 
 def _other(args) -> int | None:
-    """--verification, --ablation or --work-precision: run that bench; None when none is asked for."""
-    chosen = [f for f, on in (("--verification", args.verification is not None), ("--ablation", args.ablation),
+    """--verification, --sweep-path, --ablation or --work-precision: run that bench; None when none is asked for."""
+    chosen = [f for f, on in (("--verification", args.verification is not None),
+                              ("--sweep-path", args.sweep_path is not None), ("--ablation", args.ablation),
                               ("--work-precision", args.work_precision is not None)) if on]
-    if not chosen or chosen == ["--ablation"] or chosen == ["--verification"]:
+    if "--work-precision" not in chosen:
         for flag, v in (("--families", args.families), ("--methods", args.methods)):
             if v is not None:
                 raise UsageError(f"{flag} goes with --work-precision")
@@ -101,6 +106,16 @@ def _other(args) -> int | None:
 
         log(f"ablation: batch {args.batch}, {args.steps} steps; each row compiles first")
         ablation.run(args.batch, args.steps, log=print)
+        return 0
+    if args.sweep_path is not None:
+        check_output_dir(args.sweep_path, "--sweep-path")
+        from funnel_jax.bench import sweep_path
+
+        if not sweep_path.SPEC.is_file():
+            raise UsageError(f"--sweep-path times {sweep_path.SPEC}, which this installation lacks (run it from a "
+                             "checkout of funnel-jax: pip install -e .)")
+        path = sweep_path.run(args.sweep_path, log=log)
+        print(path.read_text())
         return 0
     if args.verification is not None:
         check_output_dir(args.verification, "--verification")
