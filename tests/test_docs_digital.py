@@ -64,6 +64,9 @@ def test_the_guides_and_readmes_ranges_are_the_datasets(table):
     m = re.search(r"at (\d+)–(\d+) s with\s+T_c = 10 ms", readme)
     assert m and (int(m[1]), int(m[2])) == (round(min(ten)), round(max(ten))), readme
     assert f"({min(twenty):.2f}–{max(twenty):.2f} s, the fourth or fifth sample)" in readme
+    sim_a = _section(ROOT / "docs" / "results" / "simulation-a.md", "The 719 s is not settled either", 600)
+    m = re.search(r"Table 2's gains diverge at (\d+)–(\d+) s at every plant\s+step from 1 to 0.25 ms", sim_a)
+    assert m and (int(m[1]), int(m[2])) == (round(min(one)), round(max(one))), sim_a
 
 
 # ---- the paper-law datasets on the digital law ---------------------------------------------------------------

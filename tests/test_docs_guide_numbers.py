@@ -252,10 +252,11 @@ def test_the_digital_laws_observed_order_and_the_continuous_times():
     says(VER, "the observed order is noise (", rf"\(−{NUM} for the 1 ms", -p_obs)
     v = pd.read_csv(RESULTS / "paper" / "verified.csv").set_index(["plant", "controller"])
     pg = ds("paper_gains")
+    quarter = pg[pg.rungs == 3].finest_divergence_time  # the runs the escalating check took to 0.25 ms
     says(VER, "The continuous loop at the same gains diverges at",
-         rf"at {NUM} s with RK4 at 0\.25 ms.*at {NUM}{DASH}{NUM} s with RK4 at 1 ms and {NUM}{DASH}{NUM} s at 0\.1 ms",
+         rf"at {NUM} s with RK4 at 0\.25 ms.*at {NUM}{DASH}{NUM} s with RK4 at 1 ms and {NUM}{DASH}{NUM} s at 0\.25 ms",
          v.loc[("vessel", "paper"), "fine_divergence_time"], pg.divergence_time.min(), pg.divergence_time.max(),
-         pg.fine_divergence_time.min(), pg.fine_divergence_time.max())
+         quarter.min(), quarter.max())
 
 
 # ---- the sampled-loop datasets: verified counts and precision ---------------------------------------------
@@ -393,33 +394,35 @@ def test_the_precision_of_the_1800_s_maps():
          r["truth"]["divergence_time"], length=700)
 
 
-def test_the_paper_gains_checked_at_a_tenth_of_the_step():
+def test_the_paper_gains_checked_by_the_escalating_check():
     rep = "verified_precision"
     df = ds("paper_gains")
     k, n, lo, hi = score(rep, "paper_gains")
-    says(VER, "**Checked at a tenth of the step**", rf"{NUM} of the {NUM} runs are verified.*\*\*{NUM}/{NUM}\*\* "
-         rf"\({NUM} %, Wilson \[{NUM}, {NUM}\]\)", df.verified.sum(), len(df), k, n, 100 * k / n, lo, hi, length=600)
-    wrong = [r for r in precision(rep)["paper_gains"]["per_row"] if not r["right"]]
-    div = [r for r in wrong if "divergence_time" in r["wrong"]]
-    fv_added = sorted(r["run_id"] for r in wrong if "violated" in r["wrong"])
-    says(VER, "The wrong rows are divergence times", rf"times {NUM}{DASH}{NUM} % early \(runs {NUM}{DASH}{NUM},",
-         min(r["rel_err"]["divergence_time"] for r in div) * 100,
-         max(r["rel_err"]["divergence_time"] for r in div) * 100,
-         min(r["run_id"] for r in div), max(r["run_id"] for r in div))
-    says(VER, "four first violations the truth has before the divergence",
-         r"\((\d+), (\d+), (\d+), (\d+)\), and one first violation " + NUM + r" % early \((\d+)\)",
-         *fv_added, row(rep, "paper_gains", 65)["rel_err"]["first_violation_time"] * 100, 65)
-    r65, r195 = row(rep, "paper_gains", 65), row(rep, "paper_gains", 195)
-    says(VER, "moves run 65's divergence from", rf"from {NUM} s to {NUM} s and its first violation from {NUM} s to "
-         rf"{NUM} s, removes run 196's violation, and confirms only run 195 \({NUM} → {NUM} s\)",
-         r65["truth"]["divergence_time"], r65["confirm"]["divergence_time"], r65["truth"]["first_violation_time"],
-         r65["confirm"]["first_violation_time"], r195["truth"]["divergence_time"],
-         r195["confirm"]["divergence_time"])
-    assert row(rep, "paper_gains", 196)["confirm"]["violated"] is False
-    wall = precision(rep)["paper_gains"]["wall_s"] / 60  # the truth and its confirmation together
-    t, c = (float(x) for x in (written(VER, "Judged against RK4 at 0.05 ms", rf"the truth {NUM} min")[0],
-                                 written(VER, "The truth is not settled either", rf"three rows, {NUM} min")[0]))
-    assert abs(t + c - wall) <= 0.15, (t, c, wall)
+    entry = precision(rep)["paper_gains"]
+    assert entry["truth"] == "rk4 0.1 ms" and entry["spec_sha256"] == json.loads(
+        (RESULTS / "paper_gains" / "_manifest.json").read_text())["spec_sha256"]  # judged on the committed dataset
+    says(VER, "**Checked by the escalating check**", rf"0.25 ms for the {NUM} not settled there\), {NUM} of the {NUM} "
+         rf"runs are verified and {NUM} are \*time not settled\*", (df.rungs == 3).sum(), df.verified.sum(), len(df),
+         (df.verify_status == "time not settled").sum(), length=300)
+    says(VER, "Judged against RK4 at 0.1 ms (`funnel-jax study precision --datasets paper_gains",
+         rf"the truth 2.5× finer than the finest rung, {NUM} min beside two sweeps\): \*\*{NUM}/{NUM}\*\* \({NUM} %, "
+         rf"Wilson \[{NUM}, {NUM}\]\)", entry["wall_s"] / 60, k, n, 100 * k / n, lo, hi, length=300)
+    assert 0.1e-3 * 2 <= df.finest_dt.min() * 1.0001  # the truth at least twice as fine as the finest rung
+    wrong = [r for r in entry["per_row"] if not r["right"]]
+    div = sorted(r["run_id"] for r in wrong if r["wrong"] == ["divergence_time"])
+    errs = [row(rep, "paper_gains", i)["rel_err"]["divergence_time"] * 100 for i in div]
+    says(VER, "The wrong rows are divergence times", rf"times {NUM}{DASH}{NUM} % early \(runs {NUM}, {NUM} and {NUM},",
+         min(errs), max(errs), *div)
+    early = [r["run_id"] for r in wrong if r["wrong"] == ["first_violation_time"]]
+    added = [r["run_id"] for r in wrong if r["wrong"] == ["violated"] and r["truth"]["violated"]]
+    assert len(early) == 1 and len(added) == 1 and len(wrong) == len(div) + 2
+    says(VER, "within 5 %), a first violation", rf"a first violation {NUM} % early \({NUM}\), and a first violation "
+         rf"the truth has and the map does not \({NUM}\)",
+         row(rep, "paper_gains", early[0])["rel_err"]["first_violation_time"] * 100, early[0], added[0])
+    assert all(r["committed"]["diverged"] and r["truth"]["diverged"] for r in entry["per_row"])  # "every one diverges"
+    says("docs/results/maps.md", "against RK4 at 0.1 ms (40 of the 42 verified runs",
+         rf"\({NUM} of the {NUM} verified runs, .* and {NUM} are right; the wrong ones have divergence times "
+         rf"{NUM}{DASH}{NUM} % early", n, df.verified.sum(), k, min(errs), max(errs))
 
 
 def test_the_twelve_row_samples_of_the_other_datasets():

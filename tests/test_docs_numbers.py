@@ -113,10 +113,12 @@ def test_the_headline_figure_caption_gives_the_verified_share_of_paper_gains(nam
 
 def test_readme_paper_gains_divergence_ranges():
     df = ds("paper_gains")
+    quarter = df[df.rungs == 3]  # the runs that climbed to 0.25 ms
+    assert (quarter.finest_dt == 0.25e-3).all()
     says("README.md", "with every one of 256 gain pairs around them",
-         rf"\({NUM}{DASH}{NUM} s at RK4 1 ms, {NUM}{DASH}{NUM} s",
-         df.divergence_time.min(), df.divergence_time.max(), df.fine_divergence_time.min(),
-         df.fine_divergence_time.max())
+         rf"\({NUM}{DASH}{NUM} s at RK4 1 ms, {NUM}{DASH}{NUM} s at 0.25 ms",
+         df.divergence_time.min(), df.divergence_time.max(), quarter.finest_divergence_time.min(),
+         quarter.finest_divergence_time.max())
 
 
 def test_simulation_a_vessel_times_at_the_converged_check():
@@ -272,29 +274,39 @@ def test_the_table_of_every_checked_dataset_is_the_data():
 
 def test_maps_paper_gains():
     df = ds("paper_gains")
-    early = (df.fine_divergence_time - df.divergence_time) / df.fine_divergence_time
-    says(MAPS, "- all 256 runs diverge at both RK4 1 ms and 0.1 ms, at",
-         rf"at {NUM}{DASH}{NUM} s \(median {NUM} s\) and {NUM}{DASH}{NUM} s \(median {NUM} s\)",
+    quarter = df[df.rungs == 3]  # the runs that climbed to 0.25 ms
+    early = (df.finest_divergence_time - df.divergence_time) / df.finest_divergence_time
+    says(MAPS, "- all 256 runs diverge at every step of the escalating check, at",
+         rf"at {NUM}{DASH}{NUM} s \(median {NUM} s\) with RK4 at 1 ms,\s+{NUM}{DASH}{NUM} s \(median {NUM} s\) "
+         rf"at 0.5 ms and {NUM}{DASH}{NUM} s \(median {NUM} s\) at 0.25 ms \(the {NUM} runs",
          df.divergence_time.min(), df.divergence_time.max(), df.divergence_time.median(),
-         df.fine_divergence_time.min(), df.fine_divergence_time.max(), df.fine_divergence_time.median())
-    says(MAPS, "the 1 ms time is early by a median", rf"median {NUM} % and by up to {NUM} %, within 5 % in {NUM} %",
+         df.fine_divergence_time.min(), df.fine_divergence_time.max(), df.fine_divergence_time.median(),
+         quarter.finest_divergence_time.min(), quarter.finest_divergence_time.max(),
+         quarter.finest_divergence_time.median(), len(quarter), length=600)
+    says(MAPS, "against each run's finest rung the 1 ms time is early by a median",
+         rf"median {NUM} % and by up to {NUM} %, within\s+5 % in {NUM} %",
          early.median(), early.max(), (early.abs() <= 0.05).mean(), scale=100)
     first = df.loc[df.divergence_time.idxmin()]
-    says(MAPS, "the shortest-lived pair is", rf"k1 = {NUM}, k2 = {NUM}", first.k1, first.k2)
+    says(MAPS, "the shortest-lived pair is", rf"k1 = {NUM},\s+k2 = {NUM}", first.k1, first.k2)
     st = df.verify_status.value_counts()
+    changed = (df.violated != df.fine_violated) | (df.violated != df.finest_violated)
     says(MAPS, "pass every check; the rest fail on the violated verdict",
-         rf"\(it changes in {NUM} %: {NUM} % violate first at 1 ms, {NUM} % at 0.1 ms\)",
-         (df.violated != df.fine_violated).mean(), df.violated.mean(), df.fine_violated.mean(), scale=100)
-    says(MAPS, "- 38 runs (", rf"{NUM} runs \({NUM} %\) pass every check", df.verified.sum(), df.verified.mean() * 100)
-    says(MAPS, "on times not converged to 5 %, or are chaotic", rf"chaotic \({NUM}\)", st["chaotic"])
+         rf"in\s+{NUM} %: {NUM} % violate first at 1 ms, {NUM} % at 0.5 ms\)",
+         changed.mean(), df.violated.mean(), df.fine_violated.mean(), scale=100)
+    says(MAPS, "- 42 runs (", rf"{NUM} runs \({NUM} %\) pass every check", df.verified.sum(), df.verified.mean() * 100)
+    says(MAPS, "are *time not settled* (", rf"settled\* \({NUM}: .* not converged to 5 % \({NUM}\),\s+or are chaotic "
+         rf"\({NUM}\)", st["time not settled"], st["time not converged"], st["chaotic"], length=300)
+    says(MAPS, "the last panel is the chattering", rf"median\s+{NUM} × 10⁸ N/s", df.tau_u_tv_rate.median(), scale=1e-8)
     lead = (df.divergence_time - df.first_violation_time)[df.violated]
-    says(MAPS, "In the checked map", rf"map {NUM} % violate first at 1 ms, {NUM} % at 0.1 ms, a median {NUM} s",
+    says(MAPS, "In the checked map", rf"map {NUM} % violate first at 1 ms, {NUM} % at 0.5 ms, a median {NUM} s",
          df.violated.mean() * 100, df.fine_violated.mean() * 100, lead.median())
     says(MAPS, "an Euler artifact: with RK4 at 1 ms no pair diverges before", rf"before {NUM} s",
          df.divergence_time.min())
     says(MAPS, "| \"divergence times from 0.012 to 721 s\" |", rf"{NUM}{DASH}{NUM} s", df.divergence_time.min(),
          df.divergence_time.max())
-    assert df.diverged.all() and df.fine_diverged.all()
+    assert df.diverged.all() and df.fine_diverged.all() and df.finest_diverged.all()
+    unsettled = df.verify_status == "time not settled"  # its verdicts held at every rung, a time did not settle
+    assert not df.time_settled[unsettled].any() and not changed[unsettled].any() and (df.rungs[unsettled] == 3).all()
 
 
 def test_maps_safe_set_of_initial_conditions_with_its_tie():

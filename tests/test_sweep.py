@@ -172,6 +172,21 @@ def test_dry_run_prints_plan_and_writes_nothing(tmp_path):
     assert not (tmp_path / "q").exists()
 
 
+def test_dry_run_of_an_escalating_check_names_its_rungs_and_its_most_cost(tmp_path):
+    # rungs = 4 at refine = 2, the same scheme at every rung: primary 1 + probe 1 + dt/2 2 (the least, 4×), then
+    # dt/4 (4) and dt/8 (8) for every run at most: 16×
+    r = cli("sweep", os.path.join(REPO, "sweeps", "paper_gains.toml"), "--dry-run", "--out", str(tmp_path / "p"),
+            cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "then dt / 4 only for the runs not settled (the escalating check, 3 rungs: at most ≈ 8×)" in r.stdout
+    spec = tmp_path / "s.toml"
+    spec.write_text(SMALL + "\n[verify]\nladder = true\nrungs = 4\n")
+    r = cli("sweep", str(spec), "--dry-run", "--out", str(tmp_path / "s"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "≈ 4× a plain sweep, then dt / 4 … dt / 8 only for the runs not settled" in r.stdout
+    assert "(the escalating check, 4 rungs: at most ≈ 16×)" in r.stdout
+
+
 def test_every_example_spec_parses():
     for path in sorted(os.listdir(os.path.join(REPO, "sweeps"))):
         if path.endswith(".toml"):

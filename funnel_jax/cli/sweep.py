@@ -176,8 +176,15 @@ def run(args: argparse.Namespace) -> int:
             secs = steps / rate * step * (spec.verify.cost(cfg) if spec.verify else 1.0)
             if spec.verify:
                 v = spec.verify
+                ladder = ""
+                if v.ladder:
+                    r = v.refine
+                    most = v.cost(spec.cfg) + sum(r**k for k in range(2, v.rungs)) * (v.cost(spec.cfg) - 2) / r
+                    finer = f"dt / {r**2}" + (f" … dt / {r**(v.rungs - 1)}" if v.rungs > 3 else "")
+                    ladder = (f", then {finer} only for the "
+                              f"runs not settled (the escalating check, {v.rungs} rungs: at most ≈ {most:g}×)")
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
-                      f"{_probes(v)}: ≈ {v.cost(spec.cfg):g}× a plain sweep")
+                      f"{_probes(v)}: ≈ {v.cost(spec.cfg):g}× a plain sweep{ladder}")
             comp, source = compile_estimate(cfg.integrator, cfg.control, spec.verify is not None)
             print(f"estimated memory ≈ {mem_mb:.0f} MB; estimated time ≈ {duration(comp + secs)} = compiling "
                   f"≈ {duration(comp)} + computing ≈ {duration(secs)}")
