@@ -103,3 +103,54 @@ def test_compact_sizes_halve_at_most_twice():
     assert driver.compact_sizes(5) == [5, 3, 2]
     assert driver.compact_sizes(3) == [3, 2]
     assert driver.compact_sizes(1) == [1]
+
+
+SWEEP = """
+name = "compact_small"
+chunk_size = 12
+{compact}
+[base]
+controller = "paper"
+integrator = "euler"
+dt = 0.01
+tf = 1.0
+norm_times = [0.5, 1.0]
+[[axis]]
+names = ["k1[0]", "k1[1]"]
+values = {gains}
+"""
+
+
+def test_a_sweep_with_compact_writes_the_lock_step_sweeps_rows(tmp_path, monkeypatch):
+    from funnel_jax.sweep import load_dataset, parse_spec, run_sweep
+
+    calls = []
+    real = driver._run_compacted
+    monkeypatch.setattr(driver, "_run_compacted", lambda *a, **k: calls.append(1) or real(*a, **k))
+    gains = [[g, g] for g in GAINS.tolist()]
+    out = {}
+    for flag in ("compact = false", "compact = true"):
+        assert not calls  # the lock-step sweep (first) never reaches the compacted driver
+        spec = parse_spec(SWEEP.format(compact=flag, gains=gains))
+        assert spec.compact is (flag == "compact = true")
+        run_sweep(spec, tmp_path / flag[-5:].strip(), progress=False)
+        out[flag] = load_dataset(tmp_path / flag[-5:].strip())
+    assert len(calls) == 1  # the compact sweep's one chunk did
+    a, b = out["compact = false"], out["compact = true"]
+    assert a.diverged.to_numpy().tolist() == DIVERGES.tolist()
+    assert list(a.columns) == list(b.columns)
+    for c in a.columns:
+        assert np.array_equal(a[c].to_numpy(), b[c].to_numpy()) or np.array_equal(
+            a[c].to_numpy(float), b[c].to_numpy(float), equal_nan=True), c
+
+
+@pytest.mark.parametrize("line, message", [
+    ('compact = "yes"', "compact: 'yes' must be true or false"),
+    ('compact = true\n[base]\nstepsize = "pi"\nintegrator = "bosh3"',
+     "compact = true: the error-controlled mode runs its batch as a queue of lanes already"),
+])
+def test_a_bad_compact_is_refused_by_name(line, message):
+    from funnel_jax.sweep import SpecError, parse_spec
+
+    with pytest.raises(SpecError, match=message):
+        parse_spec(f"{line}\n[[axis]]\nname = 'k1'\nvalues = [4.0, 8.0]\n")

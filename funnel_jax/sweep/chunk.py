@@ -72,7 +72,7 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
     pad = min(spec.chunk_size, spec.n_runs) - n_real  # never pad beyond the sweep's own size
     padded = pd.concat([rows, rows.iloc[[-1] * pad]], ignore_index=True) if pad > 0 else rows
     cfg, k = _segments(spec)
-    kw = dict(segments=k, stop_when_all_diverged=True,
+    kw = dict(segments=k, stop_when_all_diverged=True, compact=spec.compact,
               on_segment=(lambda f: on_progress(f * n_real)) if on_progress else None)
     params = batch_params(spec, padded)
     if spec.verify is None:

@@ -5,6 +5,7 @@ A spec is a base run plus axes::
     name = "quick"                      # dataset directory results/<name>/ by default
     description = "k1 x k2 around Table 2, 20 s"
     chunk_size = 64                     # runs per vmapped call (the last chunk is padded)
+    compact = false                     # true: a chunk's diverged runs leave it (driver.run(compact=True))
 
     [base]                              # static settings (RunConfig) …
     plant = "vessel"                    # components by name (or module:factory), as RunConfig
@@ -56,7 +57,7 @@ from funnel_jax.params import Params
 from funnel_jax.sim.inputs import InputError, build_run
 from funnel_jax.sim.validate import ParamError, check_read, groups_of, resolve
 
-TOP_KEYS = {"name", "description", "chunk_size", "base", "axis", "verify", "refine"}
+TOP_KEYS = {"name", "description", "chunk_size", "compact", "base", "axis", "verify", "refine"}
 BASE_KEYS = {"plant", "controller", "integrator", "scenario", "dt", "tf", "dtype", "current_layout", "norm_times",
              "params", "params_file", "control", "sensor", "actuator", "actuator_output", "current_switch", "profile",
              *STEP_SETTINGS}  # the error-controlled mode: stepsize = "pi" and its controller's settings
@@ -138,6 +139,7 @@ class SweepSpec:
     chunk_size: int
     verify: Any = None  # funnel_jax.sim.verify.Verification of a [verify] table, or None
     refine: Refinement | None = None  # a [refine] table: the grid refined at the boundary
+    compact: bool = False  # a chunk's diverged runs leave its batch as it shrinks (the same numbers)
 
     @property
     def digest(self) -> str:
@@ -449,6 +451,12 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
         raise SpecError(f"chunk_size: {chunk!r} must be an integer in [1, 1048576]")
     cfg, params = parse_base(doc.get("base", {}))
     cfg = cfg.replace(log_interval=cfg.tf)  # sweeps keep metrics only: one log interval
+    compact = doc.get("compact", False)
+    if not isinstance(compact, bool):
+        raise SpecError(f"compact: {compact!r} must be true or false")
+    if compact and cfg.step_control is not None:
+        raise SpecError("compact = true: the error-controlled mode runs its batch as a queue of lanes already "
+                        "(stepsize = \"pi\"); drop compact")
     axes_doc = doc.get("axis", [])
     if not isinstance(axes_doc, list):
         raise SpecError("axis: expected an array of tables [[axis]]")
@@ -471,4 +479,4 @@ def parse_spec(text: str, default_name: str = "sweep") -> SweepSpec:
             verify.check(segmented(cfg)[0])  # the settings a chunk runs with (its log times place the probes)
         except ValueError as e:
             raise SpecError(str(e)) from None
-    return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify, refine)
+    return SweepSpec(name, str(doc.get("description", "")), text, cfg, params, axes, chunk, verify, refine, compact)
