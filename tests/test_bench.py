@@ -224,10 +224,32 @@ def test_sweep_path_bench_runs_end_to_end_on_a_tiny_spec(tmp_path):
     spec = tmp_path / "tiny.toml"
     spec.write_text('name = "tiny"\nchunk_size = 2\n[base]\nintegrator = "rk4"\ndt = 0.001\ntf = 1.0\n'
                     '[[axis]]\nname = "k1"\nvalues = [6.0, 8.0]\n[verify]\nrefine = 2\n')
-    result = sp.measure(lambda s: None, spec_file=spec, horizons=(0.05, 0.2), repeats=1)
+    result = sp.measure(lambda s: None, spec_file=spec, horizons=(0.05, 0.2), repeats=1, command_repeats=1)
     short, long_ = result["cases"]["0.05"], result["cases"]["0.2"]
     assert (short["n_steps"], long_["n_steps"], long_["runs"]) == (50, 200, 2)
     assert long_["command_s"] > long_["kernel_s"] > 0
     rate = result["command"]["marginal_run_steps_per_s"]  # a tiny horizon's walls are mostly noise: NaN is allowed
     assert rate > 0 or (np.isnan(rate) and "not measurable" in sp.table(result))
     assert "The command's marginal rate" in sp.table(result)
+
+
+def test_the_performance_page_states_the_sweep_path_bench():
+    import pathlib
+    import re
+
+    root = pathlib.Path(__file__).resolve().parent.parent
+    d = json.loads((root / "results" / "bench" / "sweep_path.json").read_text())
+    text = re.sub(r"\s+", " ", (root / "docs" / "results" / "performance.md").read_text(encoding="utf-8"))
+    text = text[text.index("## The sweep path beside the kernel"):][:1500]
+    long_ = d["cases"][f"{d['horizons_s'][1]:g}"]
+    c = d["command"]
+
+    def sci(v):  # 3.35 × 10⁶ as written
+        e = int(np.floor(np.log10(v)))
+        return f"{v / 10 ** e:.2f} × 10{'⁰¹²³⁴⁵⁶⁷⁸⁹'[e]}"
+
+    assert f"the kernel {sci(long_['kernel_run_steps_per_s'])} run-steps/s at 40 s" in text
+    assert f"the chunk {sci(long_['chunk_run_steps_per_s'])}, the command's marginal rate " \
+           f"{sci(c['marginal_run_steps_per_s'])} ({c['kernel_over_marginal']:.2f}× slower" in text
+    assert f"with a fixed cost of {c['fixed_s']:.1f} s" in text and f"to {c['fixed_cache_warm_s']:.1f} s" in text
+    assert c["kernel_over_marginal"] <= 1.2 and d["machine"]["cpu"] == "AMD EPYC" and d["machine"]["cores"] == 2

@@ -12,7 +12,8 @@ step is steady). Three ways of running it are timed:
 - the chunk: :func:`funnel_jax.sweep.chunk.run_chunk`, the same batch as a sweep cuts it (log segments,
   early stop, the metrics table), in this process, warm;
 - the command: a fresh ``funnel-jax sweep SPEC --out DIR --no-progress`` process, as a new user runs it,
-  by the clock from start to exit (start-up, parsing, compiling, computing, writing the parquet).
+  by the clock from start to exit (start-up, parsing, compiling, computing, writing the parquet), the best of
+  :data:`COMMAND_REPEATS` processes.
 
 A command's *marginal* rate is runs × (n_long − n_short) / (wall_long − wall_short) and its *fixed cost*
 is wall_short − runs × n_short / marginal. The command runs once more at the short horizon with a warm
@@ -39,7 +40,8 @@ from funnel_jax.sim.io import write_text_atomic
 
 SPEC = pathlib.Path(__file__).resolve().parents[2] / "sweeps" / "paper_gains.toml"
 HORIZONS = (10.0, 40.0)  # s of Simulation A: the short and the long horizon
-REPEATS = 3
+REPEATS = 3  # warm in-process calls (kernel, chunk); the command is the best of COMMAND_REPEATS processes
+COMMAND_REPEATS = 2
 RATIO_FLOOR = 1.2  # the kernel's rate over the command's marginal rate is kept at most this
 
 
@@ -71,14 +73,16 @@ def _command(spec_path: pathlib.Path, out: pathlib.Path, env: dict | None = None
 
 
 def measure(log: Callable[[str], None] = print, spec_file: pathlib.Path = SPEC,
-            horizons: tuple[float, float] = HORIZONS, repeats: int = REPEATS) -> dict:
+            horizons: tuple[float, float] = HORIZONS, repeats: int = REPEATS,
+            command_repeats: int = COMMAND_REPEATS) -> dict:
     """Every figure of the bench (a JSON-ready dict); see the module docstring."""
     from funnel_jax.sweep.chunk import run_chunk
     from funnel_jax.sweep.plan import batch_params, plan_table
     from funnel_jax.sweep.spec import parse_spec
 
     text = spec_file.read_text()
-    result = {"machine": machine(), "spec": spec_file.name, "horizons_s": list(horizons), "cases": {}}
+    result = {"machine": machine(), "spec": spec_file.name, "horizons_s": list(horizons),
+              "command_repeats": command_repeats, "cases": {}}
     with tempfile.TemporaryDirectory(prefix="funnel-jax-sweep-path-") as tmp:
         tmp = pathlib.Path(tmp)
         walls, steps = [], []
@@ -95,8 +99,8 @@ def measure(log: Callable[[str], None] = print, spec_file: pathlib.Path = SPEC,
             log(f"tf = {tf:g} s: run_chunk …")
             run_chunk(spec, rows)
             chunk = best_of(lambda: run_chunk(spec, rows), repeats)
-            log(f"tf = {tf:g} s: funnel-jax sweep in a fresh process …")
-            command = _command(spec_path, tmp / f"out{tf:g}")
+            log(f"tf = {tf:g} s: funnel-jax sweep in a fresh process, best of {command_repeats} …")
+            command = min(_command(spec_path, tmp / f"out{tf:g}-{i}") for i in range(command_repeats))
             walls.append(command)
             steps.append(cfg.n_steps)
             result["cases"][f"{tf:g}"] = {
@@ -133,7 +137,8 @@ def table(result: dict) -> str:
              f"{long_['runs']} k1 × k2 pairs of `sweeps/{result['spec']}` (paper law, vessel, Simulation A, RK4 at "
              "1 ms, float64, one chunk), without its `[verify]` table. *kernel*: `driver.run` on the chunk's "
              "parameters, warm; *chunk*: `sweep.chunk.run_chunk` (log segments, early stop, the metrics table), "
-             "warm; *command*: a fresh `funnel-jax sweep SPEC --out DIR --no-progress` process, start to exit.", "",
+             "warm; *command*: a fresh `funnel-jax sweep SPEC --out DIR --no-progress` process, start to exit, the "
+             f"best of {result.get('command_repeats', 1)}.", "",
              "| horizon | steps | kernel s | kernel run-steps/s | chunk s | chunk run-steps/s | command s |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for k in (short, long_):
