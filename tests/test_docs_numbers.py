@@ -302,8 +302,9 @@ def test_maps_paper_gains():
          df.violated.mean() * 100, df.fine_violated.mean() * 100, lead.median())
     says(MAPS, "an Euler artifact: with RK4 at 1 ms no pair diverges before", rf"before {NUM} s",
          df.divergence_time.min())
-    says(MAPS, "| \"divergence times from 0.012 to 721 s\" |", rf"{NUM}{DASH}{NUM} s", df.divergence_time.min(),
-         df.divergence_time.max())
+    says(MAPS, "| \"divergence times from 0.012 to 721 s\" |", rf"{NUM}{DASH}{NUM} s \(not settled: at 0.25 ms "
+         rf"{NUM}{DASH}{NUM} s\)", df.divergence_time.min(), df.divergence_time.max(),
+         quarter.finest_divergence_time.min(), quarter.finest_divergence_time.max())
     assert df.diverged.all() and df.fine_diverged.all() and df.finest_diverged.all()
     unsettled = df.verify_status == "time not settled"  # its verdicts held at every rung, a time did not settle
     assert not df.time_settled[unsettled].any() and not changed[unsettled].any() and (df.rungs[unsettled] == 3).all()
