@@ -67,6 +67,9 @@ def test_the_guides_and_readmes_ranges_are_the_datasets(table):
     sim_a = _section(ROOT / "docs" / "results" / "simulation-a.md", "The 719 s is not settled either", 600)
     m = re.search(r"Table 2's gains diverge at (\d+)–(\d+) s at every plant\s+step from 1 to 0.25 ms", sim_a)
     assert m and (int(m[1]), int(m[2])) == (round(min(one)), round(max(one))), sim_a
+    m = re.search(r"sampled at T_c = 10 ms at (\d+)–(\d+) s", sim_a)
+    assert m and (int(m[1]), int(m[2])) == (round(min(ten)), round(max(ten))), sim_a
+    assert f"({min(twenty):.2f}–{max(twenty):.2f} s, the fourth or fifth sample" in sim_a
 
 
 # ---- the paper-law datasets on the digital law ---------------------------------------------------------------

@@ -105,3 +105,12 @@ def test_the_notebook_reads_both_paper_law_maps_from_their_datasets(df):
     _close(got, [dg.divergence_time.min(), dg.divergence_time.max(), dg.divergence_time.median(), dg.violated.sum(),
                  100 * gap, dg.verified.sum()], [0, 0, 0, 0, 2, 0])
     assert dg.diverged.all() and dg.fine_diverged.all() and dg.finest_diverged.all()
+    table = load_dataset(ROOT / "results" / "digital_table2")
+    rates = {round(float(tc) * 1e3): [float(r.divergence_time), float(r.fine_divergence_time),
+                                     float(r.finer_divergence_time)]
+             for tc, (_, r) in zip(table["sensor.control_period"], table.iterrows())}
+    got = _numbers(t[t.index("The sampling rate matters"):][:400],
+                   rf"diverge at {NUM}{DASH}{NUM} s with T_c = 1 ms, at {NUM}{DASH}{NUM} s with T_c = 10 ms and at "
+                   rf"once with T_c = 20 ms \({NUM}{DASH}{NUM} s\)")
+    _close(got, [min(rates[1]), max(rates[1]), min(rates[10]), max(rates[10]), min(rates[20]), max(rates[20])],
+           [0, 0, 0, 0, 2, 2])
