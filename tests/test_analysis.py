@@ -1,6 +1,7 @@
 """Dataset maps and coverage tables on a hand-made dataset."""
 import numpy as np
 import pandas as pd
+import pytest
 
 from funnel_jax.analysis import fig_gain_maps, grid, safe_fraction
 
@@ -54,6 +55,23 @@ def test_shrink_spec_subsamples_axes_and_horizon():
     spec = parse_spec("[base]\ntf = 100.0\n[[axis]]\nname = 'k1'\nlinspace = [1.0, 9.0, 9]\n")
     small = shrink_spec(spec, max_per_axis=3, tf=2.0)
     assert small.axes[0].values[:, 0].tolist() == [1.0, 5.0, 9.0] and small.cfg.tf == 2.0
+
+
+def test_a_shrunk_spec_keeps_only_the_chaos_probes_inside_its_horizon():
+    import pathlib
+
+    from funnel_jax.analysis import shrink_spec
+    from funnel_jax.sweep import parse_spec
+    from funnel_jax.sweep.spec import segmented
+
+    text = (pathlib.Path(__file__).resolve().parent.parent / "sweeps" / "realistic_gains.toml").read_text()
+    spec = parse_spec(text)
+    assert spec.verify.chaos_times[0] == 0 and max(spec.verify.chaos_times) > 2.0
+    small = shrink_spec(spec, tf=2.0)
+    assert small.verify.chaos_times == (0.0,) and small.verify.refine == spec.verify.refine
+    small.verify.check(segmented(small.cfg)[0])  # the notebook's small run: a probe at 45 s would be refused here
+    with pytest.raises(ValueError, match="chaos_times: 45 s is not inside the run"):
+        spec.verify.check(segmented(small.cfg)[0])
 
 
 def test_gain_map_leads_with_the_outcome_and_never_paints_a_diverged_run_safe():

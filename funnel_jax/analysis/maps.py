@@ -388,9 +388,13 @@ def shrink_spec(spec, max_per_axis: int = 3, tf: float | None = 2.0):
         idx = np.unique(np.linspace(0, len(a.values) - 1, min(max_per_axis, len(a.values))).round().astype(int))
         axes.append(Axis(a.names, a.values[idx]))
     cfg = spec.cfg if tf is None else spec.cfg.replace(tf=min(tf, spec.cfg.tf), log_interval=min(tf, spec.cfg.tf))
+    verify = spec.verify
+    if verify is not None:  # the probes that fall inside the shorter horizon (the one at t = 0 at least)
+        inside = tuple(t for t in verify.chaos_times if t < cfg.tf) or (0.0,)
+        verify = dataclasses.replace(verify, chaos_times=inside)
     # a refined spec shrinks to a plain grid of a few of its coarse values
     return dataclasses.replace(spec, axes=tuple(axes), cfg=cfg, name=spec.name + "-small", refine=None,
-                               text=spec.text + f"\n# shrunk: {max_per_axis} per axis, tf = {cfg.tf}\n")
+                               verify=verify, text=spec.text + f"\n# shrunk: {max_per_axis} per axis, tf = {cfg.tf}\n")
 
 
 def dataset_or_run(spec_path, results="results", small: bool = False, log=print) -> tuple[pd.DataFrame, str]:
