@@ -243,3 +243,15 @@ def test_every_row_names_its_controller_period():
     np.testing.assert_array_equal(control_period(fj.Params(), sampled, 2), [0.002, 0.002])
     p = fj.Params(sensor=fj.Params().sensor._replace(control_period=np.array([0.0, 0.01, 0.02])))
     np.testing.assert_array_equal(control_period(p, sampled, 3), [0.002, 0.01, 0.02])
+
+
+def test_a_sweep_over_control_period_keeps_its_axis_as_the_rows_controller_period(tmp_path):
+    # sweeps/control_rate.toml sweeps T_c under the name control_period: the metric column must not clash with it
+    text = ('name = "rate"\nchunk_size = 2\n[base]\ncontrol = "sampled"\ntf = 0.05\n'
+            '[[axis]]\nname = "control_period"\nvalues = [0.002, 0.01]\n')
+    run_sweep(parse_spec(text), tmp_path / "rate", progress=False)  # the clash raised "Duplicate column names"
+    df = load_dataset(tmp_path / "rate")
+    assert list(df.columns).count("control_period") == 1 and df.control_period.tolist() == [0.002, 0.01]
+    spec = parse_spec(text.replace('name = "control_period"', 'name = "k1"').replace("[0.002, 0.01]", "[6.0, 8.0]"))
+    run_sweep(spec, tmp_path / "k1", progress=False)
+    np.testing.assert_array_equal(load_dataset(tmp_path / "k1").control_period, [0.001, 0.001])  # dt: T_c = 0

@@ -82,7 +82,8 @@ def run_chunk(spec: SweepSpec, rows: pd.DataFrame, on_progress: Callable[[float]
 
         res, checks = run_verified(params, cfg, spec.verify, run=run_rollout, **kw)
         metrics = {**res.metrics, **checks}
-    metrics["control_period"] = control_period(params, cfg, len(padded))
+    if "control_period" not in spec.columns:  # a spec that sweeps T_c under that name has it as its axis column
+        metrics["control_period"] = control_period(params, cfg, len(padded))
     return pd.DataFrame({name: np.asarray(v)[:n_real] for name, v in metrics.items()})
 
 
