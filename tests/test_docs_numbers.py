@@ -256,7 +256,7 @@ MAPS = "docs/results/maps.md"
 
 def test_the_table_of_every_checked_dataset_is_the_data():
     rows = table_rows(MAPS, "| dataset | runs | verified (every check)")
-    assert len(rows) == 20
+    assert len(rows) == 21
     fractions = []
     for r in rows:
         df = ds(r[0].split("`")[1])

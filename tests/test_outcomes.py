@@ -81,3 +81,14 @@ def test_the_verified_summary_lists_outcomes_and_edges_of_a_dataset(tmp_path, mo
     assert row["undecidable: max |margin| ± max error"] == "none"  # the column exists; no run is near 1
     text = verified.edges(d, tmp_path / "results")
     assert "| 1 | [0.2, 0.3] | above | 0 | edge |" in text and "| 2 | [0.3, 0.5] | below | 1 | edge |" in text
+
+
+def test_the_outcome_grid_of_a_dataset_with_holes_leaves_them_empty():
+    # a refined dataset has no run at most points of its value grid: those cells are NaN, not an error
+    from funnel_jax.analysis.outcomes import CLASSES, outcome_grid
+
+    df = pd.DataFrame({"a": [1.0, 2.0, 1.0], "b": [1.0, 1.0, 2.0], "violated": [False, True, False],
+                       "diverged": False, "max_ratio": [0.5, 1.5, 0.5]})
+    g = outcome_grid(df, "a", "b")
+    assert g.loc[1.0, 1.0] == CLASSES.index("safe") and g.loc[1.0, 2.0] == CLASSES.index("left funnel")
+    assert g.loc[2.0, 1.0] == CLASSES.index("safe") and np.isnan(g.loc[2.0, 2.0])

@@ -40,7 +40,7 @@ def outcome_grid(df: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
     """The class index (0 … 4, :data:`CLASSES`) of each (y, x) cell: rows y values, columns x values."""
     d = df.assign(outcome=classify(df))
     g = d.groupby([y, x], observed=True)["outcome"].agg(cell_outcome).unstack(x)
-    return g.apply(lambda col: col.map(CLASSES.index)).astype(float)
+    return g.apply(lambda col: col.map(CLASSES.index, na_action="ignore")).astype(float)  # NaN: no run (a refined grid)
 
 
 def _cell_edges(v: np.ndarray, log: bool) -> np.ndarray:
