@@ -80,7 +80,7 @@ def test_the_dossier_and_performance_page_give_the_manifests_wall_time():
     for name, anchor in ((DOSSIER, "Wall time (the manifest's `made`):"),
                          ("docs/results/performance.md", "| `sweeps/paper_gains.toml` (256 × 1800 s")):
         _close(_numbers(passage(name, anchor, 400), rf"{NUM} min"), [minutes], [1])
-    assert made["sessions"][0]["machine"]["cpu"] == "AMD EPYC" and made["sessions"][0]["machine"]["cores"] == 2
+    assert made["calls"][0]["machine"]["cpu"] == "AMD EPYC" and made["calls"][0]["machine"]["cores"] == 2
 
 
 def test_the_notebook_reads_both_paper_law_maps_from_their_datasets(df):

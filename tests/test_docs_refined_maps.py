@@ -43,7 +43,7 @@ def test_the_lookahead_map_at_its_effective_resolution():
     first = next(j for j in range(len(cols_safe)) if cols_safe[j:].all())
     _close(got.groups(), [safe.sum(), g.columns[first]], [0, 2])
     assert not cols_safe[first - 1]
-    made = m["made"]["sessions"][0]["machine"]
+    made = m["made"]["calls"][0]["machine"]
     assert (made["cpu"], made["cores"]) == ("AMD EPYC", 2) and "2-core AMD EPYC" in t
     assert np.isin(df.level.unique(), [0, 1, 2, 3]).all()
     readme = passage("README.md", "from L ≈ 0.3 m on on an 8 × 8 grid", 120)

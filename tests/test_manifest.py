@@ -1,4 +1,4 @@
-"""A dataset's manifest records how it was made: wall time, machine, JAX, per session; a resume adds its own."""
+"""A dataset's manifest records how it was made: wall time, machine, JAX, per call; a resume adds its own."""
 import json
 import time
 
@@ -57,16 +57,16 @@ def made(tmp_path_factory):
 def test_a_sweep_records_its_wall_time_machine_and_jax(made):
     out, elapsed = made
     doc = manifest(out)["made"]
-    (session,) = doc["sessions"]
-    assert 0 < doc["wall_s"] == session["wall_s"] <= elapsed + 0.05
-    assert session["chunks"] == [0, 1, 2] and session["runs"] == 9 and session["executor"] == "local"
-    assert session["jax_version"] == jax.__version__ and session["machine"] == _machine()
-    assert session["started_utc"].endswith("+00:00")
+    (call,) = doc["calls"]
+    assert 0 < doc["wall_s"] == call["wall_s"] <= elapsed + 0.05
+    assert call["chunks"] == [0, 1, 2] and call["runs"] == 9 and call["executor"] == "local"
+    assert call["jax_version"] == jax.__version__ and call["machine"] == _machine()
+    assert call["started_utc"].endswith("+00:00")
     meta = pq.read_schema(out / "chunk-000000.parquet").metadata
     assert json.loads(meta[b"machine"]) == _machine() and meta[b"jax_version"].decode() == jax.__version__
 
 
-def test_a_resumed_sweep_adds_its_session_and_keeps_the_rest_of_the_manifest(made, tmp_path):
+def test_a_resumed_sweep_adds_its_call_and_keeps_the_rest_of_the_manifest(made, tmp_path):
     out, _ = made
     ds = tmp_path / "ds"
     run_sweep(parse_spec(SMALL), ds)
@@ -74,10 +74,10 @@ def test_a_resumed_sweep_adds_its_session_and_keeps_the_rest_of_the_manifest(mad
     (ds / "chunk-000001.parquet").unlink()
     assert run_sweep(parse_spec(SMALL), ds, resume=True).chunks_run == [1]
     second = manifest(ds)
-    sessions = second["made"]["sessions"]
-    assert [s["chunks"] for s in sessions] == [[0, 1, 2], [1]] and sessions[0] == first["made"]["sessions"][0]
-    assert sessions[1]["runs"] == 4
-    assert second["made"]["wall_s"] == pytest.approx(sessions[0]["wall_s"] + sessions[1]["wall_s"], abs=0.051)
+    calls = second["made"]["calls"]
+    assert [s["chunks"] for s in calls] == [[0, 1, 2], [1]] and calls[0] == first["made"]["calls"][0]
+    assert calls[1]["runs"] == 4
+    assert second["made"]["wall_s"] == pytest.approx(calls[0]["wall_s"] + calls[1]["wall_s"], abs=0.051)
     # what the sweep is does not depend on how it was made: another run of the spec has the same manifest without it
     other = manifest(out)
     for doc in (second, other):
@@ -85,4 +85,4 @@ def test_a_resumed_sweep_adds_its_session_and_keeps_the_rest_of_the_manifest(mad
     assert second == other
     before = (ds / "_manifest.json").read_bytes()
     assert run_sweep(parse_spec(SMALL), ds, resume=True).chunks_run == []
-    assert (ds / "_manifest.json").read_bytes() == before  # nothing to do: no session, nothing changes
+    assert (ds / "_manifest.json").read_bytes() == before  # nothing to do: no call recorded, nothing changes

@@ -179,10 +179,9 @@ def run(args: argparse.Namespace) -> int:
                 ladder = ""
                 if v.ladder:
                     r = v.refine
-                    most = v.cost(spec.cfg) + sum(r**k for k in range(2, v.rungs)) * (v.cost(spec.cfg) - 2) / r
                     finer = f"dt / {r**2}" + (f" … dt / {r**(v.rungs - 1)}" if v.rungs > 3 else "")
-                    ladder = (f", then {finer} only for the "
-                              f"runs not settled (the escalating check, {v.rungs} rungs: at most ≈ {most:g}×)")
+                    ladder = (f", then {finer} only for the runs not settled (the escalating check, {v.rungs} "
+                              f"rungs: at most ≈ {v.most_cost(spec.cfg):g}×)")
                 print(f"verification: every run again at dt / {v.refine} ({v.integrator or spec.cfg.integrator})"
                       f"{_probes(v)}: ≈ {v.cost(spec.cfg):g}× a plain sweep{ladder}")
             comp, source = compile_estimate(cfg.integrator, cfg.control, spec.verify is not None)

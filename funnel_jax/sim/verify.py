@@ -335,6 +335,16 @@ class Verification:
         probes = len(self.chaos_times) if self.chaos > 0 else 0
         return 1.0 + probes + fine + (self.refine * fine if self.levels == 3 else 0)
 
+    def most_cost(self, cfg: RunConfig) -> float:
+        """Cost of a verified batch in plain batches when every run climbs the whole ladder (:meth:`cost` without one).
+
+        Rung k ≥ 2 costs refine^(k−1) times rung 1 (the fine scheme at dt / refine^k).
+        """
+        if not self.ladder:
+            return self.cost(cfg)
+        fine = self.refine * components(self.fine_config(cfg)).integrator.stages / components(cfg).integrator.stages
+        return self.cost(cfg) + fine * sum(self.refine ** (k - 1) for k in range(2, self.rungs))
+
     def error_factor(self, cfg: RunConfig) -> float:
         """|T_primary − T_fine| times this is the primary's estimated error (Richardson, module doc)."""
         if cfg.step_control is not None or not self.same_scheme(cfg):

@@ -3,7 +3,7 @@
 Dataset layout (``results/<name>/`` by default)::
 
     _manifest.json         what sweep this is (spec sha256, runs, chunks, chunk size, each chunk's sha256)
-                           and how it was made ("made": wall time, machine, JAX, per session)
+                           and how it was made ("made": wall time, machine, JAX, per call)
     _spec.toml             the spec text
     chunk-000000.parquet   one file per chunk, written atomically (temp file + rename)
 
@@ -87,7 +87,7 @@ def _manifest(spec: SweepSpec, old: dict | None = None) -> dict:
     """The manifest of ``spec``'s dataset: which sweep it is and, under ``"made"``, how it was made so far.
 
     ``old`` is the manifest already in the directory: when it is the same sweep its ``"made"`` record is
-    kept, so that a resumed sweep adds its session to the ones before (:func:`_record_session`). Everything
+    kept, so that a resumed sweep adds its call to the ones before (:func:`_record_call`). Everything
     but ``"made"`` (and the chunk records) depends on the spec alone, so two runs of one spec compare equal
     without it.
     """
@@ -133,7 +133,7 @@ def _machine(cpuinfo: str | None = None) -> dict:
     return {"cpu": cpu, "vector": _vector_width(flags), "cores": usable, "cores_total": os.cpu_count() or usable}
 
 
-def _session(spec: SweepSpec, started: str, wall_s: float, chunks: list[int], executor: str, runs: int) -> dict:
+def _call_record(spec: SweepSpec, started: str, wall_s: float, chunks: list[int], executor: str, runs: int) -> dict:
     """The record of one ``run_sweep`` call that computed ``chunks`` (``runs`` runs): when, how long, where, with
     what."""
     here = process_info()
@@ -142,8 +142,8 @@ def _session(spec: SweepSpec, started: str, wall_s: float, chunks: list[int], ex
             "device": here["device"], "funnel_jax_version": __version__, "git_commit": _git_commit()}
 
 
-def _record_session(out: pathlib.Path, session: dict) -> None:
-    """Add ``session`` to the manifest's ``"made"`` record, whose ``wall_s`` is the sum over its sessions.
+def _record_call(out: pathlib.Path, call: dict) -> None:
+    """Add ``call`` to the manifest's ``"made"`` record, whose ``wall_s`` is the sum over its calls.
 
     Under the directory's manifest lock, as the chunk records are, so that shards finishing together keep
     each other's records.
@@ -151,8 +151,8 @@ def _record_session(out: pathlib.Path, session: dict) -> None:
     with integrity._mutex(out):  # the lock integrity.record_chunk takes
         doc = integrity.read_manifest(out) or {}
         made = doc.get("made") if isinstance(doc.get("made"), dict) else {}
-        sessions = [*made.get("sessions", []), session]
-        doc["made"] = {"wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in sessions), 1), "sessions": sessions}
+        calls = [*made.get("calls", []), call]
+        doc["made"] = {"wall_s": round(sum(float(c.get("wall_s", 0.0)) for c in calls), 1), "calls": calls}
         write_text_atomic(json.dumps(doc, indent=2) + "\n", out / MANIFEST)
 
 
@@ -371,7 +371,7 @@ class _Call:
     def record(self) -> None:  # a call that wrote chunks is recorded however it ends; a resume adds its own
         if self.done:
             kind = "local" if isinstance(self.runner, LocalExecutor) else type(self.runner).__name__
-            _record_session(self.out, _session(self.spec, self.started, time.perf_counter() - self.clock, self.done,
+            _record_call(self.out, _call_record(self.spec, self.started, time.perf_counter() - self.clock, self.done,
                                                kind, self.runs))
 
     def compute(self, mine: list[int], rows_of: Callable[[int], pd.DataFrame], manifest: Callable[[], dict],
