@@ -100,9 +100,23 @@ def _without_line_3(text):
     return lines[:2] + lines[3:], lines[2]
 
 
+def _committed_results(dst: pathlib.Path) -> None:
+    """Copy the files of results/ that the repository tracks (a user's own datasets there are not its tables')."""
+    try:
+        tracked = subprocess.run(["git", "ls-files", "-z", "results"], cwd=REPO, capture_output=True, check=True,
+                                 text=True).stdout.split("\0")
+    except (OSError, subprocess.CalledProcessError):  # not a git checkout: every file
+        shutil.copytree(REPO / "results", dst)
+        return
+    for rel in filter(None, tracked):
+        out = dst.parent / rel
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(REPO / rel, out)
+
+
 def test_study_comparison_and_verified_regenerate_the_committed_tables(tmp_path):
     res = tmp_path / "results"
-    shutil.copytree(REPO / "results", res)
+    _committed_results(res)  # e.g. the README's quick-run, written into results/, is not among the committed tables
     assert run_cli(["study", "comparison", "--results", str(res)]) == 0
     assert run_cli(["study", "verified", "--results", str(res)]) == 0
     for rel, cmd in (("comparison/summary.md", "funnel-jax study comparison"),
